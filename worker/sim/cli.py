@@ -1,0 +1,94 @@
+"""`discern sim ...`: generate multi-operator datasets and check them by replay."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from worker.demofile import DemoFile, DemoFileError
+from worker.sim.operators import OPERATORS
+from worker.sim.tasks import TASKS
+
+app = typer.Typer(help="Generate robosuite demonstration datasets of six scripted operators, and replay them.",
+                  no_args_is_help=True)
+err = Console(stderr=True)
+
+
+def _fail(message: str) -> None:
+    err.print(f"[bold red]error:[/] {message}")
+    raise typer.Exit(2)
+
+
+def generate_with_progress(task: str, per_operator: int, seed: int, out: Path, workers: int | None):
+    """Run generation with a progress bar (demos kept, attempts, ETA) on stderr."""
+    from worker.sim.generate import generate
+
+    total = per_operator * len(OPERATORS)
+    kept: dict[str, int] = {}
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("demos"),
+               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+    with Progress(*columns, console=err) as progress:
+        bar = progress.add_task(f"{task}: generating", total=total)
+
+        def update(operator: str, attempts: int, demos: int) -> None:
+            kept[operator] = demos
+            progress.update(bar, completed=sum(kept.values()))
+
+        return generate(task, per_operator, seed, out, workers=workers, progress=update)
+
+
+@app.command()
+def generate(
+    out: Annotated[Path, typer.Option("--out", "-o", help="The HDF5 file to write (robomimic layout).")],
+    task: Annotated[str, typer.Option(help=f"Task: {', '.join(TASKS)}.")] = "square",
+    per_operator: Annotated[int, typer.Option(min=1, help="Successful demos per operator (6 operators).")] = 50,
+    seed: Annotated[int, typer.Option(help="Seed: the same seed gives the same file.")] = 0,
+    workers: Annotated[int | None, typer.Option(min=1, help="Simulator processes (default: one per core).")] = None,
+) -> None:
+    """Generate a dataset of demos from six operators (two per quality level), keeping only successes."""
+    if task not in TASKS:
+        _fail(f"unknown task {task!r}; choose one of: {', '.join(TASKS)}")
+    if out.exists() and out.is_dir():
+        _fail(f"{out} is a directory; --out takes a file path")
+    if not out.parent.exists():
+        _fail(f"folder {out.parent} does not exist")
+    report = generate_with_progress(task, per_operator, seed, out, workers)
+    table = Table("operator", "kept", "attempts", "failed", title=f"{report.demos} demos in {report.path}")
+    for name, tally in report.operators.items():
+        table.add_row(name, str(tally.kept), str(tally.attempts), str(tally.failed))
+    err.print(table)
+    err.print(f"{report.seconds:.0f} s, {60 * report.demos / report.seconds:.1f} demos per minute")
+
+
+@app.command()
+def replay(
+    file: Annotated[Path, typer.Argument(help="A robomimic-format HDF5 file.")],
+    demo: Annotated[list[str] | None, typer.Option(help="Demo(s) to replay, e.g. demo_3 (default: all).")] = None,
+    tolerance: Annotated[float, typer.Option(help="Largest allowed difference per observation value.")] = 1e-6,
+) -> None:
+    """Restore each stored state in robosuite and check it reproduces the stored observations."""
+    from worker.sim.replay import replay_states
+
+    if not file.exists():
+        _fail(f"{file} does not exist")
+    try:
+        with DemoFile(file) as f:
+            demos = demo or f.demo_names
+            for name in demos:
+                f.info(name)  # unknown demo names fail here, before any simulation
+        failed = 0
+        for name in demos:
+            report = replay_states(file, name, tolerance=tolerance)
+            worst = max(report.max_error.items(), key=lambda kv: kv[1], default=("-", 0.0))
+            verdict = "reproduced" if report.reproduced else "DIFFERS"
+            typer.echo(f"{name}: {verdict} - {report.steps} states, largest error {worst[1]:.2e} ({worst[0]})")
+            failed += not report.reproduced
+    except DemoFileError as e:
+        _fail(str(e))
+    if failed:
+        _fail(f"{failed} of {len(demos)} demos did not reproduce within {tolerance:g}")

@@ -1,0 +1,163 @@
+"""A scripted hand on the robot: turns "go there, holding this" into OSC_POSE delta actions in an operator's style.
+
+Task scripts (`tasks.py`) say *what* to do as a sequence of moves; this module decides *how* a given operator
+does it: speed, smoothness, tremor, arcs, overshoots, hesitations and idling. Every move is closed-loop on the
+live simulator, like a person watching the arm, so a grasp that slipped or a detour is corrected, not replayed.
+
+Moves are generators of 7-d actions (3 translation, 3 rotation as axis-angle, 1 gripper; all in [-1, 1]); the
+episode runner steps the env with each one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from worker.sim.operators import OperatorStyle
+
+Target = Callable[[], np.ndarray] | np.ndarray
+Actions = Iterator[np.ndarray]
+
+OPEN, CLOSED = -1.0, 1.0
+# OSC_POSE output limits: an action of 1 asks for 5 cm or 0.5 rad more than the current pose.
+POS_SCALE, ORI_SCALE = 0.05, 0.5
+# The Panda's gripper frame pointing straight down at zero wrist turn: fingers close along world y.
+DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+def yaw_of_quat_wxyz(quat: np.ndarray) -> float:
+    """Rotation of a body about the world z axis, from MuJoCo's (w, x, y, z) quaternion."""
+    w, x, y, z = quat
+    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def wrap(angle: float, period: float = 2 * np.pi) -> float:
+    """`angle` moved into [-period/2, period/2)."""
+    return float((angle + period / 2) % period - period / 2)
+
+
+class Demonstrator:
+    """One operator's hand for one episode."""
+
+    def __init__(self, env, style: OperatorStyle, rng: np.random.Generator):
+        self.env = env
+        self.style = style
+        self.rng = rng
+        self._robot = env.robots[0]
+        self._site = self._robot.eef_site_id["right"]
+        self._command = np.zeros(3)  # last translation command, for the acceleration limit
+        self._tremor = np.zeros(3)
+
+    # -- what the operator sees
+    def eef_pos(self) -> np.ndarray:
+        return np.array(self.env.sim.data.site_xpos[self._site])
+
+    def eef_rot(self) -> np.ndarray:
+        return np.array(self.env.sim.data.site_xmat[self._site]).reshape(3, 3)
+
+    def eef_yaw(self) -> float:
+        turn = self.eef_rot() @ DOWN.T
+        return float(np.arctan2(turn[1, 0], turn[0, 0]))
+
+    def nearest_yaw(self, base: float, symmetry: float) -> float:
+        """Of the equivalent wrist turns `base + k * symmetry`, the one this operator reaches for."""
+        preferred = self.eef_yaw() + self.style.yaw_bias
+        return base + symmetry * round((preferred - base) / symmetry)
+
+    # -- the motor loop
+    def _action(self, target: np.ndarray, yaw: float | None, grip: float, speed: float) -> np.ndarray:
+        style = self.style
+        error = target - self.eef_pos()
+        wanted = style.gain * error / POS_SCALE
+        norm = np.linalg.norm(wanted)
+        if norm > speed:
+            wanted *= speed / norm
+        step = np.clip(wanted - self._command, -style.accel, style.accel)
+        self._command = self._command + step
+        self._tremor = style.jitter_corr * self._tremor + np.sqrt(1 - style.jitter_corr**2) * self.rng.normal(
+            0.0, style.jitter, 3
+        )
+        action = np.zeros(7)
+        action[:3] = np.clip(self._command + self._tremor, -1.0, 1.0)
+        if yaw is not None:
+            goal = Rotation.from_euler("z", yaw).as_matrix() @ DOWN
+            turn = Rotation.from_matrix(goal @ self.eef_rot().T).as_rotvec()
+            action[3:6] = np.clip(0.8 * turn / ORI_SCALE, -0.6, 0.6)
+        action[6] = grip
+        return action
+
+    def move(
+        self,
+        target: Target,
+        *,
+        yaw: float | Callable[[], float] | None,
+        grip: float,
+        tolerance: float | None = None,
+        speed: float | None = None,
+        max_steps: int = 200,
+    ) -> Actions:
+        """Go to `target` (a point, or a function giving the point now) and stop there."""
+        tolerance = self.style.tolerance if tolerance is None else tolerance
+        speed = self.style.speed if speed is None else speed
+        for _ in range(max_steps):
+            goal = np.asarray(target() if callable(target) else target, dtype=float)
+            goal_yaw = yaw() if callable(yaw) else yaw
+            near = np.linalg.norm(goal - self.eef_pos()) < tolerance
+            turned = goal_yaw is None or abs(wrap(goal_yaw - self.eef_yaw())) < 0.05
+            if near and turned and np.linalg.norm(self._command) < 0.25:
+                return
+            yield self._action(goal, goal_yaw, grip, speed)
+
+    def hold(self, steps: int, *, grip: float, yaw: float | None = None) -> Actions:
+        """Stay put (the hand still trembles) for `steps`."""
+        here = self.eef_pos()
+        for _ in range(steps):
+            yield self._action(here, yaw, grip, self.style.speed)
+
+    def grip(self, grip: float, steps: int) -> Actions:
+        """Close or open the gripper and wait for the fingers."""
+        yield from self.hold(steps, grip=grip, yaw=None)
+
+    # -- quality traits layered on plain moves
+    def pause_maybe(self, grip: float) -> Actions:
+        """A hesitation mid-task, or for the idle kind a long stop."""
+        style, rng = self.style, self.rng
+        if rng.random() < style.hesitate_prob:
+            yield from self.hold(int(rng.integers(*style.hesitate_steps, endpoint=True)), grip=grip)
+        if rng.random() < style.idle_prob:
+            yield from self.hold(int(rng.integers(*style.idle_steps, endpoint=True)), grip=grip)
+
+    def travel(self, target: Target, *, yaw: float | Callable[[], float] | None, grip: float) -> Actions:
+        """A long move the way this operator makes it: arcs, detours, overshoots, pauses."""
+        style, rng = self.style, self.rng
+        goal = lambda: np.asarray(target() if callable(target) else target, dtype=float)  # noqa: E731
+        start = self.eef_pos()
+        path = goal() - start
+        side = np.array([-path[1], path[0], 0.0])
+        if np.linalg.norm(side) > 1e-6 and abs(style.arc) > 1e-3:
+            side /= np.linalg.norm(side)
+            via = start + 0.5 * path + style.arc * side + np.array([0, 0, abs(style.arc) * 0.5])
+            yield from self.move(via, yaw=yaw, grip=grip, tolerance=0.03)
+        if rng.random() < style.detour_prob:
+            wander = rng.normal(0.0, style.detour, 3) * np.array([1.0, 1.0, 0.4])
+            via = start + rng.uniform(0.3, 0.7) * path + wander
+            via[2] = max(via[2], goal()[2])
+            yield from self.move(via, yaw=yaw, grip=grip, tolerance=0.02)
+        yield from self.pause_maybe(grip)
+        if rng.random() < style.overshoot_prob and np.linalg.norm(path) > 0.05:
+            beyond = goal() + style.overshoot * path / np.linalg.norm(path) * rng.uniform(0.6, 1.2)
+            yield from self.move(beyond, yaw=yaw, grip=grip, tolerance=0.015)
+        yield from self.move(target, yaw=yaw, grip=grip)
+
+    def wave(self, center: Target, *, yaw: float | Callable[[], float] | None, grip: float) -> Actions:
+        """Side-to-side waving above a goal, the way an unsure novice lines up."""
+        style = self.style
+        for cycle in range(style.wave_cycles):
+            for sign in (1.0, -1.0):
+                offset = np.array([0.0, sign * style.wave_amp, 0.0]) if cycle % 2 == 0 else np.array(
+                    [sign * style.wave_amp, 0.0, 0.0]
+                )
+                point = lambda o=offset: np.asarray(center() if callable(center) else center) + o  # noqa: E731
+                yield from self.move(point, yaw=yaw, grip=grip, tolerance=0.015, max_steps=40)

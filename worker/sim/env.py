@@ -1,0 +1,142 @@
+"""robosuite environments in the shape robomimic records them.
+
+One place knows how Discern makes an environment (Panda, OSC_POSE delta control, low-dim observations),
+how that is written to a file's `env_args`, and how an environment is made back from them, so generation
+and replay cannot disagree.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+# robomimic's EnvType.ROBOSUITE_TYPE: the `type` field of `env_args`.
+ROBOSUITE_ENV_TYPE = 1
+
+# The low-dim observations robomimic stores; `object` is the env's `object-state`.
+OBS_KEYS = (
+    "robot0_eef_pos",
+    "robot0_eef_quat",
+    "robot0_gripper_qpos",
+    "robot0_gripper_qvel",
+    "robot0_joint_pos",
+    "object",
+)
+
+
+def _quiet_robosuite() -> Any:
+    """Import robosuite without its start-up chatter (no private macros, optional robot models, mink IK).
+
+    Those notes are printed at import through robosuite's own console handler; it is muted for the import and
+    then pointed back at stderr for real errors only.
+    """
+    import contextlib
+    import io
+    import logging
+    import sys
+
+    with warnings.catch_warnings(), contextlib.redirect_stderr(io.StringIO()):
+        warnings.simplefilter("ignore")
+        import robosuite
+    for handler in logging.getLogger("robosuite_logs").handlers:
+        if isinstance(handler, logging.StreamHandler) and not isinstance(handler, logging.FileHandler):
+            handler.setStream(sys.stderr)
+        handler.setLevel(logging.ERROR)
+    return robosuite
+
+
+def default_env_kwargs() -> dict[str, Any]:
+    """The keyword arguments of every environment Discern generates (all JSON-serialisable)."""
+    robosuite = _quiet_robosuite()
+    from robosuite.controllers import load_composite_controller_config
+
+    controller = load_composite_controller_config(controller="BASIC", robot="Panda")
+    return {
+        "robots": ["Panda"],
+        "controller_configs": controller,
+        "has_renderer": False,
+        "has_offscreen_renderer": False,
+        "use_camera_obs": False,
+        "use_object_obs": True,
+        "reward_shaping": False,
+        "control_freq": 20,
+        "ignore_done": True,
+        "hard_reset": False,
+        "env_version": robosuite.__version__,
+    }
+
+
+def env_args_for(env_name: str) -> dict[str, Any]:
+    """The `data` attribute `env_args` for a file generated from `env_name`."""
+    kwargs = default_env_kwargs()
+    version = kwargs.pop("env_version")
+    return {"env_name": env_name, "type": ROBOSUITE_ENV_TYPE, "env_version": version, "env_kwargs": kwargs}
+
+
+def make_env(env_name: str, env_kwargs: Mapping[str, Any] | None = None, **overrides: Any) -> Any:
+    """A robosuite environment from a file's `env_args` pieces (or Discern's defaults)."""
+    robosuite = _quiet_robosuite()
+    kwargs = dict(default_env_kwargs() if env_kwargs is None else env_kwargs)
+    kwargs.pop("env_version", None)
+    kwargs.pop("env_name", None)
+    kwargs.update(overrides)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return robosuite.make(env_name, **kwargs)
+
+
+def make_env_from_args(env_args: Mapping[str, Any], **overrides: Any) -> Any:
+    """A robosuite environment from a file's parsed `env_args` attribute."""
+    if env_args.get("type", ROBOSUITE_ENV_TYPE) != ROBOSUITE_ENV_TYPE:
+        raise ValueError(f"env_args type {env_args.get('type')!r} is not a robosuite environment")
+    return make_env(env_args["env_name"], env_args.get("env_kwargs", {}), **overrides)
+
+
+def observation(env: Any, raw: Mapping[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    """The robomimic low-dim observation of the env's current state."""
+    if raw is None:
+        raw = env._get_observations(force_update=True)
+    obs = {key: np.asarray(raw[key]) for key in OBS_KEYS if key != "object"}
+    obs["object"] = np.asarray(raw["object-state"])
+    return obs
+
+
+def flat_state(env: Any) -> np.ndarray:
+    """The simulator state as robomimic stores it in `states` (time, qpos, qvel)."""
+    return np.array(env.sim.get_state().flatten())
+
+
+_ASSET_PATH = re.compile(r'(file=")([^"]*?/robosuite/models/assets/)')
+
+
+def localise_model_xml(xml: str) -> str:
+    """Point mesh and texture paths of a stored model at this machine's robosuite install.
+
+    Files carry absolute asset paths of the machine that wrote them; robomimic fixes them the same way.
+    """
+    robosuite = _quiet_robosuite()
+    assets = str(Path(robosuite.__file__).parent / "models" / "assets") + "/"
+    return _ASSET_PATH.sub(lambda m: m.group(1) + assets, xml)
+
+
+def restore_state(env: Any, state: np.ndarray) -> None:
+    """Put the simulator into a stored state and recompute what depends on it.
+
+    The OSC controller keeps a goal pose of its own; it is reset to the restored pose so that actions applied
+    afterwards (open-loop replay) start from it instead of pulling the arm back to the old goal.
+    """
+    env.sim.set_state_from_flattened(np.asarray(state, dtype=np.float64))
+    env.sim.forward()
+    for robot in env.robots:
+        for controller in robot.composite_controller.part_controllers.values():
+            controller.update(force=True)
+            if hasattr(controller, "goal_pos"):  # arm (OSC) controllers; grippers keep no pose goal
+                controller.reset_goal()

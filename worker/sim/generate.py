@@ -1,0 +1,194 @@
+"""Multi-operator datasets in robomimic's MH layout, generated with the scripted operators.
+
+Like robomimic MH, only successful demos are kept: each operator's attempts run in a fixed order of seeds,
+and the first `per_operator` successes are kept, so a seed gives the same file whatever the number of worker
+processes. Demos of different operators are interleaved, and the filter keys of MH (quality, operator,
+train/valid) come with the paper's two splits (familiar and unseen demonstrators).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from worker.demofile import DemoWriter
+from worker.sim.env import env_args_for, make_env
+from worker.sim.episode import Episode, run_episode, seed_everything
+from worker.sim.operators import OPERATORS, OPERATORS_BY_NAME, QUALITIES
+from worker.sim.tasks import TASKS, Task
+
+# Attempts an operator may use per demo asked for before generation gives up on it.
+MAX_ATTEMPTS_PER_DEMO = 4
+VALID_FRACTION = 0.1
+
+ProgressCallback = Callable[[str, int, int], None]  # (operator, attempts done, demos kept)
+
+
+@dataclass
+class OperatorTally:
+    """How one operator's attempts went."""
+
+    kept: int = 0
+    attempts: int = 0
+    failed: int = 0
+
+
+@dataclass
+class GenerationReport:
+    path: Path
+    task: str
+    demos: int
+    seconds: float
+    operators: dict[str, OperatorTally] = field(default_factory=dict)
+
+
+def episode_seed(seed: int, operator_index: int, attempt: int) -> int:
+    """The seed of one attempt: independent streams per (dataset seed, operator, attempt)."""
+    return int(np.random.SeedSequence([seed, operator_index, attempt]).generate_state(1, dtype=np.uint32)[0])
+
+
+# -- worker processes: one env each, made the same way everywhere so the model (e.g. Lift's cube) is identical
+_env = None
+_task: Task | None = None
+
+
+def _start_worker(task_name: str, seed: int) -> None:
+    global _env, _task
+    _task = TASKS[task_name]
+    seed_everything(seed)
+    _env = make_env(_task.env_name)
+
+
+def _attempt(operator_name: str, episode_seed_: int) -> Episode | None:
+    assert _env is not None and _task is not None
+    episode = run_episode(_env, _task, OPERATORS_BY_NAME[operator_name], episode_seed_)
+    return episode if episode.success else None
+
+
+def _model_xml() -> str:
+    assert _env is not None
+    return _env.sim.model.get_xml()
+
+
+def collect(task: Task, per_operator: int, seed: int, workers: int,
+            progress: ProgressCallback | None = None) -> tuple[dict[str, list[Episode]], str, dict[str, OperatorTally]]:
+    """Run attempts until each operator has `per_operator` successes (the first ones in seed order)."""
+    tallies = {op.name: OperatorTally() for op in OPERATORS}
+    results: dict[str, dict[int, Episode | None]] = {op.name: {} for op in OPERATORS}
+    next_attempt = {op.name: 0 for op in OPERATORS}
+    limit = MAX_ATTEMPTS_PER_DEMO * per_operator + 10
+
+    def kept(name: str) -> list[Episode]:
+        """Successes in the completed prefix of attempts: the same whatever finished first."""
+        out: list[Episode] = []
+        attempt = 0
+        while attempt in results[name] and len(out) < per_operator:
+            if results[name][attempt] is not None:
+                out.append(results[name][attempt])
+            attempt += 1
+        return out
+
+    with ProcessPoolExecutor(max_workers=workers, initializer=_start_worker, initargs=(task.name, seed)) as pool:
+        model_xml = pool.submit(_model_xml).result()
+        running: dict[Future, tuple[str, int]] = {}
+        while True:
+            for index, op in enumerate(OPERATORS):
+                name = op.name
+                pending = sum(1 for n, _ in running.values() if n == name)
+                while len(kept(name)) + pending < per_operator and pending < workers:
+                    if next_attempt[name] >= limit:
+                        raise RuntimeError(
+                            f"{name} kept only {len(kept(name))} of {per_operator} demos in {limit} attempts "
+                            f"on {task.name}; the script or the horizon needs a look"
+                        )
+                    attempt = next_attempt[name]
+                    next_attempt[name] += 1
+                    future = pool.submit(_attempt, name, episode_seed(seed, index, attempt))
+                    running[future] = (name, attempt)
+                    pending += 1
+            if not running:
+                break
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                name, attempt = running.pop(future)
+                results[name][attempt] = future.result()
+                tallies[name].attempts += 1
+                tallies[name].failed += results[name][attempt] is None
+                tallies[name].kept = len(kept(name))
+                if progress:
+                    progress(name, tallies[name].attempts, tallies[name].kept)
+    return {op.name: kept(op.name) for op in OPERATORS}, model_xml, tallies
+
+
+def interleave(kept: dict[str, list[Episode]], rng: np.random.Generator) -> list[Episode]:
+    """Round by round, one demo of every operator in a shuffled order, as people took turns."""
+    order: list[Episode] = []
+    rounds = max(len(v) for v in kept.values())
+    names = list(kept)
+    for r in range(rounds):
+        for name in rng.permutation(names):
+            if r < len(kept[name]):
+                order.append(kept[name][r])
+    return order
+
+
+def filter_keys(operator_of: Sequence[str], rng: np.random.Generator) -> dict[str, list[str]]:
+    """robomimic MH filter keys plus the paper's splits, for demos `demo_i` made by `operator_of[i]`."""
+    masks: dict[str, list[str]] = {}
+    by_operator: dict[str, list[str]] = {}
+    for i, name in enumerate(operator_of):
+        by_operator.setdefault(name, []).append(f"demo_{i}")
+    for quality in QUALITIES:
+        masks[quality] = [d for name, demos in by_operator.items() if name.startswith(quality) for d in demos]
+    masks.update(by_operator)
+    train: set[str] = set()
+    familiar_known: set[str] = set()
+    for demos in by_operator.values():
+        shuffled = list(rng.permutation(demos))
+        n_valid = max(1, round(VALID_FRACTION * len(demos))) if len(demos) > 1 else 0
+        train.update(shuffled[n_valid:])
+        familiar_known.update(list(rng.permutation(demos))[: len(demos) // 2])
+    everything = [f"demo_{i}" for i in range(len(operator_of))]
+    masks["train"] = [d for d in everything if d in train]
+    masks["valid"] = [d for d in everything if d not in train]
+    for key in [*QUALITIES, *by_operator]:
+        masks[f"{key}_train"] = [d for d in masks[key] if d in train]
+        masks[f"{key}_valid"] = [d for d in masks[key] if d not in train]
+    masks["familiar_known"] = [d for d in everything if d in familiar_known]
+    masks["familiar_unknown"] = [d for d in everything if d not in familiar_known]
+    masks["unseen_known"] = [d for d, name in zip(everything, operator_of) if name.endswith("_1")]
+    masks["unseen_unknown"] = [d for d, name in zip(everything, operator_of) if name.endswith("_2")]
+    return masks
+
+
+def generate(task_name: str, per_operator: int, seed: int, out: str | os.PathLike, *, workers: int | None = None,
+             progress: ProgressCallback | None = None) -> GenerationReport:
+    """Generate a dataset of `per_operator` successful demos for each of the six operators into `out`."""
+    import time
+
+    if task_name not in TASKS:
+        raise ValueError(f"unknown task {task_name!r}; choose one of {', '.join(TASKS)}")
+    if per_operator < 1:
+        raise ValueError("per_operator must be at least 1")
+    task = TASKS[task_name]
+    workers = workers or max(1, min(os.cpu_count() or 1, 6))
+    started = time.monotonic()
+    kept, model_xml, tallies = collect(task, per_operator, seed, workers, progress)
+    rng = np.random.default_rng([seed, 1])
+    episodes = interleave(kept, rng)
+    path = Path(out)
+    with DemoWriter(path, env_args_for(task.env_name)) as writer:
+        for episode in episodes:
+            writer.add_demo(
+                episode.obs, episode.actions, rewards=episode.rewards, dones=episode.dones, states=episode.states,
+                model_file=model_xml, attrs={"discern_seed": episode.seed},
+            )
+        for key, demos in filter_keys([e.operator for e in episodes], rng).items():
+            writer.set_mask(key, demos)
+    return GenerationReport(path, task_name, len(episodes), time.monotonic() - started, tallies)
+
