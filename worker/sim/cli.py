@@ -57,7 +57,10 @@ def generate(
         _fail(f"{out} is a directory; --out takes a file path")
     if not out.parent.exists():
         _fail(f"folder {out.parent} does not exist")
-    report = generate_with_progress(task, per_operator, seed, out, workers)
+    try:
+        report = generate_with_progress(task, per_operator, seed, out, workers)
+    except RuntimeError as e:  # an operator that keeps failing: say which, leave no file
+        _fail(str(e))
     table = Table("operator", "kept", "attempts", "failed", title=f"{report.demos} demos in {report.path}")
     for name, tally in report.operators.items():
         table.add_row(name, str(tally.kept), str(tally.attempts), str(tally.failed))
@@ -91,4 +94,5 @@ def replay(
     except DemoFileError as e:
         _fail(str(e))
     if failed:
-        _fail(f"{failed} of {len(demos)} demos did not reproduce within {tolerance:g}")
+        err.print(f"[bold red]{failed} of {len(demos)} demos did not reproduce within {tolerance:g}[/]")
+        raise typer.Exit(1)

@@ -24,6 +24,7 @@ OPEN, CLOSED = -1.0, 1.0
 # OSC_POSE output limits: an action of 1 asks for 5 cm or 0.5 rad more than the current pose.
 POS_SCALE, ORI_SCALE = 0.05, 0.5
 # The Panda's gripper frame pointing straight down at zero wrist turn: fingers close along world y.
+PRECISE_STEADINESS = 0.3
 DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
 
@@ -67,7 +68,8 @@ class Demonstrator:
         return base + symmetry * round((preferred - base) / symmetry)
 
     # -- the motor loop
-    def _action(self, target: np.ndarray, yaw: float | None, grip: float, speed: float) -> np.ndarray:
+    def _action(self, target: np.ndarray, yaw: float | None, grip: float, speed: float,
+                steadiness: float = 1.0) -> np.ndarray:
         style = self.style
         error = target - self.eef_pos()
         wanted = style.gain * error / POS_SCALE
@@ -80,7 +82,7 @@ class Demonstrator:
             0.0, style.jitter, 3
         )
         action = np.zeros(7)
-        action[:3] = np.clip(self._command + self._tremor, -1.0, 1.0)
+        action[:3] = np.clip(self._command + steadiness * self._tremor, -1.0, 1.0)
         if yaw is not None:
             goal = Rotation.from_euler("z", yaw).as_matrix() @ DOWN
             turn = Rotation.from_matrix(goal @ self.eef_rot().T).as_rotvec()
@@ -97,8 +99,13 @@ class Demonstrator:
         tolerance: float | None = None,
         speed: float | None = None,
         max_steps: int = 200,
+        precise: bool = False,
     ) -> Actions:
-        """Go to `target` (a point, or a function giving the point now) and stop there."""
+        """Go to `target` (a point, or a function giving the point now) and stop there.
+
+        A `precise` move (the last centimetres of a grasp or a placement) is made with a steadier hand, as
+        people do: tremor is cut to a third.
+        """
         tolerance = self.style.tolerance if tolerance is None else tolerance
         speed = self.style.speed if speed is None else speed
         for _ in range(max_steps):
@@ -108,17 +115,28 @@ class Demonstrator:
             turned = goal_yaw is None or abs(wrap(goal_yaw - self.eef_yaw())) < 0.05
             if near and turned and np.linalg.norm(self._command) < 0.25:
                 return
-            yield self._action(goal, goal_yaw, grip, speed)
+            yield self._action(goal, goal_yaw, grip, speed, PRECISE_STEADINESS if precise else 1.0)
 
-    def hold(self, steps: int, *, grip: float, yaw: float | None = None) -> Actions:
+    def hold(self, steps: int, *, grip: float, yaw: float | None = None, precise: bool = False) -> Actions:
         """Stay put (the hand still trembles) for `steps`."""
         here = self.eef_pos()
         for _ in range(steps):
-            yield self._action(here, yaw, grip, self.style.speed)
+            yield self._action(here, yaw, grip, self.style.speed, PRECISE_STEADINESS if precise else 1.0)
+
+    def fingers_moving(self) -> bool:
+        joints = self._robot.gripper["right"].joints
+        speed = [abs(self.env.sim.data.get_joint_qvel(joint)) for joint in joints]
+        return max(speed) > 0.01
 
     def grip(self, grip: float, steps: int) -> Actions:
-        """Close or open the gripper and wait for the fingers."""
-        yield from self.hold(steps, grip=grip, yaw=None)
+        """Close or open the gripper, watch the fingers until they stop, then wait `steps` more."""
+        for _ in range(3):  # the fingers need a step or two to start moving
+            yield from self.hold(1, grip=grip, precise=True)
+        for _ in range(30):
+            if not self.fingers_moving():
+                break
+            yield from self.hold(1, grip=grip, precise=True)
+        yield from self.hold(steps, grip=grip, precise=True)
 
     # -- quality traits layered on plain moves
     def pause_maybe(self, grip: float) -> Actions:

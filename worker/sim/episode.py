@@ -12,6 +12,10 @@ from worker.sim.operators import OperatorStyle
 from worker.sim.tasks import Task
 
 
+# Steps an operator waits after finishing the script for the success to register (a dropped nut to settle).
+SETTLE_AFTER_SCRIPT = 40
+
+
 @dataclass
 class Episode:
     """A recorded attempt. `obs[k][t]` and `states[t]` are what the operator saw before `actions[t]`."""
@@ -56,10 +60,12 @@ def run_episode(env, task: Task, operator: OperatorStyle, seed: int) -> Episode:
         states.append(flat_state(env))
         try:
             action = next(script)
-        except StopIteration:  # the script is done; keep still until the success registers or time runs out
+        except StopIteration:  # the script is done; keep still a moment for the success to register
             if hold is None:
-                hold = hand.hold(task.horizon, grip=-1.0)
-            action = next(hold)
+                hold = hand.hold(SETTLE_AFTER_SCRIPT, grip=-1.0)
+            action = next(hold, None)
+            if action is None:
+                break
         env.step(action)
         actions.append(action)
         success = bool(env._check_success())

@@ -41,7 +41,7 @@ def _missed_by(hand: Demonstrator, attempt: int) -> np.ndarray:
 
 def _pick(hand: Demonstrator, env, grasp_point: Callable[[], np.ndarray], yaw: Callable[[], float], geoms,
           lift_to: Callable[[], np.ndarray]) -> Iterator[np.ndarray]:
-    """Approach, descend, close and lift; retried until the object is held."""
+    """Approach, descend, close and lift; retried until the object is held. Returns whether it is."""
     style = hand.style
     for attempt in range(GRASP_ATTEMPTS):
         miss = _missed_by(hand, attempt)
@@ -49,14 +49,15 @@ def _pick(hand: Demonstrator, env, grasp_point: Callable[[], np.ndarray], yaw: C
         point = lambda: grasp_point() + miss  # noqa: E731
         above = lambda: point() + np.array([0.0, 0.0, style.hover])  # noqa: E731
         yield from hand.travel(above, yaw=wrist, grip=OPEN)
-        yield from hand.move(point, yaw=wrist, grip=OPEN, speed=0.6 * style.speed, tolerance=0.006)
-        yield from hand.hold(style.settle_steps, grip=OPEN, yaw=wrist)
+        yield from hand.move(point, yaw=wrist, grip=OPEN, speed=0.6 * style.speed, tolerance=0.006, precise=True)
+        yield from hand.hold(style.settle_steps, grip=OPEN, yaw=wrist, precise=True)
         yield from hand.grip(CLOSED, style.close_steps)
         yield from hand.move(lift_to, yaw=wrist, grip=CLOSED, tolerance=0.02, max_steps=80)
         if _grasped(env, hand, geoms):
-            return
+            return True
         yield from hand.grip(OPEN, 8)
         yield from hand.move(hand.eef_pos() + np.array([0.0, 0.0, 0.05]), yaw=wrist, grip=OPEN, tolerance=0.02)
+    return False
 
 
 def _carry(hand: Demonstrator, held: Callable[[], np.ndarray], goal: Callable[[], np.ndarray],
@@ -75,7 +76,7 @@ def _place(hand: Demonstrator, held: Callable[[], np.ndarray], place_at: np.ndar
     yield from hand.pause_maybe(CLOSED)
     release = place_at + np.array([0.0, 0.0, style.release_height])
     yield from hand.move(_carry(hand, held, lambda: release, yaw), yaw=yaw, grip=CLOSED,
-                         speed=0.6 * style.speed, tolerance=0.006, max_steps=150)
+                         speed=0.6 * style.speed, tolerance=0.006, max_steps=150, precise=True)
     yield from hand.grip(OPEN, 6)
     yield from hand.move(hand.eef_pos() + np.array([0.0, 0.0, 0.1]), yaw=None, grip=OPEN, tolerance=0.02)
 
@@ -86,7 +87,8 @@ def lift_script(hand: Demonstrator, env) -> Iterator[np.ndarray]:
     cube = lambda: np.array(env.sim.data.body_xpos[body])  # noqa: E731
     yaw = lambda: hand.nearest_yaw(yaw_of_quat_wxyz(env.sim.data.body_xquat[body]), np.pi / 2)  # noqa: E731
     lift_to = lambda: cube() * np.array([1, 1, 0]) + np.array([0, 0, 0.9 + hand.style.carry])  # noqa: E731
-    yield from _pick(hand, env, lambda: cube() + np.array([0.0, 0.0, -0.002]), yaw, env.cube, lift_to)
+    if not (yield from _pick(hand, env, lambda: cube() + np.array([0.0, 0.0, -0.002]), yaw, env.cube, lift_to)):
+        return
     yield from hand.move(lift_to, yaw=None, grip=CLOSED, tolerance=0.02)
 
 
@@ -97,7 +99,8 @@ def can_script(hand: Demonstrator, env) -> Iterator[np.ndarray]:
     yaw = lambda: hand.eef_yaw() + hand.style.yaw_bias * 0.3  # noqa: E731
     lift_to = lambda: can() * np.array([1, 1, 0]) + np.array([0, 0, 1.0 + hand.style.carry])  # noqa: E731
     model = next(obj for obj in env.objects if obj.name == "Can")
-    yield from _pick(hand, env, lambda: can() + np.array([0.0, 0.0, 0.005]), yaw, model, lift_to)
+    if not (yield from _pick(hand, env, lambda: can() + np.array([0.0, 0.0, 0.005]), yaw, model, lift_to)):
+        return
     goal = np.array(env.target_bin_placements[env.object_to_id["can"]], dtype=float)
     goal[2] = 0.87
     yield from _place(hand, can, goal, yaw=None, clearance=0.12)
@@ -122,7 +125,8 @@ def square_script(hand: Demonstrator, env) -> Iterator[np.ndarray]:
         return hand.nearest_yaw(float(np.arctan2(along[1], along[0])), np.pi)
 
     lift_to = lambda: hand.eef_pos() * np.array([1, 1, 0]) + np.array([0, 0, 1.0 + hand.style.carry])  # noqa: E731
-    yield from _pick(hand, env, grasp_point, grasp_yaw, nut_model, lift_to)
+    if not (yield from _pick(hand, env, grasp_point, grasp_yaw, nut_model, lift_to)):
+        return
     # Line the nut's square hole up with the peg: turn the wrist by the nut's yaw error (mod 90 degrees).
     aligned = lambda: hand.eef_yaw() + wrap(-yaw_of_quat_wxyz(env.sim.data.body_xquat[body]), np.pi / 2)  # noqa: E731
     peg = np.array(env.sim.data.body_xpos[env.peg1_body_id], dtype=float)
