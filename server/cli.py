@@ -8,12 +8,15 @@ import typer
 from rich.console import Console
 
 from server.settings import get_settings
+from worker.rank_cli import fit, rank
 from worker.sim.cli import app as sim_app
 from worker.sim.cli import generate_with_progress
 
 app = typer.Typer(help="Discern: find the good demonstrations in a mixed-quality robot dataset.",
                   no_args_is_help=True)
 app.add_typer(sim_app, name="sim")
+app.command()(fit)
+app.command()(rank)
 out = Console(stderr=True)
 
 

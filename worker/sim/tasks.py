@@ -136,6 +136,6 @@ def square_script(hand: Demonstrator, env) -> Iterator[np.ndarray]:
 
 TASKS: dict[str, Task] = {
     "lift": Task("lift", "Lift", horizon=400, script=lift_script),
-    "can": Task("can", "PickPlaceCan", horizon=700, script=can_script),
-    "square": Task("square", "NutAssemblySquare", horizon=800, script=square_script),
+    "can": Task("can", "PickPlaceCan", horizon=900, script=can_script),
+    "square": Task("square", "NutAssemblySquare", horizon=1000, script=square_script),
 }

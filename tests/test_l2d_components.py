@@ -1,0 +1,213 @@
+"""L2D's parts against the paper's definitions, on small hand-made arrays."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from worker.l2d.config import L2DConfig
+from worker.l2d.contrastive import SegmentPool, TripletSampler
+from worker.l2d.critic import QualityCritic, bradley_terry_loss
+from worker.l2d.data import Demo, Ranking, DemoScore, labels_from_masks
+from worker.l2d.encoder import SegmentEncoder
+from worker.l2d.features import FeatureSpec, Normalizer, position_encoding
+from worker.l2d.gmm import QualityGMM, map_components_by_mean
+from worker.l2d.pipeline import NotEnoughLabels, check_labels
+from worker.l2d.segments import SegmentBank, scoring_starts
+from worker.l2d.timewarp import warp_positions
+
+
+def ramp_demo(name: str, length: int, label: str | None = None, width: int = 3) -> Demo:
+    """A demo whose every channel counts frames: frame t holds the value t, so cuts are easy to check."""
+    frames = np.repeat(np.arange(length, dtype=np.float64)[:, None], width, axis=1)
+    return Demo(name, {"x": frames}, np.zeros((length, 2)), label)
+
+
+def bank_of(lengths, segment_length=8) -> SegmentBank:
+    return SegmentBank([np.arange(n, dtype=np.float32)[:, None] for n in lengths], segment_length)
+
+
+def test_position_encoding_is_t_over_T():
+    np.testing.assert_allclose(position_encoding(4)[:, 0], [0.0, 0.25, 0.5, 0.75])
+
+
+def test_features_are_normalised_with_training_statistics_and_get_one_more_channel():
+    demos = [ramp_demo("demo_0", 10), ramp_demo("demo_1", 20)]
+    spec = FeatureSpec(("x",), use_actions=False, position_encoding=True)
+    normalizer = Normalizer.fit([spec.raw(d) for d in demos])
+    features = [spec.build(d, normalizer) for d in demos]
+    assert features[0].shape == (10, 4) and features[0].dtype == np.float32
+    pooled = np.concatenate(features)[:, :3]
+    np.testing.assert_allclose(pooled.mean(axis=0), 0.0, atol=1e-5)
+    np.testing.assert_allclose(pooled.std(axis=0), 1.0, atol=1e-5)
+    np.testing.assert_allclose(features[1][:, 3], np.arange(20) / 20)
+    without = FeatureSpec(("x",), use_actions=True, position_encoding=False)
+    assert without.build(demos[0], Normalizer.fit([without.raw(demos[0])])).shape == (10, 5)
+
+
+def test_segments_cut_the_right_frames():
+    bank = bank_of([20, 30])
+    segments = bank.cut(np.array([0, 1]), np.array([3, 22]))
+    assert segments.shape == (2, 8, 1)
+    np.testing.assert_array_equal(segments[0, :, 0], np.arange(3, 11))
+    np.testing.assert_array_equal(segments[1, :, 0], np.arange(22, 30))
+
+
+def test_a_demo_shorter_than_a_segment_is_padded_with_its_last_frame():
+    bank = bank_of([5])
+    segment = bank.cut(np.array([0]), bank.random_starts(np.array([0]), np.random.default_rng(0)))
+    np.testing.assert_array_equal(segment[0, :, 0], [0, 1, 2, 3, 4, 4, 4, 4])
+
+
+def test_random_starts_cover_every_full_segment_and_never_run_past_the_end():
+    bank = bank_of([12])
+    starts = bank.random_starts(np.zeros(2000, dtype=np.int64), np.random.default_rng(0))
+    assert set(starts.tolist()) == set(range(0, 12 - 8 + 1))
+
+
+def test_s2_windows_pick_initial_and_final_segments():
+    bank = bank_of([100, 60])
+    rng = np.random.default_rng(0)
+    demos = np.array([0, 1] * 500)
+    initial = bank.initial_starts(demos, 12, rng)
+    assert initial.min() == 0 and initial.max() == 11
+    final = bank.final_starts(demos, 6, rng)
+    ends = final + 8
+    lengths = bank.lengths[demos]
+    assert np.all(ends <= lengths) and np.all(ends > lengths - 6)
+    middle = bank.middle_starts(demos, 12, rng)
+    assert np.all(middle >= 12) and np.all(middle + 8 <= lengths - 12 + 8)
+
+
+def labeled_bank():
+    labels = ["good"] * 3 + ["okay"] * 2 + ["bad"] * 3
+    bank = bank_of([40 + 5 * i for i in range(len(labels))])
+    return bank, labels
+
+
+def test_s1_never_draws_the_negative_from_the_anchor_set_and_never_pairs_a_demo_with_itself():
+    bank, labels = labeled_bank()
+    sampler = TripletSampler(bank, labels, L2DConfig(segment_length=8), np.random.default_rng(1))
+    triplets = sampler.s1(4000)
+    anchor, positive, negative = triplets.anchor[0], triplets.positive[0], triplets.negative[0]
+    label = np.asarray(labels)
+    assert np.all(label[anchor] == label[positive])
+    assert np.all(label[anchor] != label[negative])
+    assert np.all(anchor != positive)
+    assert set(label[anchor]) == {"good", "okay", "bad"}
+
+
+def test_s2_pairs_initial_with_initial_and_final_with_final_across_demos():
+    bank, labels = labeled_bank()
+    config = L2DConfig(segment_length=8)
+    sampler = TripletSampler(bank, labels, config, np.random.default_rng(2))
+    t = sampler.s2(2000)
+    (a, a_start), (p, p_start), (n, n_start) = t.anchor, t.positive, t.negative
+    assert np.all(a != p)
+    a_initial = a_start < config.initial_segment_length
+    p_initial = p_start < config.initial_segment_length
+    np.testing.assert_array_equal(a_initial, p_initial)
+    # the final ones end in the last frames of their demos
+    a_end = a_start[~a_initial] + 8
+    assert np.all(a_end > bank.lengths[a[~a_initial]] - config.final_segment_length)
+    # negatives come from elsewhere: away from both windows
+    assert np.all(n_start >= config.initial_segment_length)
+
+
+def test_triplets_need_two_quality_sets():
+    bank = bank_of([40, 40, 40])
+    with pytest.raises(ValueError, match="two quality sets"):
+        TripletSampler(bank, ["good", "good", "good"], L2DConfig(), np.random.default_rng(0))
+
+
+def test_segment_pool_keeps_the_paper_size_and_every_set():
+    bank, labels = labeled_bank()
+    pool = SegmentPool(bank, labels, 20000, np.random.default_rng(0))
+    assert len(pool.demos) == 20000
+    assert set(pool.by_label) == {"good", "okay", "bad"}
+    demos, _ = pool.draw("okay", 100, np.random.default_rng(1))
+    assert set(np.asarray(labels)[demos]) == {"okay"}
+
+
+def test_time_warp_is_monotone_and_keeps_both_endpoints():
+    positions = warp_positions(500, 48, 0.25, np.random.default_rng(0))
+    assert positions.shape == (500, 48)
+    assert np.all(np.diff(positions, axis=1) > 0)
+    np.testing.assert_allclose(positions[:, 0], 0.0)
+    np.testing.assert_allclose(positions[:, -1], 47.0)
+    assert np.abs(positions - np.arange(48)).max() > 3  # it does warp
+
+
+def test_warped_cut_interpolates_between_frames():
+    bank = bank_of([20], segment_length=4)
+    warped = bank.cut(np.array([0]), np.array([2]), np.array([[0.0, 0.5, 2.25, 3.0]]))
+    np.testing.assert_allclose(warped[0, :, 0], [2.0, 2.5, 4.25, 5.0])
+
+
+def test_encoder_and_critic_shapes():
+    encoder = SegmentEncoder(input_size=7, hidden_size=16, embedding_size=12, heads=4)
+    critic = QualityCritic(embedding_size=12)
+    embeddings = encoder(torch.randn(5, 48, 7))
+    assert embeddings.shape == (5, 12)
+    assert critic(embeddings).shape == (5,)
+
+
+def test_bradley_terry_loss_with_label_noise_matches_a_hand_computation():
+    better, worse = torch.tensor([2.0, 0.0]), torch.tensor([1.0, 1.0])
+    eps = 0.1
+
+    def sig(x):
+        return 1 / (1 + math.exp(-x))
+
+    # margins 1 and -1: -(0.9 log s(m) + 0.1 log s(-m)), averaged
+    expected = -0.5 * ((0.9 * math.log(sig(1)) + 0.1 * math.log(sig(-1)))
+                       + (0.9 * math.log(sig(-1)) + 0.1 * math.log(sig(1))))
+    assert float(bradley_terry_loss(better, worse, eps)) == pytest.approx(expected, rel=1e-6)
+    # without noise it is the plain logistic loss
+    assert float(bradley_terry_loss(better, worse, 0.0)) == pytest.approx(
+        -0.5 * (math.log(sig(1)) + math.log(sig(-1))), rel=1e-6)
+
+
+def test_gmm_components_map_to_labels_by_their_means():
+    assert map_components_by_mean([0.1, 5.0, 2.0], ["good", "okay", "bad"]) == ["bad", "good", "okay"]
+    assert map_components_by_mean([3.0, -1.0], ["okay", "bad"]) == ["okay", "bad"]
+    rng = np.random.default_rng(0)
+    gmm = QualityGMM.fit({"good": rng.normal(3, 0.3, 300), "okay": rng.normal(0, 0.3, 300),
+                          "bad": rng.normal(-3, 0.3, 300)}, seed=0)
+    assert gmm.assign(np.array([3.1, 0.1, -2.9])) == ["good", "okay", "bad"]
+    restored = QualityGMM.from_arrays(gmm.to_arrays())
+    values = np.linspace(-4, 4, 50)
+    assert restored.assign(values) == gmm.assign(values)
+
+
+def test_scoring_covers_a_demo_with_ceil_T_over_L_times_k_segments():
+    starts = scoring_starts(100, 48, 4.0)
+    assert len(starts) == math.ceil(100 / 48 * 4) and starts[0] == 0 and starts[-1] == 52
+    assert scoring_starts(10, 48, 4.0).tolist() == [0]
+
+
+def test_labels_need_two_levels_with_enough_demos():
+    demos = [Demo(f"demo_{i}", {}, np.zeros((1, 1)), label) for i, label in enumerate(["good"] * 3 + ["bad"])]
+    with pytest.raises(NotEnoughLabels, match="at least 2 demos per labeled level; have 1 bad"):
+        check_labels(demos, 2)
+    with pytest.raises(NotEnoughLabels, match="at least two quality levels"):
+        check_labels(demos[:3], 2)
+    assert check_labels(demos + [Demo("demo_9", {}, np.zeros((1, 1)), "bad")], 2) == {"good": 3, "bad": 2}
+
+
+def test_mask_labels_accept_both_spellings_and_refuse_contradictions():
+    assert labels_from_masks({"better": ["demo_1"], "worse": ["demo_2"], "okay": ["demo_3"]}) == {
+        "demo_1": "good", "demo_2": "bad", "demo_3": "okay"}
+    with pytest.raises(ValueError, match="demo_1 is in two quality filter keys"):
+        labels_from_masks({"better": ["demo_1"], "bad": ["demo_1"]})
+
+
+def test_ranking_breaks_score_ties_by_the_tiebreak_and_selects_top_k():
+    scores = [DemoScore("demo_0", 0.5, tiebreak=0.1), DemoScore("demo_1", 0.5, tiebreak=0.9),
+              DemoScore("demo_2", 0.9)]
+    ranking = Ranking.from_scores("l2d", scores, top_k=2)
+    assert [s.demo for s in ranking.scores] == ["demo_2", "demo_1", "demo_0"]
+    assert ranking.selected == ["demo_2", "demo_1"]

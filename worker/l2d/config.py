@@ -1,0 +1,65 @@
+"""L2D's hyperparameters in one place; defaults quote the paper's appendix table where it gives one.
+
+The paper trains for 500k steps on a GPU. On two CPU cores that would take days, so the step counts below are
+the smallest that converged in our measurements (`bench/l2d_convergence.py`); everything else is as published.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from worker.l2d.data import DEFAULT_OBS_KEYS
+
+
+@dataclass(frozen=True)
+class L2DConfig:
+    # -- features (section 4, "Position Encoding")
+    obs_keys: tuple[str, ...] = DEFAULT_OBS_KEYS
+    use_actions: bool = False
+    position_encoding: bool = True  # use_pos_encoding: True
+    # -- segments (appendix table)
+    segment_length: int = 48  # discriminator_segment_length
+    num_segments: int = 20000  # discriminator_num_segments: the pool training batches are drawn from
+    initial_segment_length: int = 12  # initial_trajectory_segment_len: S2's initial window
+    final_segment_length: int = 6  # final_trajectory_segment_len: S2's final window
+    # -- encoder: LSTM -> self-attention over time with a CLS token -> MLP
+    embedding_size: int = 12  # discriminator_embedding_size
+    hidden_size: int = 64
+    attention_heads: int = 4
+    # -- contrastive stage (S1, S2, time warping)
+    use_s1: bool = True
+    use_s2: bool = True
+    time_warp: float = 0.25  # how far the warp may move a segment's inner knot, as a share of its length
+    triplet_margin: float = 1.0
+    contrastive_steps: int = 1500
+    contrastive_learning_rate: float = 1e-3
+    # -- quality critic (Bradley-Terry)
+    critic_steps: int = 3000
+    learning_rate: float = 1e-4  # discriminator_learning_rate
+    batch_size: int = 128  # discriminator_batch_size
+    label_noise: float = 0.1  # label_noise_for_Q, after T-REX
+    train_encoder_with_critic: bool = False  # the preference-only baseline trains both end to end
+    # -- GMM and scoring (section 4, last two paragraphs)
+    gmm_segments_factor: float = 4.0  # k in ceil(L / L1 * k)
+    scoring: str = "fraction_good"  # or "rank_gmm", the figure-2 variant over mean/variance of segment ranks
+    min_demos_per_level: int = 2
+    # -- reproducibility
+    seed: int = 0
+    device: str = "auto"  # "auto", "cpu", "cuda"
+
+    def replace(self, **changes) -> L2DConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> L2DConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        values = {k: v for k, v in data.items() if k in known}
+        if "obs_keys" in values:
+            values["obs_keys"] = tuple(values["obs_keys"])
+        return cls(**values)
+
+

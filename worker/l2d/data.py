@@ -1,0 +1,126 @@
+"""Demos as the method sees them, quality labels, and what every ranking method returns.
+
+Labels are the user's words: `good`, `okay`, `bad`. robomimic's MH filter keys use `better` / `okay` /
+`worse`; both spellings are read from a file's masks.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from worker.demofile import DemoFile, DemoFileError
+
+LABELS = ("good", "okay", "bad")  # best first
+RANK = {label: i for i, label in enumerate(LABELS)}  # 0 is best
+MASK_LABELS = {"better": "good", "okay": "okay", "worse": "bad", "good": "good", "bad": "bad"}
+DEFAULT_OBS_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
+
+
+@dataclass
+class Demo:
+    """One demonstration: its observation arrays over time, actions, and (if known) its quality label."""
+
+    name: str
+    obs: dict[str, np.ndarray]
+    actions: np.ndarray
+    label: str | None = None
+
+    @property
+    def length(self) -> int:
+        return len(self.actions)
+
+
+@dataclass(frozen=True)
+class DemoScore:
+    """A method's verdict on one demo. Higher `score` is better."""
+
+    demo: str
+    score: float
+    fraction_good: float | None = None  # share of segments the GMM assigns to `good` (L2D)
+    label: str | None = None  # predicted label, where the method predicts one
+    tiebreak: float = 0.0  # orders demos of equal score (L2D: the mean critic score)
+
+
+@dataclass
+class Ranking:
+    """Scores of a set of demos, best first, and the top-K selection."""
+
+    method: str
+    scores: list[DemoScore]
+    selected: list[str] = field(default_factory=list)
+
+    @classmethod
+    def from_scores(cls, method: str, scores: Sequence[DemoScore], top_k: int | None = None) -> Ranking:
+        # Ties on score fall to `tiebreak`, then keep the given order (sorted is stable): reproducible.
+        ordered = sorted(scores, key=lambda s: (-s.score, -s.tiebreak))
+        k = len(ordered) if top_k is None else min(top_k, len(ordered))
+        return cls(method, ordered, [s.demo for s in ordered[:k]])
+
+    def to_json(self) -> dict:
+        return {
+            "method": self.method,
+            "ranking": [
+                {"demo": s.demo, "score": s.score, "fraction_good": s.fraction_good, "label": s.label}
+                for s in self.scores
+            ],
+            "selected": self.selected,
+        }
+
+
+def labels_from_masks(masks: Mapping[str, Sequence[str]]) -> dict[str, str]:
+    """Per-demo labels from quality filter keys (`better`/`okay`/`worse` or `good`/`okay`/`bad`).
+
+    A demo under two different quality keys is an error: the file contradicts itself.
+    """
+    labels: dict[str, str] = {}
+    for key, label in MASK_LABELS.items():
+        for demo in masks.get(key, ()):
+            if labels.get(demo, label) != label:
+                raise DemoFileError(f"{demo} is in two quality filter keys ({labels[demo]} and {label})")
+            labels[demo] = label
+    return labels
+
+
+def load_demos(
+    path: str | os.PathLike,
+    *,
+    filter_key: str | None = None,
+    demos: Sequence[str] | None = None,
+    obs_keys: Sequence[str] = DEFAULT_OBS_KEYS,
+    labels: Mapping[str, str] | None = None,
+) -> list[Demo]:
+    """Read demos (all, those of a filter key, or a list) with the chosen obs keys; labels attached if given."""
+    with DemoFile(path) as f:
+        if filter_key is not None and demos is not None:
+            raise ValueError("give a filter key or a demo list, not both")
+        names = f.mask(filter_key) if filter_key is not None else list(demos or f.demo_names)
+        if not names:
+            raise DemoFileError(f"filter key {filter_key!r} names no demos")
+        available = f.obs_keys()
+        missing = [key for key in obs_keys if key not in available]
+        if missing:
+            raise DemoFileError(
+                f"obs keys {', '.join(missing)} are not in the file; it has: {', '.join(sorted(available))}"
+            )
+        labels = labels or {}
+        return [
+            Demo(name, f.obs_dict(name, obs_keys), f.actions(name), labels.get(name)) for name in names
+        ]
+
+
+ProgressFn = Callable[[float, str], None]  # (fraction done 0..1, message)
+
+
+class RankingMethod(Protocol):
+    """What L2D and every baseline offer: fit on labeled demos, score any demos (higher is better)."""
+
+    name: str
+
+    def fit(self, labeled: Sequence[Demo], *, progress: ProgressFn | None = None) -> None: ...
+
+    def score(self, demos: Sequence[Demo]) -> list[DemoScore]: ...

@@ -1,0 +1,96 @@
+"""Scoring demos with a trained encoder, critic and GMM (section 4, "Estimating Quality of Unseen ...").
+
+Each demo is cut into ceil(T / L1 * k) evenly spaced segments; each segment gets a critic score and the label
+of its most probable GMM component. The demo's score is the share of its segments labelled `good` (the best
+label known), with the mean critic score breaking ties. The figure-2 variant instead fits a second GMM over
+each demo's mean and variance of segment ranks.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from worker.l2d.data import RANK, DemoScore
+from worker.l2d.gmm import QualityGMM
+from worker.l2d.segments import SegmentBank, scoring_starts
+
+
+@dataclass
+class SegmentScores:
+    """One demo's score timeline: segment [start, end) frames, critic score and GMM label per segment."""
+
+    demo: str
+    starts: np.ndarray
+    ends: np.ndarray
+    critic: np.ndarray
+    labels: list[str]
+
+
+@torch.no_grad()
+def critic_scores(encoder, critic, segments: np.ndarray, device: torch.device, chunk: int = 1024) -> np.ndarray:
+    """Critic scores of (N, L, D) segments, in chunks to bound memory."""
+    encoder.eval()
+    critic.eval()
+    out = [critic(encoder(torch.from_numpy(segments[i:i + chunk]).to(device))).cpu().numpy()
+           for i in range(0, len(segments), chunk)]
+    return np.concatenate(out) if out else np.zeros(0, dtype=np.float32)
+
+
+def timelines(names: Sequence[str], features: Sequence[np.ndarray], encoder, critic, gmm: QualityGMM,
+              segment_length: int, factor: float, device: torch.device) -> list[SegmentScores]:
+    """Score every scoring segment of every demo."""
+    bank = SegmentBank(features, segment_length)
+    demo_index, starts = [], []
+    for i, f in enumerate(features):
+        s = scoring_starts(len(f), segment_length, factor)
+        demo_index.append(np.full(len(s), i))
+        starts.append(s)
+    demo_index, starts_all = np.concatenate(demo_index), np.concatenate(starts)
+    scores = critic_scores(encoder, critic, bank.cut(demo_index, starts_all), device)
+    labels = gmm.assign(scores) if len(scores) else []
+    out, at = [], 0
+    for name, f, s in zip(names, features, starts):
+        n = len(s)
+        out.append(SegmentScores(name, s, np.minimum(s + segment_length, len(f)), scores[at:at + n], labels[at:at + n]))
+        at += n
+    return out
+
+
+def best_label(gmm: QualityGMM) -> str:
+    return min(gmm.component_labels, key=RANK.__getitem__)
+
+
+def fraction_good_scores(lines: Sequence[SegmentScores], gmm: QualityGMM) -> list[DemoScore]:
+    good = best_label(gmm)
+    out = []
+    for line in lines:
+        fraction = float(np.mean([label == good for label in line.labels]))
+        majority = Counter(line.labels).most_common(1)[0][0]
+        out.append(DemoScore(line.demo, fraction, fraction, majority, tiebreak=float(np.mean(line.critic))))
+    return out
+
+
+def rank_features(lines: Sequence[SegmentScores], reference: np.ndarray) -> np.ndarray:
+    """(n_demos, 2): mean and variance of each demo's segment ranks among the known demos' segment scores."""
+    reference = np.sort(reference)
+    rows = []
+    for line in lines:
+        ranks = np.searchsorted(reference, line.critic) / max(len(reference), 1)
+        rows.append([ranks.mean(), ranks.var()])
+    return np.asarray(rows)
+
+
+def rank_gmm_scores(lines: Sequence[SegmentScores], segment_gmm: QualityGMM, demo_gmm: QualityGMM,
+                    reference: np.ndarray) -> list[DemoScore]:
+    features = rank_features(lines, reference)
+    good = best_label(demo_gmm)
+    probability = demo_gmm.probability(features, good)
+    predicted = demo_gmm.assign(features)
+    fractions = fraction_good_scores(lines, segment_gmm)
+    return [DemoScore(line.demo, float(p), frac.fraction_good, label, tiebreak=float(f[0]))
+            for line, p, label, frac, f in zip(lines, probability, predicted, fractions, features)]

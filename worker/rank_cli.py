@@ -1,0 +1,123 @@
+"""`discern fit` and `discern rank`: train a method on a file's labeled demos and rank demos with it.
+
+A stable contract that other tools call exactly like this; `--json` prints one JSON object on stdout and all
+progress goes to stderr. Errors are one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from worker.demofile import DemoFile, DemoFileError
+from worker.l2d.config import L2DConfig
+from worker.l2d.data import Demo, Ranking, labels_from_masks, load_demos
+from worker.l2d.pipeline import L2D, NotEnoughLabels
+from worker.methods import METHODS, SAVABLE, make_method
+
+err = Console(stderr=True)
+
+
+def _fail(message: str) -> None:
+    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    raise typer.Exit(2)
+
+
+def _config(steps: int | None, seed: int, device: str) -> L2DConfig:
+    config = L2DConfig(seed=seed, device=device)
+    if steps is not None:
+        config = config.replace(critic_steps=steps, contrastive_steps=max(1, steps // 2))
+    return config
+
+
+def _labeled(path: Path, filter_key: str, obs_keys: tuple[str, ...]) -> list[Demo]:
+    """The demos of `filter_key` that carry a quality label in the file's masks."""
+    with DemoFile(path) as f:
+        labels = labels_from_masks(f.masks)
+    demos = load_demos(path, filter_key=filter_key, obs_keys=obs_keys, labels=labels)
+    labeled = [d for d in demos if d.label is not None]
+    if len(labeled) < len(demos):
+        err.print(f"{len(demos) - len(labeled)} demos of {filter_key!r} have no quality label; training without them")
+    return labeled
+
+
+def _train(method, demos: list[Demo]) -> None:
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[message]}"),
+               TimeElapsedColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=err, transient=False) as progress:
+        bar = progress.add_task(f"training {method.name}", total=1.0, message="")
+        method.fit(demos, progress=lambda fraction, message: progress.update(bar, completed=fraction,
+                                                                              message=message))
+
+
+def _emit(ranking: Ranking, as_json: bool) -> None:
+    if as_json:
+        sys.stdout.write(json.dumps(ranking.to_json()) + "\n")
+        return
+    for i, s in enumerate(ranking.scores, 1):
+        chosen = "*" if s.demo in ranking.selected else " "
+        extra = f"  fraction good {s.fraction_good:.2f}" if s.fraction_good is not None else ""
+        typer.echo(f"{chosen} {i:4d}  {s.demo:12s} score {s.score:.4f}{extra}  {s.label or ''}")
+
+
+def fit(
+    data: Annotated[Path, typer.Argument(help="A robomimic-format HDF5 file with quality filter keys.")],
+    filter_key: Annotated[str, typer.Option("--filter", help="Train on the labeled demos of this filter key.")],
+    out: Annotated[Path, typer.Option(help="Directory to save the trained model in.")],
+    method: Annotated[str, typer.Option(help=f"One of: {', '.join(SAVABLE)}.")] = "l2d",
+    steps: Annotated[int | None, typer.Option(min=1, help="Critic steps (the contrastive stage gets half).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed: the same seed gives the same model.")] = 0,
+    device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
+) -> None:
+    """Train a quality model on the labeled demos of a filter key and save it."""
+    if method not in SAVABLE:
+        _fail(f"method {method!r} keeps no trained model; use one of {', '.join(SAVABLE)}, or rank in one go "
+              f"with `discern rank DATA --train-filter KEY --filter KEY2 --method {method}`")
+    try:
+        model = make_method(method, _config(steps, seed, device))
+        _train(model, _labeled(data, filter_key, model.config.obs_keys))
+    except (DemoFileError, NotEnoughLabels, ValueError) as e:
+        _fail(str(e))
+    model.save(out)
+    err.print(f"saved {method} model to {out}")
+
+
+def rank(
+    data: Annotated[Path, typer.Argument(help="A robomimic-format HDF5 file.")],
+    filter_key: Annotated[str, typer.Option("--filter", help="Rank the demos of this filter key.")],
+    model_dir: Annotated[Path | None, typer.Option("--model", help="A model saved by `discern fit`.")] = None,
+    train_filter: Annotated[str | None, typer.Option(help="Fit on this filter key's labeled demos first.")] = None,
+    top_k: Annotated[int, typer.Option(min=1, help="How many demos to select.")] = 50,
+    method: Annotated[str, typer.Option(help=f"With --train-filter: {', '.join(METHODS)}.")] = "l2d",
+    steps: Annotated[int | None, typer.Option(min=1, help="Critic steps (the contrastive stage gets half).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of training (and of naive's draw).")] = 0,
+    device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+) -> None:
+    """Rank the demos of a filter key, best first, and select the top K."""
+    if (model_dir is None) == (train_filter is None):
+        _fail("give either --model MODEL_DIR or --train-filter KEY")
+    if method not in METHODS:
+        _fail(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
+    try:
+        if model_dir is not None:
+            model = L2D.load_any(model_dir, device=device)
+        else:
+            model = make_method(method, _config(steps, seed, device))
+            _train(model, _labeled(data, train_filter, _config(steps, seed, device).obs_keys))
+        obs_keys = model.config.obs_keys if hasattr(model, "config") else L2DConfig().obs_keys
+        true_labels = {}
+        if method == "oracle":  # the oracle alone may look at the true labels of the ranked demos
+            with DemoFile(data) as f:
+                true_labels = labels_from_masks(f.masks)
+        demos = load_demos(data, filter_key=filter_key, obs_keys=obs_keys, labels=true_labels)
+        ranking = Ranking.from_scores(model.name, model.score(demos), top_k=top_k)
+    except (DemoFileError, NotEnoughLabels, FileNotFoundError, ValueError) as e:
+        _fail(str(e))
+    _emit(ranking, as_json)
