@@ -16,16 +16,9 @@ from worker.sim.generate import generate
 from worker.sim.operators import OPERATORS
 from worker.sim.replay import replay_states
 
+from tests.conftest import SMALL_PER_OPERATOR as PER_OPERATOR
+
 pytestmark = pytest.mark.slow
-PER_OPERATOR = 4
-
-
-@pytest.fixture(scope="module")
-def lift_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("sim") / "lift.hdf5"
-    report = generate("lift", PER_OPERATOR, seed=3, out=path, workers=2)
-    assert report.demos == PER_OPERATOR * len(OPERATORS)
-    return path
 
 
 def test_generated_file_is_robomimic_layout(lift_file):

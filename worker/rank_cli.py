@@ -29,8 +29,14 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
-def _config(steps: int | None, seed: int, device: str) -> L2DConfig:
+ObsKeys = Annotated[list[str] | None, typer.Option(
+    "--obs-key", help="An obs/ key to learn from (repeat it); default: eef pos and quat, gripper, object.")]
+
+
+def _config(steps: int | None, seed: int, device: str, obs_keys: list[str] | None = None) -> L2DConfig:
     config = L2DConfig(seed=seed, device=device)
+    if obs_keys:
+        config = config.replace(obs_keys=tuple(obs_keys))
     if steps is not None:
         config = config.replace(critic_steps=steps, contrastive_steps=max(1, steps // 2))
     return config
@@ -74,13 +80,14 @@ def fit(
     steps: Annotated[int | None, typer.Option(min=1, help="Critic steps (the contrastive stage gets half).")] = None,
     seed: Annotated[int, typer.Option(help="Seed: the same seed gives the same model.")] = 0,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
+    obs_key: ObsKeys = None,
 ) -> None:
     """Train a quality model on the labeled demos of a filter key and save it."""
     if method not in SAVABLE:
         _fail(f"method {method!r} keeps no trained model; use one of {', '.join(SAVABLE)}, or rank in one go "
               f"with `discern rank DATA --train-filter KEY --filter KEY2 --method {method}`")
     try:
-        model = make_method(method, _config(steps, seed, device))
+        model = make_method(method, _config(steps, seed, device, obs_key))
         _train(model, _labeled(data, filter_key, model.config.obs_keys))
     except (DemoFileError, NotEnoughLabels, ValueError) as e:
         _fail(str(e))
@@ -99,6 +106,7 @@ def rank(
     seed: Annotated[int, typer.Option(help="Seed of training (and of naive's draw).")] = 0,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
+    obs_key: ObsKeys = None,
 ) -> None:
     """Rank the demos of a filter key, best first, and select the top K."""
     if (model_dir is None) == (train_filter is None):
@@ -109,9 +117,10 @@ def rank(
         if model_dir is not None:
             model = L2D.load_any(model_dir, device=device)
         else:
-            model = make_method(method, _config(steps, seed, device))
-            _train(model, _labeled(data, train_filter, _config(steps, seed, device).obs_keys))
-        obs_keys = model.config.obs_keys if hasattr(model, "config") else L2DConfig().obs_keys
+            config = _config(steps, seed, device, obs_key)
+            model = make_method(method, config)
+            _train(model, _labeled(data, train_filter, config.obs_keys))
+        obs_keys = model.config.obs_keys if hasattr(model, "config") else _config(steps, seed, device, obs_key).obs_keys
         true_labels = {}
         if method == "oracle":  # the oracle alone may look at the true labels of the ranked demos
             with DemoFile(data) as f:

@@ -129,7 +129,7 @@ def train_encoder(encoder: nn.Module, sampler: TripletSampler, config: L2DConfig
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-        losses.append(float(loss))
+        losses.append(loss.item())
         if progress and (step % 25 == 0 or step == config.contrastive_steps - 1):
             progress(step + 1, f"contrastive step {step + 1}/{config.contrastive_steps}, loss {losses[-1]:.3f}")
     return losses

@@ -65,13 +65,25 @@ def best_label(gmm: QualityGMM) -> str:
     return min(gmm.component_labels, key=RANK.__getitem__)
 
 
+# Weight of the mean critic score inside a demo's score. Fractions of different demos differ by at least
+# 1 / (segments of the longest demo), far more than this, so the mean only orders demos of equal fraction.
+TIE_WEIGHT = 1e-4
+
+
 def fraction_good_scores(lines: Sequence[SegmentScores], gmm: QualityGMM) -> list[DemoScore]:
+    """Score = share of segments labelled good, plus the mean critic score squashed to (0, TIE_WEIGHT).
+
+    One number then orders demos exactly as "fraction good, ties broken by mean critic score" does, which is
+    what a caller sorting on `score` (or an ROC-AUC over it) needs.
+    """
     good = best_label(gmm)
     out = []
     for line in lines:
         fraction = float(np.mean([label == good for label in line.labels]))
+        mean = float(np.mean(line.critic))
         majority = Counter(line.labels).most_common(1)[0][0]
-        out.append(DemoScore(line.demo, fraction, fraction, majority, tiebreak=float(np.mean(line.critic))))
+        tie = TIE_WEIGHT / (1.0 + np.exp(-mean))
+        out.append(DemoScore(line.demo, fraction + tie, fraction, majority, tiebreak=mean))
     return out
 
 

@@ -1,9 +1,16 @@
 """The six scripted human operators: a persistent style each, and the quality traits of their level.
 
 robomimic's MH datasets come from six people, two per quality level (`better`, `okay`, `worse`). What makes
-them hard to filter is that style varies as much within a level as between levels: one expert is quick and
-curt, another slow and careful; a novice can be fast and still sloppy. These operators are built that way on
-purpose, so that neither episode length nor action variance alone tells the levels apart.
+them hard to filter is that style varies as much within a level as between levels. So here style and quality
+are separate axes:
+
+- Style belongs to the person: speed profile (brisk and curt, or deliberate and smooth), approach path (straight
+  or arcing, high or low), grasp point and wrist turn, gripper timing, carry height. In every level one
+  operator is brisk and the other deliberate, and which number is brisk alternates between levels, so neither
+  speed nor episode length lines up with quality, in the familiar split or the unseen one.
+- Quality belongs to the level, with each person's own amounts: experts are direct and steady; okay operators
+  hesitate, overshoot and correct; novices tremble, take detours, wave near the goal, miss and redo grasps,
+  idle, and let go from a height.
 """
 
 from __future__ import annotations
@@ -73,57 +80,36 @@ class OperatorStyle:
         )
 
 
+BRISK = dict(speed=0.95, gain=1.5, accel=0.45, tolerance=0.008, settle_steps=1, close_steps=5, linger_steps=3)
+DELIBERATE = dict(speed=0.5, gain=0.8, accel=0.07, tolerance=0.005, settle_steps=8, close_steps=10,
+                  linger_steps=8)
+
 OPERATORS: tuple[OperatorStyle, ...] = (
-    # A quick, curt expert: saturated commands, straight lines, no wasted motion.
-    OperatorStyle(
-        name="better_operator_1", quality="better",
-        speed=1.0, gain=1.6, accel=0.5, jitter=0.03, jitter_corr=0.8, tolerance=0.008,
-        hover=0.05, carry=0.06, arc=0.0, grasp_shift=0.004, yaw_bias=0.0,
-        settle_steps=1, close_steps=6, release_height=0.01, linger_steps=3,
-    ),
-    # A slow, careful expert: gentle acceleration, high safe arcs, long settling before each grasp.
-    OperatorStyle(
-        name="better_operator_2", quality="better",
-        speed=0.4, gain=0.7, accel=0.05, jitter=0.02, jitter_corr=0.9, tolerance=0.005,
-        hover=0.12, carry=0.14, arc=0.07, grasp_shift=-0.006, yaw_bias=0.3,
-        settle_steps=10, close_steps=12, release_height=0.0, linger_steps=10,
-    ),
-    # An unsure operator: stops to think, overshoots now and then, brisk in between.
-    OperatorStyle(
-        name="okay_operator_1", quality="okay",
-        speed=0.75, gain=1.2, accel=0.25, jitter=0.07, jitter_corr=0.85, tolerance=0.007,
-        hover=0.08, carry=0.09, arc=-0.03, grasp_shift=0.008, yaw_bias=-0.2,
-        settle_steps=4, close_steps=8, release_height=0.03, linger_steps=5,
-        hesitate_prob=0.45, hesitate_steps=(8, 22), overshoot_prob=0.35, overshoot=0.04,
-        misgrasp_prob=0.15,
-    ),
-    # A hasty operator: overshoots most targets and corrects, slightly unsteady.
-    OperatorStyle(
-        name="okay_operator_2", quality="okay",
-        speed=0.6, gain=1.0, accel=0.12, jitter=0.06, jitter_corr=0.7, tolerance=0.007,
-        hover=0.10, carry=0.11, arc=0.04, grasp_shift=-0.002, yaw_bias=0.15,
-        settle_steps=3, close_steps=7, release_height=0.04, linger_steps=6,
-        hesitate_prob=0.2, hesitate_steps=(5, 12), overshoot_prob=0.7, overshoot=0.05,
-        detour_prob=0.25, detour=0.05, misgrasp_prob=0.2,
-    ),
-    # A jittery novice: fast but shaky, wanders, misses grasps, waves above the goal.
-    OperatorStyle(
-        name="worse_operator_1", quality="worse",
-        speed=0.85, gain=1.3, accel=0.45, jitter=0.22, jitter_corr=0.6, tolerance=0.008,
-        hover=0.07, carry=0.08, arc=0.0, grasp_shift=0.01, yaw_bias=-0.35,
-        settle_steps=2, close_steps=5, release_height=0.06, linger_steps=2,
-        hesitate_prob=0.15, hesitate_steps=(4, 10), overshoot_prob=0.4, overshoot=0.05,
-        detour_prob=0.6, detour=0.08, wave_cycles=2, wave_amp=0.04, misgrasp_prob=0.45,
-    ),
-    # A slow, lost novice: smooth and gentle, but idles, detours, waves and drops from a height.
-    OperatorStyle(
-        name="worse_operator_2", quality="worse",
-        speed=0.45, gain=0.8, accel=0.07, jitter=0.07, jitter_corr=0.9, tolerance=0.006,
-        hover=0.11, carry=0.12, arc=-0.06, grasp_shift=-0.01, yaw_bias=0.45,
-        settle_steps=6, close_steps=9, release_height=0.08, linger_steps=4,
-        hesitate_prob=0.35, hesitate_steps=(10, 25), detour_prob=0.5, detour=0.07,
-        wave_cycles=3, wave_amp=0.035, misgrasp_prob=0.3, idle_prob=0.5, idle_steps=(15, 40),
-    ),
+    # -- experts: steady hands, straight to the point, no second tries
+    OperatorStyle(name="better_operator_1", quality="better", **BRISK, jitter=0.025, jitter_corr=0.8,
+                  hover=0.05, carry=0.06, arc=0.0, grasp_shift=0.004, yaw_bias=0.0, release_height=0.01),
+    OperatorStyle(name="better_operator_2", quality="better", **DELIBERATE, jitter=0.02, jitter_corr=0.9,
+                  hover=0.12, carry=0.14, arc=0.06, grasp_shift=-0.006, yaw_bias=0.3, release_height=0.0),
+    # -- okay: stop to think, overshoot and come back, now and then a grasp to redo
+    OperatorStyle(name="okay_operator_1", quality="okay", **DELIBERATE, jitter=0.06, jitter_corr=0.85,
+                  hover=0.09, carry=0.10, arc=-0.04, grasp_shift=0.008, yaw_bias=-0.2, release_height=0.03,
+                  hesitate_prob=0.45, hesitate_steps=(8, 22), overshoot_prob=0.45, overshoot=0.04,
+                  detour_prob=0.1, detour=0.04, misgrasp_prob=0.15),
+    OperatorStyle(name="okay_operator_2", quality="okay", **BRISK, jitter=0.07, jitter_corr=0.75,
+                  hover=0.07, carry=0.09, arc=0.03, grasp_shift=-0.002, yaw_bias=0.15, release_height=0.04,
+                  hesitate_prob=0.3, hesitate_steps=(5, 15), overshoot_prob=0.6, overshoot=0.05,
+                  detour_prob=0.2, detour=0.05, misgrasp_prob=0.2),
+    # -- novices: shaky, wandering, waving above the goal, missed grasps, idling, dropping from a height
+    OperatorStyle(name="worse_operator_1", quality="worse", **BRISK, jitter=0.16, jitter_corr=0.65,
+                  hover=0.08, carry=0.08, arc=0.0, grasp_shift=0.01, yaw_bias=-0.35, release_height=0.06,
+                  hesitate_prob=0.2, hesitate_steps=(4, 12), overshoot_prob=0.35, overshoot=0.05,
+                  detour_prob=0.55, detour=0.08, wave_cycles=2, wave_amp=0.04, misgrasp_prob=0.4,
+                  idle_prob=0.3, idle_steps=(10, 30)),
+    OperatorStyle(name="worse_operator_2", quality="worse", **DELIBERATE, jitter=0.12, jitter_corr=0.8,
+                  hover=0.11, carry=0.12, arc=-0.06, grasp_shift=-0.01, yaw_bias=0.45, release_height=0.08,
+                  hesitate_prob=0.3, hesitate_steps=(10, 25), overshoot_prob=0.25, overshoot=0.04,
+                  detour_prob=0.5, detour=0.07, wave_cycles=3, wave_amp=0.035, misgrasp_prob=0.35,
+                  idle_prob=0.45, idle_steps=(15, 40)),
 )
 
 OPERATORS_BY_NAME = {op.name: op for op in OPERATORS}

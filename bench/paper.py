@@ -1,0 +1,167 @@
+"""The paper's tables on generated Lift and Square (and, unchanged, on a real robomimic MH file).
+
+    python bench/paper.py [--seeds 0 1 2] [--tasks lift square] [--mh PATH/TO/square_mh.hdf5] [--steps N]
+
+- Table 1, ablation (unseen demonstrators): Wasserstein distances between the critic's segment-score
+  distributions of the unknown demos' true labels, for Preference, +S1, +position encoding, +S2 (= L2D).
+- Familiar demonstrators: composition of the 50 demos chosen from `familiar_unknown`.
+- Unseen demonstrators: composition of the 50 chosen from `unseen_unknown`, for every method.
+Means and spreads (standard deviation) over the seeds, beside the paper's figures. Datasets are generated into
+bench/data/ when missing (`bench/sim_separability.py` makes the same files). Writes bench/results/paper_*.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from worker.demofile import DemoFile
+from worker.l2d.config import L2DConfig
+from worker.l2d.data import LABELS, Demo, Ranking, labels_from_masks, load_demos
+from worker.l2d.metrics import composition, roc_auc_good_vs_rest, wasserstein_distances
+from worker.l2d.pipeline import L2D
+from worker.methods import METHODS, make_method
+
+HERE = Path(__file__).parent
+TOP_K = 50
+PAPER_ABLATION = {"Preference": (0.130, 0.143, 0.147, 0.420), "+ S1 contrastive": (0.337, 0.213, 0.414, 0.964),
+                  "+ position encoding": (0.535, 0.649, 0.589, 1.773), "+ S2 contrastive (L2D)": (0.604, 0.848, 0.417, 1.869)}
+PAPER_UNSEEN = {"naive": (18, 16, 16), "contrastive": (23, 20, 7), "preference": (27, 20, 3), "l2d": (39, 8, 3),
+                "oracle": (50, 0, 0)}
+PAPER_FAMILIAR = {"naive": (68, 16, 16), "l2d": (93, 4, 3), "oracle": (100, 0, 0)}  # percent of the chosen
+FAMILIAR_METHODS = ("l2d", "naive", "length", "action_variance", "oracle")
+
+
+def ablation_configs(base: L2DConfig) -> dict[str, Callable[[int], L2D]]:
+    """Table 1's rows, each adding one part of L2D to the one above."""
+    from worker.baselines.neural import PreferenceRanker
+
+    s1 = base.replace(use_s1=True, use_s2=False, position_encoding=False)
+    return {
+        "Preference": lambda seed: PreferenceRanker(base.replace(seed=seed)),
+        "+ S1 contrastive": lambda seed: L2D(s1.replace(seed=seed)),
+        "+ position encoding": lambda seed: L2D(s1.replace(position_encoding=True, seed=seed)),
+        "+ S2 contrastive (L2D)": lambda seed: L2D(base.replace(seed=seed)),
+    }
+
+
+def segment_scores_by_label(model: L2D, demos: list[Demo], truth: dict[str, str]) -> dict[str, np.ndarray]:
+    lines = model.timelines(demos)
+    return {label: np.concatenate([l.critic for l in lines if truth[l.demo] == label])
+            for label in LABELS if any(truth[l.demo] == label for l in lines)}
+
+
+def mean_spread(values) -> str:
+    values = np.asarray(values, dtype=float)
+    return f"{values.mean():.3f} ± {values.std():.3f}" if len(values) > 1 else f"{values.mean():.3f}"
+
+
+def counts(values) -> str:
+    values = np.asarray(values, dtype=float)
+    return f"{values.mean():.1f} ± {values.std():.1f}" if len(values) > 1 else f"{values.mean():.0f}"
+
+
+def run(path: Path, seeds: list[int], base: L2DConfig, log) -> dict:
+    with DemoFile(path) as f:
+        truth = labels_from_masks(f.masks)
+    split = {name: load_demos(path, filter_key=name, obs_keys=base.obs_keys, labels=truth)
+             for name in ("unseen_known", "unseen_unknown", "familiar_known", "familiar_unknown")}
+    # The methods see the unknown demos without labels; only the oracle is handed them.
+    blind = {name: [Demo(d.name, d.obs, d.actions) for d in demos] for name, demos in split.items()}
+    result = {"ablation": {}, "unseen": {}, "familiar": {}, "seconds": {}}
+    rows = ablation_configs(base)
+    for seed in seeds:
+        for row, build in rows.items():
+            started = time.monotonic()
+            model = build(seed).fit(split["unseen_known"])
+            distances = wasserstein_distances(segment_scores_by_label(model, blind["unseen_unknown"], truth))
+            result["ablation"].setdefault(row, []).append(distances)
+            result["seconds"].setdefault(row, []).append(time.monotonic() - started)
+            log(f"seed {seed} {row}: total {distances['total']:.3f} ({time.monotonic() - started:.0f} s)")
+            if row == "+ S2 contrastive (L2D)":
+                result["unseen"].setdefault("l2d", []).append(_selection(model, blind["unseen_unknown"], truth))
+            if row == "Preference":
+                result["unseen"].setdefault("preference", []).append(
+                    _selection(model, blind["unseen_unknown"], truth))
+        for method in METHODS:
+            if method in ("l2d", "preference"):
+                continue
+            model = make_method(method, base.replace(seed=seed)).fit(split["unseen_known"])
+            demos = split["unseen_unknown"] if method == "oracle" else blind["unseen_unknown"]
+            result["unseen"].setdefault(method, []).append(_selection(model, demos, truth))
+            log(f"seed {seed} unseen {method}: {result['unseen'][method][-1]['composition']}")
+        for method in FAMILIAR_METHODS:
+            model = make_method(method, base.replace(seed=seed)).fit(split["familiar_known"])
+            demos = split["familiar_unknown"] if method == "oracle" else blind["familiar_unknown"]
+            result["familiar"].setdefault(method, []).append(_selection(model, demos, truth))
+            log(f"seed {seed} familiar {method}: {result['familiar'][method][-1]['composition']}")
+    return result
+
+
+def _selection(model, demos: list[Demo], truth: dict[str, str]) -> dict:
+    scores = model.score(demos)
+    ranking = Ranking.from_scores(model.name, scores, top_k=TOP_K)
+    return {"composition": composition(ranking.selected, truth), "auc": roc_auc_good_vs_rest(scores, truth)}
+
+
+def markdown(title: str, result: dict, seeds: list[int], base: L2DConfig) -> str:
+    lines = [f"# {title}", "", f"Seeds {seeds}; top {TOP_K}; steps: contrastive {base.contrastive_steps}, "
+             f"critic {base.critic_steps}; mean ± standard deviation over seeds. Paper's figures (robomimic "
+             "Square MH) in brackets.", "",
+             "## Table 1: ablation, unseen demonstrators (Wasserstein distances, standardised scores)", "",
+             "| method | good vs okay | good vs bad | okay vs bad | total | fit seconds |",
+             "| --- | --- | --- | --- | --- | ---: |"]
+    for row, runs in result["ablation"].items():
+        paper = PAPER_ABLATION[row]
+        cells = [f"{mean_spread([r[k] for r in runs])} [{p}]"
+                 for k, p in zip(("good/okay", "good/bad", "okay/bad", "total"), paper)]
+        lines.append(f"| {row} | " + " | ".join(cells) + f" | {np.mean(result['seconds'][row]):.0f} |")
+    for name, key, paper in (("Unseen demonstrators", "unseen", PAPER_UNSEEN),
+                             ("Familiar demonstrators", "familiar", PAPER_FAMILIAR)):
+        unit = "of 50" if key == "unseen" else "% of the chosen in the paper"
+        lines += ["", f"## {name}: composition of the top {TOP_K} chosen from {key}_unknown ({unit})", "",
+                  "| method | good | okay | bad | ROC-AUC good vs rest | paper good / okay / bad |",
+                  "| --- | --- | --- | --- | --- | --- |"]
+        for method, runs in result[key].items():
+            cells = [counts([r["composition"][label] for r in runs]) for label in LABELS]
+            ref = "/".join(str(x) for x in paper[method]) if method in paper else "-"
+            lines.append(f"| {method} | " + " | ".join(cells) + f" | {mean_spread([r['auc'] for r in runs])} | {ref} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--tasks", nargs="+", default=["lift", "square"])
+    parser.add_argument("--mh", type=Path, help="a real robomimic MH file (needs the paper's split filter keys)")
+    parser.add_argument("--steps", type=int, help="critic steps (contrastive gets half); default: L2DConfig's")
+    parser.add_argument("--data-dir", type=Path, default=HERE / "data")
+    args = parser.parse_args()
+    base = L2DConfig(device="auto")
+    if args.steps:
+        base = base.replace(critic_steps=args.steps, contrastive_steps=max(1, args.steps // 2))
+    datasets = [(args.mh.stem, args.mh)] if args.mh else []
+    for task in [] if args.mh else args.tasks:
+        path = args.data_dir / f"{task}_mh_50x6_seed0.hdf5"
+        if not path.exists():
+            from worker.sim.generate import generate
+
+            args.data_dir.mkdir(parents=True, exist_ok=True)
+            generate(task, 50, 0, path)
+        datasets.append((task, path))
+    (HERE / "results").mkdir(exist_ok=True)
+    for name, path in datasets:
+        result = run(path, args.seeds, base, log=lambda m, n=name: print(f"[{n}] {m}", flush=True))
+        text = markdown(f"Paper tables on {name} ({path.name})", result, args.seeds, base)
+        (HERE / "results" / f"paper_{name}.md").write_text(text)
+        (HERE / "results" / f"paper_{name}.json").write_text(json.dumps(result, indent=1))
+        print(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,82 @@
+"""L2D end to end on a small generated dataset: it must separate good from bad demos, a model saved and
+loaded must score the same, and the same seed must give the same ranking. Labels shuffled or reversed must
+not produce the same separation, which shows the result comes from the labels and not from the data alone."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from worker.demofile import DemoFile
+from worker.l2d.config import L2DConfig
+from worker.l2d.data import Ranking, labels_from_masks, load_demos
+from worker.l2d.metrics import roc_auc_good_vs_rest
+from worker.l2d.pipeline import L2D
+
+pytestmark = pytest.mark.slow
+SMALL = L2DConfig(contrastive_steps=150, critic_steps=400, num_segments=4000, seed=0, device="cpu")
+BOUND = 0.8
+
+
+@pytest.fixture(scope="module")
+def split(lift_file):
+    with DemoFile(lift_file) as f:
+        labels = labels_from_masks(f.masks)
+    known = load_demos(lift_file, filter_key="familiar_known", labels=labels)
+    unknown = load_demos(lift_file, filter_key="familiar_unknown")
+    truth = {d.name: labels[d.name] for d in unknown}
+    return known, unknown, truth
+
+
+@pytest.fixture(scope="module")
+def trained(split):
+    known, _, _ = split
+    return L2D(SMALL).fit(known)
+
+
+def test_l2d_separates_good_from_the_rest_on_demos_it_has_not_seen(trained, split):
+    _, unknown, truth = split
+    scores = trained.score(unknown)
+    assert roc_auc_good_vs_rest(scores, truth) >= BOUND
+    assert all(0.0 <= s.fraction_good <= 1.0 and s.label in {"good", "okay", "bad"} for s in scores)
+
+
+def test_shuffled_or_reversed_labels_do_not_separate(split):
+    known, unknown, truth = split
+    rng = np.random.default_rng(5)
+    shuffled_labels = rng.permutation([d.label for d in known])
+    reverse = {"good": "bad", "bad": "good", "okay": "okay"}
+    for relabel in (lambda i, d: shuffled_labels[i], lambda i, d: reverse[d.label]):
+        relabeled = [type(d)(d.name, d.obs, d.actions, str(relabel(i, d))) for i, d in enumerate(known)]
+        auc = roc_auc_good_vs_rest(L2D(SMALL).fit(relabeled).score(unknown), truth)
+        assert auc < BOUND
+
+
+def test_same_seed_gives_the_same_ranking(trained, split):
+    known, unknown, _ = split
+    again = L2D(SMALL).fit(known)
+    first = Ranking.from_scores("l2d", trained.score(unknown))
+    second = Ranking.from_scores("l2d", again.score(unknown))
+    assert [s.demo for s in first.scores] == [s.demo for s in second.scores]
+    np.testing.assert_array_equal([s.tiebreak for s in first.scores], [s.tiebreak for s in second.scores])
+
+
+def test_a_saved_model_scores_exactly_like_the_trained_one(trained, split, tmp_path):
+    _, unknown, _ = split
+    trained.save(tmp_path / "model")
+    loaded = L2D.load(tmp_path / "model")
+    assert loaded.config == trained.config
+    for a, b in zip(trained.score(unknown), loaded.score(unknown)):
+        assert (a.demo, a.score, a.fraction_good, a.label, a.tiebreak) == (b.demo, b.score, b.fraction_good,
+                                                                          b.label, b.tiebreak)
+
+
+def test_progress_reaches_one_and_timelines_cover_each_demo(split):
+    known, unknown, _ = split
+    seen = []
+    model = L2D(SMALL.replace(contrastive_steps=20, critic_steps=20)).fit(
+        known, progress=lambda fraction, message: seen.append(fraction))
+    assert seen == sorted(seen) and seen[-1] == 1.0
+    line = model.timelines(unknown[:1])[0]
+    assert line.starts[0] == 0 and line.ends[-1] == unknown[0].length
+    assert len(line.critic) == len(line.labels) == len(line.starts)

@@ -1,0 +1,73 @@
+"""`discern fit` / `discern rank`: the JSON contract other tools rely on, and one-line errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from server.cli import app
+
+pytestmark = pytest.mark.slow
+runner = CliRunner()
+QUICK = ["--steps", "20", "--seed", "1"]
+
+
+def run(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def test_rank_in_one_go_prints_the_json_contract(lift_file):
+    result = run("rank", lift_file, "--train-filter", "familiar_known", "--filter", "familiar_unknown",
+                 "--top-k", 5, "--json", *QUICK)
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    assert out["method"] == "l2d"
+    assert len(out["ranking"]) == 18
+    assert set(out["ranking"][0]) == {"demo", "score", "fraction_good", "label"}
+    assert out["selected"] == [r["demo"] for r in out["ranking"][:5]]
+    scores = [r["score"] for r in out["ranking"]]
+    assert scores == sorted(scores, reverse=True)
+
+
+def test_fit_then_rank_with_the_saved_model_matches_ranking_in_one_go(lift_file, tmp_path):
+    fitted = run("fit", lift_file, "--filter", "familiar_known", "--out", tmp_path / "m", *QUICK)
+    assert fitted.exit_code == 0, fitted.output
+    later = run("rank", lift_file, "--model", tmp_path / "m", "--filter", "familiar_unknown", "--top-k", 5, "--json")
+    at_once = run("rank", lift_file, "--train-filter", "familiar_known", "--filter", "familiar_unknown",
+                  "--top-k", 5, "--json", *QUICK)
+    assert later.exit_code == 0 and at_once.exit_code == 0
+    assert json.loads(later.stdout) == json.loads(at_once.stdout)
+
+
+@pytest.mark.parametrize("method", ["naive", "length", "action_variance", "oracle", "contrastive", "preference"])
+def test_every_baseline_ranks_through_the_same_contract(lift_file, method):
+    result = run("rank", lift_file, "--train-filter", "familiar_known", "--filter", "familiar_unknown",
+                 "--top-k", 6, "--json", "--method", method, *QUICK)
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    assert out["method"] == method and len(out["selected"]) == 6
+    if method == "oracle":
+        assert all(r["label"] == "good" for r in out["ranking"][:6])
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--train-filter", "no_such_key", "--filter", "familiar_unknown"], "unknown filter key 'no_such_key'"),
+    (["--train-filter", "better", "--filter", "familiar_unknown"], "at least two quality levels"),
+    (["--train-filter", "familiar_known", "--filter", "familiar_unknown", "--obs-key", "robot0_nose"],
+     "obs keys robot0_nose are not in the file"),
+    (["--filter", "familiar_unknown"], "either --model MODEL_DIR or --train-filter KEY"),
+    (["--train-filter", "familiar_known", "--filter", "familiar_unknown", "--method", "magic"], "unknown method"),
+])
+def test_errors_are_one_clear_line_and_a_nonzero_exit(lift_file, args, message):
+    result = run("rank", lift_file, *args, *QUICK)
+    assert result.exit_code == 2
+    assert message in result.stderr
+    assert result.stdout == ""
+
+
+def test_fit_refuses_methods_that_keep_no_model(lift_file, tmp_path):
+    result = run("fit", lift_file, "--filter", "familiar_known", "--out", tmp_path / "m", "--method", "naive")
+    assert result.exit_code == 2 and "keeps no trained model" in result.stderr
+    assert not (tmp_path / "m").exists()
