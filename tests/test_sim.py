@@ -119,6 +119,10 @@ def test_quality_shows_in_the_data_but_no_simple_statistic_gives_it_away(lift_fi
     for statistic in ("length", "action_variance"):
         assert rows[statistic].better_vs_rest < 0.95, statistic
         assert rows[statistic].within_level > 0.6, statistic
-    # The slow careful expert takes longer than the quick novice: length overlaps across levels.
-    by_op = {name: [s["length"] for s, o in zip(stats, operators) if o == name] for name in set(operators)}
-    assert np.median(by_op["better_operator_2"]) > np.median(by_op["worse_operator_1"]) * 0.8
+    # Each one-number filter gets some pairs of operators the wrong way round: the deliberate expert takes
+    # longer than the brisk okay operator, and the brisk expert acts with more variance than the slow novice.
+    def median(statistic, name):
+        return np.median([s[statistic] for s, o in zip(stats, operators) if o == name])
+
+    assert median("length", "better_operator_2") > median("length", "okay_operator_2")
+    assert median("action_variance", "better_operator_1") > median("action_variance", "worse_operator_2")
