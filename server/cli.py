@@ -38,6 +38,8 @@ def quickstart(
     out.print(
         "\nNext:\n"
         f"  discern sim replay {target} --demo demo_0      # check stored states reproduce the observations\n"
+        f"  discern rank {target} --train-filter familiar_known --filter familiar_unknown --top-k 6\n"
+        "                                                  # train L2D on half the demos, rank the other half\n"
         f"  h5ls -r {target} | head                          # robomimic layout: data/demo_N, mask/<filter key>\n"
         "  discern sim generate --task square --per-operator 50 --out square_mh.hdf5   # a full 300-demo dataset\n"
         "Filter keys in the file: better/okay/worse, <quality>_operator_<n>, train/valid, and the paper's splits\n"

@@ -105,7 +105,7 @@ def test_s2_pairs_initial_with_initial_and_final_with_final_across_demos():
     config = L2DConfig(segment_length=8)
     sampler = TripletSampler(bank, labels, config, np.random.default_rng(2))
     t = sampler.s2(2000)
-    (a, a_start), (p, p_start), (n, n_start) = t.anchor, t.positive, t.negative
+    (a, a_start), (p, p_start), (_, n_start) = t.anchor, t.positive, t.negative
     assert np.all(a != p)
     a_initial = a_start < config.initial_segment_length
     p_initial = p_start < config.initial_segment_length

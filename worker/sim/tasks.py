@@ -27,7 +27,7 @@ class Task:
     script: Script
 
 
-def _grasped(env, hand: Demonstrator, object_geoms) -> bool:
+def _grasped(env, object_geoms) -> bool:
     return bool(env._check_grasp(gripper=env.robots[0].gripper["right"], object_geoms=object_geoms))
 
 
@@ -53,15 +53,15 @@ def _pick(hand: Demonstrator, env, grasp_point: Callable[[], np.ndarray], yaw: C
         yield from hand.hold(style.settle_steps, grip=OPEN, yaw=wrist, precise=True)
         yield from hand.grip(CLOSED, style.close_steps)
         yield from hand.move(lift_to, yaw=wrist, grip=CLOSED, tolerance=0.02, max_steps=80)
-        if _grasped(env, hand, geoms):
+        if _grasped(env, geoms):
             return True
         yield from hand.grip(OPEN, 8)
         yield from hand.move(hand.eef_pos() + np.array([0.0, 0.0, 0.05]), yaw=wrist, grip=OPEN, tolerance=0.02)
     return False
 
 
-def _carry(hand: Demonstrator, held: Callable[[], np.ndarray], goal: Callable[[], np.ndarray],
-           yaw: float | Callable[[], float] | None) -> Callable[[], np.ndarray]:
+def _carry(hand: Demonstrator, held: Callable[[], np.ndarray], goal: Callable[[], np.ndarray]
+           ) -> Callable[[], np.ndarray]:
     """A target for the hand that brings the *held object* to `goal`, closed-loop on where it really is."""
     return lambda: hand.eef_pos() + (goal() - held())
 
@@ -71,11 +71,11 @@ def _place(hand: Demonstrator, held: Callable[[], np.ndarray], place_at: np.ndar
     """Carry the held object above `place_at`, line it up, lower it, let go and back off."""
     style = hand.style
     above = place_at + np.array([0.0, 0.0, clearance + style.carry])
-    yield from hand.travel(_carry(hand, held, lambda: above, yaw), yaw=yaw, grip=CLOSED)
-    yield from hand.wave(_carry(hand, held, lambda: above, yaw), yaw=yaw, grip=CLOSED)
+    yield from hand.travel(_carry(hand, held, lambda: above), yaw=yaw, grip=CLOSED)
+    yield from hand.wave(_carry(hand, held, lambda: above), yaw=yaw, grip=CLOSED)
     yield from hand.pause_maybe(CLOSED)
     release = place_at + np.array([0.0, 0.0, style.release_height])
-    yield from hand.move(_carry(hand, held, lambda: release, yaw), yaw=yaw, grip=CLOSED,
+    yield from hand.move(_carry(hand, held, lambda: release), yaw=yaw, grip=CLOSED,
                          speed=0.6 * style.speed, tolerance=0.006, max_steps=150, precise=True)
     yield from hand.grip(OPEN, 6)
     yield from hand.move(hand.eef_pos() + np.array([0.0, 0.0, 0.1]), yaw=None, grip=OPEN, tolerance=0.02)
@@ -118,7 +118,7 @@ def square_script(hand: Demonstrator, env) -> Iterator[np.ndarray]:
         along = handle() - nut()
         along[2] = 0.0
         along /= np.linalg.norm(along)
-        return handle() + hand.style.grasp_shift * along + np.array([0.0, 0.0, 0.0])
+        return handle() + hand.style.grasp_shift * along
 
     def grasp_yaw() -> float:
         along = handle() - nut()
