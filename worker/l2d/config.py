@@ -1,7 +1,8 @@
 """L2D's hyperparameters in one place; defaults quote the paper's appendix table where it gives one.
 
-The paper trains for 500k steps on a GPU. On two CPU cores that would take days, so the step counts below are
-the smallest that converged in our measurements (`bench/l2d_convergence.py`); everything else is as published.
+The paper trains for 500k steps on a GPU; on two CPU cores that would take days. The step counts below are a
+provisional CPU budget (a fit on 150 demos takes about a minute on two cores); they are still to be settled by
+a convergence measurement over several seeds and tasks. Everything else is as published.
 """
 
 from __future__ import annotations
@@ -32,10 +33,10 @@ class L2DConfig:
     use_s2: bool = True
     time_warp: float = 0.25  # how far the warp may move a segment's inner knot, as a share of its length
     triplet_margin: float = 1.0
-    contrastive_steps: int = 1500
+    contrastive_steps: int = 500
     contrastive_learning_rate: float = 1e-3
     # -- quality critic (Bradley-Terry)
-    critic_steps: int = 3000
+    critic_steps: int = 1000
     learning_rate: float = 1e-4  # discriminator_learning_rate
     batch_size: int = 128  # discriminator_batch_size
     label_noise: float = 0.1  # label_noise_for_Q, after T-REX

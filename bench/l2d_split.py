@@ -1,0 +1,64 @@
+"""One method on one of the paper's splits: fit on `<split>_known`, rank `<split>_unknown`.
+
+    python bench/l2d_split.py DATA.hdf5 [--method l2d] [--split unseen|familiar] [--config '{"use_actions": true}']
+
+Prints one JSON line: fit seconds, ROC-AUC good vs rest, composition of the top K, and for L2D each unknown
+operator's mean fraction-good and mean critic score (operators from the file's `*_operator_N` filter keys).
+This is the quick experiment behind the paper tables (`bench/paper.py` runs the full grid over seeds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections import defaultdict
+
+import numpy as np
+
+from worker.demofile import DemoFile
+from worker.l2d.config import L2DConfig
+from worker.l2d.data import Ranking, labels_from_masks, load_demos
+from worker.l2d.metrics import composition, roc_auc_good_vs_rest
+from worker.methods import METHODS, make_method
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("data")
+    parser.add_argument("--method", default="l2d", choices=METHODS)
+    parser.add_argument("--split", default="unseen", choices=["unseen", "familiar"])
+    parser.add_argument("--config", default="{}", help="L2DConfig fields as JSON, e.g. '{\"seed\": 1}'")
+    parser.add_argument("--top-k", type=int, default=50)
+    args = parser.parse_args()
+    overrides = json.loads(args.config)
+    if "obs_keys" in overrides:
+        overrides["obs_keys"] = tuple(overrides["obs_keys"])
+    config = L2DConfig(**overrides)
+    with DemoFile(args.data) as f:
+        truth = labels_from_masks(f.masks)
+        operator = {d: key for key, demos in f.masks.items()
+                    if "_operator_" in key and not key.endswith(("_train", "_valid")) for d in demos}
+    known = load_demos(args.data, filter_key=f"{args.split}_known", obs_keys=config.obs_keys, labels=truth)
+    unknown = load_demos(args.data, filter_key=f"{args.split}_unknown", obs_keys=config.obs_keys,
+                         labels=truth if args.method == "oracle" else None)
+    started = time.monotonic()
+    method = make_method(args.method, config)
+    method.fit(known)
+    seconds = time.monotonic() - started
+    scores = method.score(unknown)
+    ranking = Ranking.from_scores(args.method, scores, top_k=args.top_k)
+    result = {"method": args.method, "split": args.split, "config": overrides, "fit_seconds": round(seconds, 1),
+              "roc_auc": round(roc_auc_good_vs_rest(scores, truth), 3),
+              f"top_{args.top_k}": composition(ranking.selected, truth)}
+    if scores and scores[0].fraction_good is not None:
+        per_operator = defaultdict(list)
+        for s in scores:
+            per_operator[operator.get(s.demo, "?")].append((s.fraction_good, s.tiebreak))
+        result["per_operator_fraction_good_and_mean_critic"] = {
+            name: [round(float(x), 3) for x in np.mean(v, axis=0)] for name, v in sorted(per_operator.items())}
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
