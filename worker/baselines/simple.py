@@ -45,15 +45,19 @@ class _NoTraining:
             progress(1.0, f"{self.name}: nothing to train")
 
 
-class NaiveRanker(_NoTraining):
-    """Uniform random scores: the paper's naive baseline, selection by chance."""
-
-    name = "naive"
+class _Seeded(_NoTraining):
+    """Methods with a random draw, fixed by a seed."""
 
     def __init__(self, seed: int = 0) -> None:
         if seed < 0:
             raise ValueError(f"seed must be non-negative, got {seed}")
         self.seed = seed
+
+
+class NaiveRanker(_Seeded):
+    """Uniform random scores: the paper's naive baseline, selection by chance."""
+
+    name = "naive"
 
     def score(self, demos: Sequence[Demo]) -> list[DemoScore]:
         _check_demos(demos, allow_empty=True)
@@ -85,18 +89,13 @@ class ActionVarianceRanker(_NoTraining):
         ]
 
 
-class OracleRanker(_NoTraining):
+class OracleRanker(_Seeded):
     """The ideal filter, reading each demo's true label: every good above every okay above every bad.
 
     Within a label, order is random but fixed by (seed, demo name), as for `NaiveRanker`.
     """
 
     name = "oracle"
-
-    def __init__(self, seed: int = 0) -> None:
-        if seed < 0:
-            raise ValueError(f"seed must be non-negative, got {seed}")
-        self.seed = seed
 
     def score(self, demos: Sequence[Demo]) -> list[DemoScore]:
         _check_demos(demos, allow_empty=True)
