@@ -211,3 +211,35 @@ def test_ranking_breaks_score_ties_by_the_tiebreak_and_selects_top_k():
     ranking = Ranking.from_scores("l2d", scores, top_k=2)
     assert [s.demo for s in ranking.scores] == ["demo_2", "demo_1", "demo_0"]
     assert ranking.selected == ["demo_2", "demo_1"]
+
+
+DETERMINISM_SCRIPT = """
+import numpy as np
+from worker.l2d.config import L2DConfig
+from worker.l2d.data import Demo
+from worker.l2d.pipeline import L2D
+
+rng = np.random.default_rng(0)
+def demo(i, label, shake):
+    t = np.linspace(0, 1, 60)[:, None]
+    x = np.hstack([t, t ** 2, np.sin(3 * t)]) + shake * rng.normal(size=(60, 3))
+    return Demo(f"demo_{i}", {"x": x}, rng.normal(size=(60, 2)), label)
+known = [demo(i, label, s) for i, (label, s) in enumerate([("good", 0.01), ("okay", 0.1), ("bad", 0.3)] * 3)]
+config = L2DConfig(obs_keys=("x",), segment_length=16, contrastive_steps=5, critic_steps=10, num_segments=500,
+                   hidden_size=16, device="cpu")
+print([round(s.score, 10) for s in L2D(config).fit(known).score(known)])
+"""
+
+
+def test_same_seed_gives_the_same_model_in_another_process_whatever_the_hash_seed():
+    import os
+    import subprocess
+    import sys
+
+    outputs = set()
+    for hash_seed in ("1", "2"):
+        env = {**os.environ, "PYTHONHASHSEED": hash_seed}
+        run = subprocess.run([sys.executable, "-c", DETERMINISM_SCRIPT], capture_output=True, text=True, env=env,
+                             check=True)
+        outputs.add(run.stdout.strip().splitlines()[-1])
+    assert len(outputs) == 1, outputs

@@ -28,7 +28,9 @@ class SegmentPool:
         self.labels = np.asarray(labels)
         self.demos = rng.integers(0, len(bank), size=size)
         self.starts = bank.random_starts(self.demos, rng)
-        self.by_label = {label: np.flatnonzero(self.labels[self.demos] == label) for label in set(labels)}
+        # sorted: iterating a set of strings changes order with the hash seed, and with it every draw after
+        self.by_label = {label: np.flatnonzero(self.labels[self.demos] == label)
+                         for label in sorted(set(labels))}
         self.by_label = {label: idx for label, idx in self.by_label.items() if len(idx)}
 
     def draw(self, label: str, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -71,7 +73,7 @@ class TripletSampler:
         anchor = np.empty(n, dtype=np.int64)
         positive = np.empty(n, dtype=np.int64)
         negative = np.empty(n, dtype=np.int64)
-        for label in set(chosen):
+        for label in sorted(set(chosen)):  # sorted: set order changes with the hash seed
             rows = np.flatnonzero(chosen == label)
             anchor[rows], positive[rows] = self._two_distinct(self.sets[label], len(rows))
             others = np.flatnonzero(self.labels != label)
