@@ -168,10 +168,6 @@ class L2D:
         return self.encoder(torch.from_numpy(bank.cut(demos, starts)).to(self.device))
 
     # -- scoring
-    def _require_fitted(self) -> None:
-        if self.gmm is None and self.encoder is None:
-            raise RuntimeError("the model is not trained: call fit() or load() first")
-
     def timelines(self, demos: Sequence[Demo]) -> list[SegmentScores]:
         """Per-segment critic scores and GMM labels of each demo (GMM labels empty before the GMM exists)."""
         if self.encoder is None or self.normalizer is None:
