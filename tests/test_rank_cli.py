@@ -71,3 +71,4 @@ def test_fit_refuses_methods_that_keep_no_model(lift_file, tmp_path):
     result = run("fit", lift_file, "--filter", "familiar_known", "--out", tmp_path / "m", "--method", "naive")
     assert result.exit_code == 2 and "keeps no trained model" in result.stderr
     assert not (tmp_path / "m").exists()
+

@@ -18,7 +18,6 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from worker.demofile import DemoFile, DemoFileError
 from worker.l2d.config import L2DConfig
 from worker.l2d.data import Demo, Ranking, labels_from_masks, load_demos
-from worker.l2d.pipeline import L2D, NotEnoughLabels
 from worker.methods import METHODS, SAVABLE, make_method
 
 err = Console(stderr=True)
@@ -83,6 +82,8 @@ def fit(
     obs_key: ObsKeys = None,
 ) -> None:
     """Train a quality model on the labeled demos of a filter key and save it."""
+    from worker.l2d.pipeline import NotEnoughLabels  # torch: imported only when a command runs
+
     if method not in SAVABLE:
         _fail(f"method {method!r} keeps no trained model; use one of {', '.join(SAVABLE)}, or rank in one go "
               f"with `discern rank DATA --train-filter KEY --filter KEY2 --method {method}`")
@@ -109,6 +110,8 @@ def rank(
     obs_key: ObsKeys = None,
 ) -> None:
     """Rank the demos of a filter key, best first, and select the top K."""
+    from worker.l2d.pipeline import L2D, NotEnoughLabels  # torch: imported only when a command runs
+
     if (model_dir is None) == (train_filter is None):
         _fail("give either --model MODEL_DIR or --train-filter KEY")
     if method not in METHODS:

@@ -226,12 +226,10 @@ class L2D:
     @classmethod
     def load_any(cls, directory: str | Path, device: str | None = None) -> L2D:
         """Load a saved L2D-family model (L2D itself or the preference baseline) by the method it records."""
-        from worker.methods import SAVABLE
+        from worker.methods import savable_class
 
         method = cls.read_meta(directory).get("method")
-        if method not in SAVABLE:
-            raise ValueError(f"{directory}: unknown saved method {method!r}")
-        return SAVABLE[method].load(directory, device=device)
+        return savable_class(method).load(directory, device=device)
 
     @classmethod
     def load(cls, directory: str | Path, device: str | None = None) -> L2D:
