@@ -110,7 +110,7 @@ class L2D:
         pool = SegmentPool(bank, labels, cfg.num_segments, rng)
         self.history["critic"] = self._train_critic(bank, pool, rng, lambda n, m: report(done + n, m))
         # 4. the GMM over the known demos' segment scores
-        lines = self.timelines(labeled)
+        lines = self._timelines([d.name for d in labeled], features)  # the features built above, not again
         by_label = {label: np.concatenate([l.critic for l, d in zip(lines, labeled) if d.label == label])
                     for label in self.labels_seen}
         self.gmm = QualityGMM.fit(by_label, cfg.seed)
@@ -172,9 +172,10 @@ class L2D:
         """Per-segment critic scores and GMM labels of each demo (GMM labels empty before the GMM exists)."""
         if self.encoder is None or self.normalizer is None:
             raise RuntimeError("the model is not trained: call fit() or load() first")
-        features = [self.spec.build(d, self.normalizer) for d in demos]
-        gmm = self.gmm or _NoGMM()
-        return timelines([d.name for d in demos], features, self.encoder, self.critic, gmm,
+        return self._timelines([d.name for d in demos], [self.spec.build(d, self.normalizer) for d in demos])
+
+    def _timelines(self, names: Sequence[str], features: Sequence[np.ndarray]) -> list[SegmentScores]:
+        return timelines(names, features, self.encoder, self.critic, self.gmm or _NoGMM(),
                          self.config.segment_length, self.config.gmm_segments_factor, self.device)
 
     def score(self, demos: Sequence[Demo]) -> list[DemoScore]:
