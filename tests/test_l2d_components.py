@@ -48,6 +48,13 @@ def test_features_are_normalised_with_training_statistics_and_get_one_more_chann
     assert without.build(demos[0], Normalizer.fit([without.raw(demos[0])])).shape == (10, 5)
 
 
+def test_velocity_channels_are_the_per_frame_changes_of_the_obs():
+    demo = Demo("demo_0", {"x": np.array([[0.0], [1.0], [3.0], [6.0]])}, np.full((4, 2), 7.0), None)
+    spec = FeatureSpec(("x",), use_actions=True, position_encoding=False, use_velocities=True)
+    np.testing.assert_array_equal(spec.raw(demo), [[0, 0, 7, 7], [1, 1, 7, 7], [3, 2, 7, 7], [6, 3, 7, 7]])
+    assert FeatureSpec.of(L2DConfig(use_velocities=True)).use_velocities
+
+
 def test_segments_cut_the_right_frames():
     bank = bank_of([20, 30])
     segments = bank.cut(np.array([0, 1]), np.array([3, 22]))

@@ -18,7 +18,7 @@ from worker.l2d.contrastive import TripletSampler, train_encoder
 from worker.l2d.data import RANK, Demo, DemoScore, ProgressFn
 from worker.l2d.encoder import SegmentEncoder
 from worker.l2d.features import FeatureSpec, Normalizer
-from worker.l2d.pipeline import L2D, check_labels, resolve_device
+from worker.l2d.pipeline import L2D, check_labels, resolve_device, with_cpu_threads
 from worker.l2d.segments import SegmentBank, scoring_starts
 
 
@@ -39,12 +39,13 @@ class ContrastiveRanker:
 
     def __init__(self, config: L2DConfig | None = None):
         self.config = (config or L2DConfig()).replace(use_s1=True, use_s2=False, position_encoding=False)
-        self.spec = FeatureSpec(self.config.obs_keys, self.config.use_actions, self.config.position_encoding)
+        self.spec = FeatureSpec.of(self.config)
         self.device = resolve_device(self.config.device)
         self.encoder: SegmentEncoder | None = None
         self.normalizer: Normalizer | None = None
         self.prototype: torch.Tensor | None = None
 
+    @with_cpu_threads
     def fit(self, labeled: Sequence[Demo], *, progress: ProgressFn | None = None) -> ContrastiveRanker:
         cfg = self.config
         seen = check_labels(labeled, cfg.min_demos_per_level)
@@ -75,6 +76,7 @@ class ContrastiveRanker:
             chunks.append(torch.nn.functional.normalize(self.encoder(segments), dim=1))
         return torch.cat(chunks)
 
+    @with_cpu_threads
     def score(self, demos: Sequence[Demo]) -> list[DemoScore]:
         if self.prototype is None:
             raise RuntimeError("the model is not trained: call fit() first")

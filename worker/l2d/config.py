@@ -18,6 +18,7 @@ class L2DConfig:
     # -- features (section 4, "Position Encoding")
     obs_keys: tuple[str, ...] = DEFAULT_OBS_KEYS
     use_actions: bool = False
+    use_velocities: bool = False  # per-frame changes of the obs channels (not in the paper; see features.py)
     position_encoding: bool = True  # use_pos_encoding: True
     # -- segments (appendix table)
     segment_length: int = 48  # discriminator_segment_length
@@ -48,6 +49,7 @@ class L2DConfig:
     # -- reproducibility
     seed: int = 0
     device: str = "auto"  # "auto", "cpu", "cuda"
+    cpu_threads: int | None = 1  # torch intra-op threads while fitting/scoring; None leaves torch's setting
 
     def replace(self, **changes) -> L2DConfig:
         return dataclasses.replace(self, **changes)

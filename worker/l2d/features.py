@@ -14,9 +14,18 @@ import numpy as np
 from worker.l2d.data import Demo
 
 
-def raw_features(demo: Demo, obs_keys: Sequence[str], use_actions: bool) -> np.ndarray:
-    """(T, D) float64: the chosen obs keys flattened per frame, optionally followed by the actions."""
-    parts = [np.asarray(demo.obs[key], dtype=np.float64).reshape(demo.length, -1) for key in obs_keys]
+def raw_features(demo: Demo, obs_keys: Sequence[str], use_actions: bool, use_velocities: bool = False) -> np.ndarray:
+    """(T, D) float64: the chosen obs keys flattened per frame, optionally their per-frame changes, then actions.
+
+    Velocities (first differences, the first frame's taken as zero) are there because the cues that separate
+    quality across people -- tremble, hesitation, overshoot -- are millimetre-scale motions that vanish when
+    absolute poses are z-normalised over a whole workspace, while absolute poses mostly carry a person's style.
+    """
+    obs = np.concatenate([np.asarray(demo.obs[key], dtype=np.float64).reshape(demo.length, -1)
+                          for key in obs_keys], axis=1)
+    parts = [obs]
+    if use_velocities:
+        parts.append(np.diff(obs, axis=0, prepend=obs[:1]))
     if use_actions:
         parts.append(np.asarray(demo.actions, dtype=np.float64).reshape(demo.length, -1))
     return np.concatenate(parts, axis=1)
@@ -48,9 +57,15 @@ class FeatureSpec:
     obs_keys: tuple[str, ...]
     use_actions: bool
     position_encoding: bool
+    use_velocities: bool = False
+
+    @classmethod
+    def of(cls, config) -> FeatureSpec:
+        """The feature spec an L2DConfig asks for."""
+        return cls(tuple(config.obs_keys), config.use_actions, config.position_encoding, config.use_velocities)
 
     def raw(self, demo: Demo) -> np.ndarray:
-        return raw_features(demo, self.obs_keys, self.use_actions)
+        return raw_features(demo, self.obs_keys, self.use_actions, self.use_velocities)
 
     def build(self, demo: Demo, normalizer: Normalizer) -> np.ndarray:
         """(T, D[+1]) float32 features of one demo, ready for segmenting."""

@@ -7,6 +7,7 @@ model so one trained on one file scores another.
 
 from __future__ import annotations
 
+import functools
 import json
 import platform
 from collections.abc import Sequence
@@ -61,6 +62,29 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def with_cpu_threads(method):
+    """Run a method with torch's intra-op threads set to `self.config.cpu_threads`, restored afterwards.
+
+    L2D's batches are small (a few hundred 48-frame segments), so one thread is about as fast as two on an idle
+    machine, and far faster on a busy one: with a simulator or a test run beside it, two threads spin-waiting for
+    each other made a training step 8x slower (`bench/l2d_budget.py` notes the figures).
+    """
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        wanted = self.config.cpu_threads
+        if not wanted:
+            return method(self, *args, **kwargs)
+        before = torch.get_num_threads()
+        torch.set_num_threads(wanted)
+        try:
+            return method(self, *args, **kwargs)
+        finally:
+            torch.set_num_threads(before)
+
+    return wrapper
+
+
 class L2D:
     """Learning to Discern: a RankingMethod."""
 
@@ -68,7 +92,7 @@ class L2D:
 
     def __init__(self, config: L2DConfig | None = None):
         self.config = config or L2DConfig()
-        self.spec = FeatureSpec(self.config.obs_keys, self.config.use_actions, self.config.position_encoding)
+        self.spec = FeatureSpec.of(self.config)
         self.device = resolve_device(self.config.device)
         self.normalizer: Normalizer | None = None
         self.encoder: SegmentEncoder | None = None
@@ -86,6 +110,7 @@ class L2D:
         self.encoder = SegmentEncoder(width, cfg.hidden_size, cfg.embedding_size, cfg.attention_heads).to(self.device)
         self.critic = QualityCritic(cfg.embedding_size).to(self.device)
 
+    @with_cpu_threads
     def fit(self, labeled: Sequence[Demo], *, progress: ProgressFn | None = None) -> L2D:
         cfg = self.config
         self.labels_seen = check_labels(labeled, cfg.min_demos_per_level)
@@ -168,6 +193,7 @@ class L2D:
         return self.encoder(torch.from_numpy(bank.cut(demos, starts)).to(self.device))
 
     # -- scoring
+    @with_cpu_threads
     def timelines(self, demos: Sequence[Demo]) -> list[SegmentScores]:
         """Per-segment critic scores and GMM labels of each demo (GMM labels empty before the GMM exists)."""
         if self.encoder is None or self.normalizer is None:
