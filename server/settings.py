@@ -5,14 +5,86 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
+from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+GiB = 1024**3
+MiB = 1024**2
 
 
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="DISCERN_", env_file=".env", extra="ignore")
 
     data_dir: Path = Path("discern-data")
-    """Where the embedded default keeps its files: datasets, generated demos, later the database and blobs."""
+    """Where the embedded default keeps its files: datasets, generated demos, the database and blobs."""
+
+    database_url: str | None = None
+    """SQLAlchemy URL; unset means SQLite in `data_dir/discern.db`. Production:
+    `postgresql+psycopg://user:password@host:5432/discern`."""
+
+    auto_migrate: bool | None = None
+    """Apply migrations when the server starts. Unset means yes on SQLite (the embedded default) and no
+    elsewhere, where `discern db upgrade` is a deliberate deployment step; the server then refuses to start
+    on a schema that is not up to date."""
+
+    blob_url: str | None = None
+    """Where uploaded files live: a directory (`/srv/blobs` or `file:///srv/blobs`) or an S3-compatible
+    bucket (`s3://bucket/prefix`). Unset means `data_dir/blobs`."""
+
+    s3_endpoint_url: str | None = None
+    """Endpoint of an S3-compatible store (MinIO, Ceph, ...); unset means AWS."""
+
+    s3_region: str | None = None
+    s3_access_key_id: str | None = None
+    """Unset means boto3's usual credential chain (AWS_* variables, ~/.aws, instance roles)."""
+    s3_secret_access_key: SecretStr | None = None
+
+    max_upload_bytes: int = Field(default=50 * GiB, ge=1)
+    """Largest accepted upload request body; bigger ones get 413 without being stored."""
+
+    max_json_bytes: int = Field(default=1 * MiB, ge=1)
+    """Largest accepted body of every request other than an upload."""
+
+    max_trajectory_values: int = Field(default=2_000_000, ge=1)
+    """Most numbers one trajectory response may carry (ask for fewer keys or a larger stride beyond it)."""
+
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=0, le=65535)
+
+    auth_enabled: bool = True
+    """Require bearer tokens. Disabling it is only allowed while the server listens on loopback."""
+
+    public_url: str | None = None
+    """Base URL people open in a browser, for the sign-in link; unset means http://host:port."""
+
+    def resolved_database_url(self) -> str:
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'discern.db').resolve()}"
+
+    def resolved_blob_url(self) -> str:
+        return self.blob_url or str((self.data_dir / "blobs").resolve())
+
+    def should_auto_migrate(self) -> bool:
+        if self.auto_migrate is not None:
+            return self.auto_migrate
+        return self.resolved_database_url().startswith("sqlite")
+
+    @property
+    def upload_dir(self) -> Path:
+        """Staging area for uploads in progress, next to the local blob store so the final move is a rename."""
+        return self.data_dir / "uploads"
+
+    @property
+    def blob_cache_dir(self) -> Path:
+        """Local copies of remote blobs, since HDF5 needs a seekable local file."""
+        return self.data_dir / "blob-cache"
+
+    def base_url(self) -> str:
+        if self.public_url:
+            return self.public_url.rstrip("/")
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"http://{host}:{self.port}"
 
 
 @lru_cache

@@ -1,0 +1,123 @@
+"""Engine and sessions. The request's session dependency is the one place that commits and rolls back.
+
+Services only flush; they register work that must follow the transaction's outcome (delete a blob once
+the rows are gone, remove a blob stored for rows that were rolled back, later: enqueue a job) with
+`after_commit` / `after_rollback`, and the owner of the transaction runs it.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Annotated
+
+from fastapi import Depends, Request
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.orm import Session, sessionmaker
+
+log = logging.getLogger(__name__)
+
+_AFTER_COMMIT = "discern_after_commit"
+_AFTER_ROLLBACK = "discern_after_rollback"
+# Execution option read by the SQLite "begin" hook: BEGIN IMMEDIATE takes the write lock up front, so two
+# writers queue on busy_timeout instead of one failing with "database is locked" when it upgrades a read.
+_SQLITE_BEGIN = "discern_sqlite_begin"
+
+
+def make_engine(url: str) -> Engine:
+    """An engine with the settings each backend needs to behave the same under the service."""
+    if url.startswith("sqlite"):
+        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
+
+        @event.listens_for(engine, "connect")
+        def _sqlite_connect(dbapi_connection, _record) -> None:  # type: ignore[no-untyped-def]
+            # Let SQLAlchemy emit BEGIN itself (pysqlite's own transaction handling defers it past reads).
+            dbapi_connection.isolation_level = None
+            cursor = dbapi_connection.cursor()
+            cursor.execute("PRAGMA foreign_keys=ON")
+            cursor.execute("PRAGMA journal_mode=WAL")
+            cursor.execute("PRAGMA synchronous=NORMAL")
+            cursor.execute("PRAGMA busy_timeout=30000")
+            cursor.close()
+
+        @event.listens_for(engine, "begin")
+        def _sqlite_begin(conn) -> None:  # type: ignore[no-untyped-def]
+            mode = conn.get_execution_options().get(_SQLITE_BEGIN, "DEFERRED")
+            conn.exec_driver_sql(f"BEGIN {mode}")
+
+        return engine
+    return create_engine(url, pool_pre_ping=True)
+
+
+def after_commit(session: Session, action: Callable[[], None]) -> None:
+    """Run action once the session's transaction has committed (errors are logged, not raised)."""
+    session.info.setdefault(_AFTER_COMMIT, []).append(action)
+
+
+def after_rollback(session: Session, action: Callable[[], None]) -> None:
+    """Run action if the session's transaction is rolled back: undo side effects outside SQL."""
+    session.info.setdefault(_AFTER_ROLLBACK, []).append(action)
+
+
+def _run(session: Session, key: str) -> None:
+    actions = session.info.pop(key, [])
+    session.info.pop(_AFTER_ROLLBACK if key == _AFTER_COMMIT else _AFTER_COMMIT, None)
+    for action in actions:
+        try:
+            action()
+        except Exception:  # the transaction's outcome is settled; a failed follow-up must not hide it
+            log.exception("follow-up of a transaction failed")
+
+
+class Database:
+    """One engine and its session factory; the app holds one, tests make one per backend."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.engine = make_engine(url)
+        self._sessions = sessionmaker(self.engine, expire_on_commit=False)
+        self._write_engine = (
+            self.engine.execution_options(**{_SQLITE_BEGIN: "IMMEDIATE"})
+            if self.is_sqlite else self.engine
+        )
+        self._write_sessions = sessionmaker(self._write_engine, expire_on_commit=False)
+
+    @property
+    def is_sqlite(self) -> bool:
+        return self.engine.dialect.name == "sqlite"
+
+    @contextmanager
+    def transaction(self, *, write: bool = True) -> Iterator[Session]:
+        """A session whose work commits when the block ends and rolls back if it raises."""
+        session = (self._write_sessions if write else self._sessions)()
+        try:
+            yield session
+            session.commit()
+        except BaseException:
+            session.rollback()
+            _run(session, _AFTER_ROLLBACK)
+            raise
+        else:
+            _run(session, _AFTER_COMMIT)
+        finally:
+            session.close()
+
+    def dispose(self) -> None:
+        self.engine.dispose()
+
+
+def get_database(request: Request) -> Database:
+    return request.app.state.database
+
+
+def get_session(request: Request, database: Annotated[Database, Depends(get_database)]) -> Iterator[Session]:
+    """The request's session: commits after the route returns and before the response is sent."""
+    with database.transaction(write=request.method not in ("GET", "HEAD", "OPTIONS")) as session:
+        yield session
+
+
+# scope="function": the exit (commit) runs before the response goes out, so a failed commit is a 500,
+# never a 201 for rows that do not exist.
+SessionDep = Annotated[Session, Depends(get_session, scope="function")]
+DatabaseDep = Annotated[Database, Depends(get_database)]

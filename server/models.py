@@ -1,0 +1,189 @@
+"""The SQL schema as SQLAlchemy 2 typed models. Tables are created only by migrations/ (a test compares them)."""
+
+from __future__ import annotations
+
+import enum
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    DateTime,
+    Enum,
+    ForeignKey,
+    Index,
+    Integer,
+    MetaData,
+    String,
+    TypeDecorator,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+# Stable constraint names, so migrations can refer to them on every backend.
+NAMING = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING)
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+class UTCDateTime(TypeDecorator[datetime]):
+    """Aware UTC datetimes in and out; SQLite stores no zone, so it is put back on the way out."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: Any) -> datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            raise ValueError("naive datetime: pass an aware (UTC) datetime")
+        return value.astimezone(UTC)
+
+    def process_result_value(self, value: datetime | None, dialect: Any) -> datetime | None:
+        if value is None:
+            return None
+        return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
+
+
+class Label(enum.StrEnum):
+    """A whole demo's quality, in the user's words."""
+
+    good = "good"
+    okay = "okay"
+    bad = "bad"
+
+
+class Role(enum.StrEnum):
+    admin = "admin"  # everything
+    labeler = "labeler"  # read and label
+
+
+LabelColumn = Enum(Label, name="label", native_enum=False, create_constraint=True, length=8,
+                   values_callable=lambda e: [m.value for m in e])
+RoleColumn = Enum(Role, name="role", native_enum=False, create_constraint=True, length=16,
+                  values_callable=lambda e: [m.value for m in e])
+
+
+class Dataset(Base):
+    """An uploaded robomimic file; the file itself is immutable and lives in the blob store."""
+
+    __tablename__ = "datasets"
+    __table_args__ = ({"sqlite_autoincrement": True},)  # ids never reused: old links cannot point elsewhere
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(255))
+    sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    size_bytes: Mapped[int] = mapped_column(BigInteger)
+    blob_key: Mapped[str] = mapped_column(String(512))
+    num_demos: Mapped[int] = mapped_column(Integer)
+    total_steps: Mapped[int] = mapped_column(BigInteger)
+    env_name: Mapped[str | None] = mapped_column(String(255))
+    env_args: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    obs_keys: Mapped[dict[str, Any]] = mapped_column(JSON)
+    """obs key -> {"shape", "dtype"}, over all demos (the first demo's shape where they differ)."""
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    created_by: Mapped[str] = mapped_column(String(100))
+
+    # passive_deletes: ON DELETE CASCADE removes children the session has not loaded.
+    demos: Mapped[list[Demo]] = relationship(back_populates="dataset", cascade="all, delete-orphan",
+                                             passive_deletes=True, order_by="Demo.number")
+    filter_keys: Mapped[list[FilterKey]] = relationship(back_populates="dataset", cascade="all, delete-orphan",
+                                                        passive_deletes=True, order_by="FilterKey.name")
+
+
+class Demo(Base):
+    """One demo_N group of a dataset, indexed from shapes and attributes only."""
+
+    __tablename__ = "demos"
+    __table_args__ = (
+        UniqueConstraint("dataset_id", "name", name="uq_demos_dataset_id_name"),
+        Index("ix_demos_dataset_id_number", "dataset_id", "number"),
+        Index("ix_demos_dataset_id_label", "dataset_id", "label"),
+        Index("ix_demos_dataset_id_source", "dataset_id", "source"),
+        {"sqlite_autoincrement": True},
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    dataset_id: Mapped[int] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"))
+    name: Mapped[str] = mapped_column(String(64))
+    number: Mapped[int] = mapped_column(BigInteger)
+    length: Mapped[int] = mapped_column(Integer)
+    source: Mapped[str | None] = mapped_column(String(255))
+    """The `*_operator_N` filter key the demo belongs to, e.g. `better_operator_1`."""
+    obs: Mapped[dict[str, Any]] = mapped_column(JSON)
+    """obs key -> {"shape": per-step shape, "dtype": name}."""
+    action: Mapped[dict[str, Any]] = mapped_column(JSON)
+    label: Mapped[Label | None] = mapped_column(LabelColumn)
+    """The value of the demo's latest label row, kept here (under a row lock) for filtering and sorting."""
+
+    dataset: Mapped[Dataset] = relationship(back_populates="demos")
+
+
+class FilterKey(Base):
+    """A robomimic `mask/<key>` of the uploaded file."""
+
+    __tablename__ = "filter_keys"
+    __table_args__ = (
+        UniqueConstraint("dataset_id", "name", name="uq_filter_keys_dataset_id_name"),
+        {"sqlite_autoincrement": True},
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    dataset_id: Mapped[int] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"))
+    name: Mapped[str] = mapped_column(String(255))
+    size: Mapped[int] = mapped_column(Integer)
+
+    dataset: Mapped[Dataset] = relationship(back_populates="filter_keys")
+
+
+class FilterKeyDemo(Base):
+    __tablename__ = "filter_key_demos"
+
+    filter_key_id: Mapped[int] = mapped_column(ForeignKey("filter_keys.id", ondelete="CASCADE"),
+                                               primary_key=True)
+    demo_id: Mapped[int] = mapped_column(ForeignKey("demos.id", ondelete="CASCADE"), primary_key=True,
+                                         index=True)
+
+
+class LabelEvent(Base):
+    """One labeling act: who, when, what (None clears). The latest row per demo is its label."""
+
+    __tablename__ = "label_events"
+    __table_args__ = (Index("ix_label_events_demo_id_id", "demo_id", "id"), {"sqlite_autoincrement": True})
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    demo_id: Mapped[int] = mapped_column(ForeignKey("demos.id", ondelete="CASCADE"))
+    label: Mapped[Label | None] = mapped_column(LabelColumn)
+    labeler: Mapped[str] = mapped_column(String(100))
+    token_id: Mapped[int | None] = mapped_column(ForeignKey("tokens.id", ondelete="SET NULL"), index=True)
+    origin: Mapped[str] = mapped_column(String(300))
+    """`api`, or `mask:<filter key>` for labels imported from the file."""
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class Token(Base):
+    """A bearer token, stored as its SHA-256 (tokens are 256 random bits, so a fast hash is enough)."""
+
+    __tablename__ = "tokens"
+    __table_args__ = ({"sqlite_autoincrement": True},)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(100), unique=True)
+    role: Mapped[Role] = mapped_column(RoleColumn)
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    prefix: Mapped[str] = mapped_column(String(16))
+    """The first characters of the token, so people can tell their tokens apart."""
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
