@@ -1,0 +1,123 @@
+"""The app factory: `create_app(settings)` wires the database, blob store, auth and routers together."""
+
+from __future__ import annotations
+
+import ipaddress
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from importlib.metadata import PackageNotFoundError, version
+
+from fastapi import APIRouter, FastAPI
+from fastapi.responses import JSONResponse
+from sqlalchemy import text
+from sqlalchemy.exc import SQLAlchemyError
+
+from server import migrate
+from server.auth.router import router as auth_router
+from server.blobstore import BlobStore, blob_store_from_settings
+from server.datasets.router import router as datasets_router
+from server.datasets.service import UsageCheck
+from server.datasets.upload import remove_stale_uploads
+from server.db import Database, DatabaseDep
+from server.demos.router import router as demos_router
+from server.errors import install_handlers
+from server.labels.router import router as labels_router
+from server.limits import BodyLimitMiddleware, NulInUrlMiddleware
+from server.settings import Settings, get_settings
+
+API_PREFIX = "/api/v1"
+UPLOAD_ROUTE = ("POST", f"{API_PREFIX}/datasets")
+
+
+class BindRefused(RuntimeError):
+    """Listening beyond loopback with auth disabled would open the data to the network."""
+
+
+def check_bind(host: str, auth_enabled: bool) -> None:
+    if auth_enabled:
+        return
+    try:
+        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name other than localhost may resolve anywhere
+        loopback = False
+    if not loopback:
+        raise BindRefused(
+            f"refusing to listen on {host} with auth disabled (DISCERN_AUTH_ENABLED=false): anyone who can "
+            "reach it could read and delete every dataset. Listen on 127.0.0.1, or enable auth."
+        )
+
+
+def open_database(settings: Settings) -> Database:
+    """The database, migrated if this setup migrates at start, else checked to be up to date."""
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    database = Database(settings.resolved_database_url())
+    try:
+        if settings.should_auto_migrate():
+            migrate.upgrade(database.engine)
+        else:
+            migrate.check_up_to_date(database.engine)
+    except BaseException:
+        database.dispose()
+        raise
+    return database
+
+
+def _version() -> str:
+    try:
+        return version("discern")
+    except PackageNotFoundError:
+        return "0+unknown"
+
+
+def create_app(
+    settings: Settings | None = None,
+    *,
+    database: Database | None = None,
+    blobs: BlobStore | None = None,
+    dataset_usage_checks: list[UsageCheck] | None = None,
+) -> FastAPI:
+    """The HTTP app. Pass `database` / `blobs` to reuse ones the caller manages (tests, the CLI)."""
+    settings = settings or get_settings()
+    database = database or open_database(settings)
+    blobs = blobs or blob_store_from_settings(settings)
+    remove_stale_uploads(settings.upload_dir)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        yield
+        database.dispose()
+
+    app = FastAPI(
+        title="Discern",
+        version=_version(),
+        summary="Find the good demonstrations in a mixed-quality robot dataset from a few labels.",
+        docs_url="/docs",
+        openapi_url="/openapi.json",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.database = database
+    app.state.blobs = blobs
+    app.state.dataset_usage_checks = list(dataset_usage_checks or [])
+    install_handlers(app)
+    app.add_middleware(BodyLimitMiddleware, limit=settings.max_json_bytes, exempt={UPLOAD_ROUTE})
+    app.add_middleware(NulInUrlMiddleware)
+
+    api = APIRouter(prefix=API_PREFIX)
+
+    @api.get("/health", tags=["health"])
+    def health(db: DatabaseDep) -> JSONResponse:
+        """Liveness and database reachability; the only route that needs no token."""
+        try:
+            with db.engine.connect() as connection:
+                connection.execute(text("SELECT 1"))
+        except SQLAlchemyError as exc:
+            return JSONResponse({"status": "unavailable", "detail": f"database unreachable: {exc}"}, 503)
+        return JSONResponse({"status": "ok", "version": app.version})
+
+    api.include_router(auth_router)
+    api.include_router(datasets_router)
+    api.include_router(demos_router)
+    api.include_router(labels_router)
+    app.include_router(api)
+    return app

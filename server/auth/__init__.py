@@ -1,0 +1,1 @@
+"""Bearer tokens and roles: `admin` does everything, `labeler` reads and labels."""

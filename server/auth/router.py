@@ -1,0 +1,33 @@
+from __future__ import annotations
+
+from fastapi import APIRouter, status
+
+from server.auth import service
+from server.auth.deps import AdminDep, PrincipalDep
+from server.auth.schemas import Me, TokenCreate, TokenCreated, TokenOut
+from server.db import SessionDep
+
+router = APIRouter(tags=["tokens"])
+
+
+@router.get("/me", response_model=Me)
+def whoami(principal: PrincipalDep) -> Me:
+    """The calling token's name and role."""
+    return Me(name=principal.name, role=principal.role)
+
+
+@router.get("/tokens", response_model=list[TokenOut])
+def list_tokens(session: SessionDep, _: AdminDep) -> list[TokenOut]:
+    return [TokenOut.model_validate(t) for t in service.list_tokens(session)]
+
+
+@router.post("/tokens", response_model=TokenCreated, status_code=status.HTTP_201_CREATED)
+def create_token(body: TokenCreate, session: SessionDep, _: AdminDep) -> TokenCreated:
+    token, value = service.create_token(session, body.name, body.role)
+    return TokenCreated.model_validate({**TokenOut.model_validate(token).model_dump(), "token": value})
+
+
+@router.delete("/tokens/{token_id}", status_code=status.HTTP_204_NO_CONTENT)
+def delete_token(token_id: int, session: SessionDep, _: AdminDep) -> None:
+    """Revoke a token; labels it recorded keep its name."""
+    service.delete_token(session, token_id)

@@ -1,0 +1,94 @@
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request, Response, status
+from starlette.concurrency import run_in_threadpool
+
+from server.auth.deps import AdminDep, PrincipalDep
+from server.datasets import service
+from server.datasets.schemas import DatasetOut
+from server.datasets.upload import receive_upload
+from server.db import SessionDep
+from server.deps import BlobsDep, SettingsDep, UsageChecksDep
+
+router = APIRouter(prefix="/datasets", tags=["datasets"])
+
+_UPLOAD_BODY = {
+    "requestBody": {
+        "required": True,
+        "description": "The robomimic HDF5 file: the raw body, or a form with a `file` part.",
+        "content": {
+            "application/x-hdf5": {"schema": {"type": "string", "format": "binary"}},
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "required": ["file"],
+                    "properties": {
+                        "file": {"type": "string", "format": "binary"},
+                        "name": {"type": "string", "description": "Dataset name (default: the file name)."},
+                    },
+                }
+            },
+        },
+    }
+}
+
+
+@router.post(
+    "",
+    response_model=DatasetOut,
+    status_code=status.HTTP_201_CREATED,
+    openapi_extra=_UPLOAD_BODY,
+    responses={
+        200: {"model": DatasetOut, "description": "These bytes were uploaded before: the existing dataset."},
+        400: {"description": "Aborted or malformed upload."},
+        413: {"description": "Larger than DISCERN_MAX_UPLOAD_BYTES."},
+        415: {"description": "Neither application/x-hdf5 nor multipart/form-data."},
+        422: {"description": "Not a usable robomimic file; the message names the problem."},
+    },
+)
+async def upload_dataset(
+    request: Request,
+    response: Response,
+    session: SessionDep,
+    blobs: BlobsDep,
+    settings: SettingsDep,
+    principal: AdminDep,
+    name: Annotated[str | None, Query(max_length=1000, description="Dataset name; required for a raw body.")] = None,
+) -> DatasetOut:
+    """Upload a robomimic HDF5 file, streamed to disk, checked, stored and indexed in one transaction."""
+    staged = await receive_upload(request, settings.upload_dir, settings.max_upload_bytes, name)
+
+    def store() -> tuple[DatasetOut, bool]:
+        dataset, created = service.add_dataset(session, blobs, staged, principal)
+        return DatasetOut.build(dataset, service.sources_of(session, [dataset.id])[dataset.id]), created
+
+    try:
+        out, created = await run_in_threadpool(store)
+    finally:
+        staged.discard()
+    if not created:
+        response.status_code = status.HTTP_200_OK
+    return out
+
+
+@router.get("", response_model=list[DatasetOut])
+def list_datasets(session: SessionDep, _: PrincipalDep) -> list[DatasetOut]:
+    datasets = service.list_datasets(session)
+    sources = service.sources_of(session, [d.id for d in datasets])
+    return [DatasetOut.build(d, sources[d.id]) for d in datasets]
+
+
+@router.get("/{dataset_id}", response_model=DatasetOut)
+def get_dataset(dataset_id: int, session: SessionDep, _: PrincipalDep) -> DatasetOut:
+    dataset = service.get_dataset(session, dataset_id)
+    return DatasetOut.build(dataset, service.sources_of(session, [dataset_id])[dataset_id])
+
+
+@router.delete("/{dataset_id}", status_code=status.HTTP_204_NO_CONTENT,
+               responses={409: {"description": "A job is using the dataset."}})
+def delete_dataset(dataset_id: int, session: SessionDep, blobs: BlobsDep, checks: UsageChecksDep,
+                   _: AdminDep) -> None:
+    """Delete a dataset: its rows, labels included, and its stored file."""
+    service.delete_dataset(session, blobs, dataset_id, checks)

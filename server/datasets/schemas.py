@@ -1,0 +1,49 @@
+from __future__ import annotations
+
+from datetime import datetime
+
+from pydantic import BaseModel, Field
+
+from server.models import Dataset
+
+
+class ArrayShape(BaseModel):
+    shape: list[int] = Field(description="Shape of one time step.")
+    dtype: str
+
+
+class FilterKeyOut(BaseModel):
+    name: str
+    size: int = Field(description="Number of demos in the filter key.")
+
+
+class DatasetOut(BaseModel):
+    id: int
+    name: str
+    sha256: str
+    size_bytes: int
+    num_demos: int
+    total_steps: int
+    env_name: str | None
+    obs_keys: dict[str, ArrayShape]
+    filter_keys: list[FilterKeyOut]
+    sources: list[str] = Field(description="Demo sources found in the file's `*_operator_N` filter keys.")
+    created_at: datetime
+    created_by: str
+
+    @classmethod
+    def build(cls, dataset: Dataset, sources: list[str]) -> DatasetOut:
+        return cls(
+            id=dataset.id,
+            name=dataset.name,
+            sha256=dataset.sha256,
+            size_bytes=dataset.size_bytes,
+            num_demos=dataset.num_demos,
+            total_steps=dataset.total_steps,
+            env_name=dataset.env_name,
+            obs_keys=dataset.obs_keys,
+            filter_keys=[FilterKeyOut(name=k.name, size=k.size) for k in dataset.filter_keys],
+            sources=sources,
+            created_at=dataset.created_at,
+            created_by=dataset.created_by,
+        )

@@ -1,0 +1,174 @@
+"""Datasets: check an upload with the foundation's rules, store it, index its demos; list, get, delete."""
+
+from __future__ import annotations
+
+import re
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import insert, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session, selectinload
+
+from server.auth.service import Principal
+from server.blobstore import BlobStore
+from server.datasets.upload import StagedUpload
+from server.db import after_commit, after_rollback
+from server.errors import Conflict, NotFound, Unprocessable
+from server.models import Dataset, Demo, FilterKey, FilterKeyDemo
+from worker.demofile import DemoFile, DemoFileError, DemoInfo, demo_sort_key, validate
+
+OPERATOR_KEY = re.compile(r".+_operator_\d+")
+_MAX_BIGINT = 2**63 - 1
+
+UsageCheck = Callable[[Session, Dataset], str | None]
+"""Says why a dataset cannot be deleted right now ("job 7 is training on it"), or None when it can.
+
+The app keeps a list of these (`app.state.dataset_usage_checks`); the jobs service adds its own, so deleting a
+dataset a job is using answers 409 without this module knowing about jobs.
+"""
+
+
+@dataclass
+class FileIndex:
+    """What SQL records of a checked file."""
+
+    infos: list[DemoInfo]
+    masks: dict[str, list[str]]
+    env_args: dict[str, Any] | None
+    sources: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def obs_keys(self) -> dict[str, dict[str, Any]]:
+        keys: dict[str, dict[str, Any]] = {}
+        for info in self.infos:
+            for key, array in info.obs.items():
+                keys.setdefault(key, {"shape": list(array.shape), "dtype": array.dtype})
+        return keys
+
+
+def index_file(path: Path, display_name: str) -> FileIndex:
+    """Validate a file and read what the index needs; Unprocessable (422) naming the problem otherwise."""
+    try:
+        infos = validate(path)
+        with DemoFile(path) as f:
+            masks = f.masks
+            env_args = f.env_args
+    except DemoFileError as exc:
+        # The messages name the temporary file; the user knows it by the name they gave it.
+        message = str(exc).replace(repr(str(path)), repr(display_name)).replace(str(path), display_name)
+        raise Unprocessable(message) from None
+    for info in infos:
+        if demo_sort_key(info.name) > _MAX_BIGINT:
+            raise Unprocessable(f"{info.name}: demo number too large")
+    sources: dict[str, str] = {}
+    for key in sorted(masks):  # a demo in several operator keys takes the first by name
+        if OPERATOR_KEY.fullmatch(key):
+            for demo in masks[key]:
+                sources.setdefault(demo, key)
+    return FileIndex(infos=infos, masks=masks, env_args=env_args, sources=sources)
+
+
+def find_by_sha256(session: Session, sha256: str) -> Dataset | None:
+    return session.scalars(select(Dataset).where(Dataset.sha256 == sha256)).one_or_none()
+
+
+def add_dataset(session: Session, blobs: BlobStore, staged: StagedUpload, principal: Principal
+                ) -> tuple[Dataset, bool]:
+    """Index and store an upload in the caller's transaction. Returns (dataset, created); the same bytes
+    again return the existing dataset. The blob is removed again if the transaction rolls back."""
+    index = index_file(staged.path, staged.name)
+    existing = find_by_sha256(session, staged.sha256)
+    if existing is not None:
+        return existing, False
+
+    env_name = index.env_args.get("env_name") if index.env_args else None
+    dataset = Dataset(
+        name=staged.name,
+        sha256=staged.sha256,
+        size_bytes=staged.size,
+        blob_key=f"datasets/{uuid.uuid4().hex}.hdf5",
+        num_demos=len(index.infos),
+        total_steps=sum(info.length for info in index.infos),
+        env_name=str(env_name)[:255] if env_name is not None else None,
+        env_args=index.env_args,
+        obs_keys=index.obs_keys,
+        created_by=principal.name,
+    )
+    try:
+        with session.begin_nested():  # a savepoint, so losing a race on sha256 leaves the transaction usable
+            session.add(dataset)
+            session.flush()
+            demos = [
+                Demo(
+                    dataset_id=dataset.id,
+                    name=info.name,
+                    number=demo_sort_key(info.name),
+                    length=info.length,
+                    source=index.sources.get(info.name),
+                    obs={k: {"shape": list(a.shape), "dtype": a.dtype} for k, a in info.obs.items()},
+                    action={"shape": list(info.action.shape), "dtype": info.action.dtype},
+                )
+                for info in index.infos
+            ]
+            session.add_all(demos)
+            keys = [FilterKey(dataset_id=dataset.id, name=k, size=len(m)) for k, m in index.masks.items()]
+            session.add_all(keys)
+            session.flush()
+            demo_ids = {d.name: d.id for d in demos}
+            members = [
+                {"filter_key_id": key.id, "demo_id": demo_ids[name]}
+                for key in keys
+                for name in dict.fromkeys(index.masks[key.name])  # a name listed twice counts once
+            ]
+            if members:
+                session.execute(insert(FilterKeyDemo), members)
+    except IntegrityError:
+        existing = find_by_sha256(session, staged.sha256)  # the same bytes, uploaded concurrently
+        if existing is None:
+            raise
+        return existing, False
+
+    blobs.put_file(dataset.blob_key, staged.path)
+    key = dataset.blob_key
+    after_rollback(session, lambda: blobs.delete(key))
+    return dataset, True
+
+
+def list_datasets(session: Session) -> list[Dataset]:
+    return list(session.scalars(select(Dataset).options(selectinload(Dataset.filter_keys)).order_by(Dataset.id)))
+
+
+def get_dataset(session: Session, dataset_id: int) -> Dataset:
+    dataset = session.get(Dataset, dataset_id, options=[selectinload(Dataset.filter_keys)])
+    if dataset is None:
+        raise NotFound(f"no dataset with id {dataset_id}")
+    return dataset
+
+
+def sources_of(session: Session, dataset_ids: list[int]) -> dict[int, list[str]]:
+    rows = session.execute(
+        select(Demo.dataset_id, Demo.source)
+        .where(Demo.dataset_id.in_(dataset_ids), Demo.source.is_not(None))
+        .distinct()
+    )
+    found: dict[int, list[str]] = {i: [] for i in dataset_ids}
+    for dataset_id, source in rows:
+        found[dataset_id].append(source)
+    return {i: sorted(s) for i, s in found.items()}
+
+
+def delete_dataset(session: Session, blobs: BlobStore, dataset_id: int, checks: list[UsageCheck]) -> None:
+    """Remove the rows now and the blob once that has committed; 409 while something uses the dataset."""
+    dataset = get_dataset(session, dataset_id)
+    for check in checks:
+        reason = check(session, dataset)
+        if reason:
+            raise Conflict(f"dataset {dataset_id} is in use and cannot be deleted: {reason}")
+    key = dataset.blob_key
+    session.delete(dataset)  # demos, labels and filter keys go by ON DELETE CASCADE
+    session.flush()
+    after_commit(session, lambda: blobs.delete(key))

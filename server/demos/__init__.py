@@ -1,0 +1,1 @@
+"""Demos of a dataset: paged listing with sorting and filters, one demo, trajectory arrays for plots."""

@@ -1,0 +1,66 @@
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+from fastapi.responses import JSONResponse
+
+from server.auth.deps import PrincipalDep
+from server.datasets.service import get_dataset
+from server.db import SessionDep
+from server.demos import service
+from server.demos.schemas import DemoDetail, DemoOut, DemoPage, Trajectory
+from server.deps import BlobsDep, SettingsDep
+from server.models import Label
+
+router = APIRouter(prefix="/datasets/{dataset_id}/demos", tags=["demos"])
+
+_SORT = "^-?(" + "|".join(service.SORT_KEYS) + ")$"
+
+
+@router.get("", response_model=DemoPage)
+def list_demos(
+    dataset_id: int,
+    session: SessionDep,
+    _: PrincipalDep,
+    offset: Annotated[int, Query(ge=0)] = 0,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    sort: Annotated[str, Query(pattern=_SORT, description="name (numeric), length, label or source; "
+                                                          "'-' in front for descending.")] = "name",
+    label: Annotated[list[Label] | None, Query(description="Only demos with these labels (repeatable).")] = None,
+    unlabeled: Annotated[bool | None, Query(description="true: unlabeled demos (besides `label`); "
+                                                        "false: labeled ones.")] = None,
+    source: Annotated[str | None, Query(max_length=255)] = None,
+    filter_key: Annotated[str | None, Query(max_length=255, description="Only demos in this filter key.")] = None,
+) -> DemoPage:
+    items, total = service.list_demos(session, dataset_id, offset=offset, limit=limit, sort=sort,
+                                      labels=label or [], unlabeled=unlabeled, source=source,
+                                      filter_key=filter_key)
+    return DemoPage(items=[DemoOut.model_validate(d) for d in items], total=total, offset=offset, limit=limit)
+
+
+@router.get("/{demo}", response_model=DemoDetail)
+def get_demo(dataset_id: int, demo: str, session: SessionDep, _: PrincipalDep) -> DemoDetail:
+    row = service.get_demo(session, dataset_id, demo)
+    return DemoDetail.model_validate({**DemoOut.model_validate(row).model_dump(),
+                                      "filter_keys": service.demo_filter_keys(session, row)})
+
+
+@router.get("/{demo}/trajectory", response_model=Trajectory)
+def get_trajectory(
+    dataset_id: int,
+    demo: str,
+    session: SessionDep,
+    blobs: BlobsDep,
+    settings: SettingsDep,
+    _: PrincipalDep,
+    keys: Annotated[list[str] | None, Query(description="actions, rewards, dones, states or obs/<key>; "
+                                                        "repeat or separate by commas. Default: actions and "
+                                                        "the low-dimensional observations.")] = None,
+    stride: Annotated[int, Query(ge=1, le=1_000_000, description="Every stride-th time step.")] = 1,
+) -> JSONResponse:
+    row = service.get_demo(session, dataset_id, demo)
+    wanted = [k.strip() for part in (keys or []) for k in part.split(",") if k.strip()]
+    data = service.trajectory(blobs, get_dataset(session, dataset_id), row, wanted, stride,
+                              settings.max_trajectory_values)
+    return JSONResponse(data)  # already plain lists: skip re-validating up to millions of numbers

@@ -1,0 +1,45 @@
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.datasets.schemas import ArrayShape
+from server.models import Label
+
+
+class DemoOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    name: str
+    length: int = Field(description="Number of time steps (actions).")
+    source: str | None = Field(description="The `*_operator_N` filter key the demo is in, if any.")
+    label: Label | None
+    obs: dict[str, ArrayShape]
+    action: ArrayShape
+
+
+class DemoDetail(DemoOut):
+    filter_keys: list[str]
+
+
+class DemoPage(BaseModel):
+    items: list[DemoOut]
+    total: int = Field(description="Demos matching the filters, over all pages.")
+    offset: int
+    limit: int
+
+
+class TrajectoryArray(BaseModel):
+    shape: list[int]
+    dtype: str
+    data: list[Any]
+
+
+class Trajectory(BaseModel):
+    demo: str
+    length: int
+    stride: int
+    steps: list[int] = Field(description="The time step of each row.")
+    arrays: dict[str, TrajectoryArray]

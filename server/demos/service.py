@@ -1,0 +1,152 @@
+"""Reading demos: from SQL for listings, from the stored file for trajectories."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from sqlalchemy import case, func, select
+from sqlalchemy.orm import Session
+
+from server.blobstore import BlobStore
+from server.datasets.service import get_dataset
+from server.errors import NotFound, PayloadTooLarge, Unprocessable
+from server.models import Dataset, Demo, FilterKey, FilterKeyDemo, Label
+from worker.demofile import DemoFile
+
+SORT_KEYS = ("name", "length", "label", "source")
+# Labels sort best first; unlabeled demos come last either way.
+_LABEL_RANK = case({Label.good.value: 0, Label.okay.value: 1, Label.bad.value: 2}, value=Demo.label, else_=3)
+
+
+def get_demo(session: Session, dataset_id: int, name: str) -> Demo:
+    demo = session.scalars(select(Demo).where(Demo.dataset_id == dataset_id, Demo.name == name)).one_or_none()
+    if demo is None:
+        get_dataset(session, dataset_id)  # 404 for the dataset first, when that is what is missing
+        raise NotFound(f"dataset {dataset_id} has no demo {name!r}")
+    return demo
+
+
+def filter_key_id(session: Session, dataset: Dataset, name: str) -> int:
+    for key in dataset.filter_keys:
+        if key.name == name:
+            return key.id
+    known = ", ".join(k.name for k in dataset.filter_keys) or "none"
+    raise Unprocessable(f"dataset {dataset.id} has no filter key {name!r}; its filter keys: {known}")
+
+
+def list_demos(
+    session: Session,
+    dataset_id: int,
+    *,
+    offset: int,
+    limit: int,
+    sort: str,
+    labels: list[Label],
+    unlabeled: bool | None,
+    source: str | None,
+    filter_key: str | None,
+) -> tuple[list[Demo], int]:
+    """One page of demos and the number matching the filters.
+
+    `labels` and `unlabeled=true` add up (good or unlabeled); `unlabeled=false` alone means labeled only.
+    """
+    dataset = get_dataset(session, dataset_id)
+    query = select(Demo).where(Demo.dataset_id == dataset_id)
+    if labels and unlabeled:
+        query = query.where(Demo.label.in_(labels) | Demo.label.is_(None))
+    elif labels:
+        query = query.where(Demo.label.in_(labels))
+    elif unlabeled is True:
+        query = query.where(Demo.label.is_(None))
+    elif unlabeled is False:
+        query = query.where(Demo.label.is_not(None))
+    if source is not None:
+        query = query.where(Demo.source == source)
+    if filter_key is not None:
+        key_id = filter_key_id(session, dataset, filter_key)
+        query = query.where(Demo.id.in_(select(FilterKeyDemo.demo_id).where(FilterKeyDemo.filter_key_id == key_id)))
+
+    total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
+    descending = sort.startswith("-")
+    key = sort.lstrip("-")
+    column: Any = {"name": Demo.number, "length": Demo.length, "label": _LABEL_RANK, "source": Demo.source}[key]
+    order = []
+    if key == "label":  # unlabeled last in both directions
+        order.append((Demo.label.is_(None)).asc())
+    if key == "source":
+        order.append((Demo.source.is_(None)).asc())
+    order.append(column.desc() if descending else column.asc())
+    order.append(Demo.number.desc() if descending and key == "name" else Demo.number.asc())
+    items = list(session.scalars(query.order_by(*order).offset(offset).limit(limit)))
+    return items, total
+
+
+def demo_filter_keys(session: Session, demo: Demo) -> list[str]:
+    return list(session.scalars(
+        select(FilterKey.name).join(FilterKeyDemo, FilterKeyDemo.filter_key_id == FilterKey.id)
+        .where(FilterKeyDemo.demo_id == demo.id).order_by(FilterKey.name)
+    ))
+
+
+def _available(demo: Demo, f: DemoFile) -> list[str]:
+    info = f.info(demo.name)
+    keys = ["actions"] + [f"obs/{k}" for k in info.obs]
+    keys += [k for k, present in (("rewards", info.has_rewards), ("dones", info.has_dones),
+                                  ("states", info.has_states)) if present]
+    return keys
+
+
+def _plain(array: np.ndarray) -> list[Any]:
+    """JSON-ready values; NaN and infinities (not JSON) become null."""
+    if array.dtype.kind == "f" and not np.isfinite(array).all():
+        values = array.astype(object)
+        values[~np.isfinite(array)] = None
+        return values.tolist()
+    return array.tolist()
+
+
+def trajectory(blobs: BlobStore, dataset: Dataset, demo: Demo, keys: list[str], stride: int,
+               max_values: int) -> dict[str, Any]:
+    """Arrays of one demo, every stride-th step, for plotting.
+
+    Keys are `actions`, `rewards`, `dones`, `states` and `obs/<key>`; none means actions and the
+    low-dimensional observations. The number of values is capped so one request cannot ask for gigabytes.
+    """
+    steps = math.ceil(demo.length / stride)
+    if not keys:
+        keys = ["actions"] + [f"obs/{k}" for k, v in demo.obs.items() if len(v["shape"]) <= 1]
+    keys = list(dict.fromkeys(keys))
+    with DemoFile(blobs.local_path(dataset.blob_key)) as f:
+        available = _available(demo, f)
+        unknown = [k for k in keys if k not in available]
+        if unknown:
+            raise Unprocessable(
+                f"{demo.name} has no array {', '.join(map(repr, unknown))}; it has: {', '.join(available)}"
+            )
+        shapes = {"actions": demo.action["shape"], **{f"obs/{k}": v["shape"] for k, v in demo.obs.items()}}
+        estimate = sum(steps * math.prod(shapes.get(k, [1])) for k in keys)
+        if estimate > max_values:
+            raise PayloadTooLarge(
+                f"{estimate} values asked for, more than the limit of {max_values} "
+                "(DISCERN_MAX_TRAJECTORY_VALUES): ask for fewer keys or a larger stride"
+            )
+        arrays: dict[str, Any] = {}
+        for key in keys:
+            if key.startswith("obs/"):
+                full = f.obs(demo.name, key[len("obs/"):])
+            elif key == "actions":
+                full = f.actions(demo.name)
+            else:
+                full = getattr(f, key)(demo.name)
+            values = full[::stride]
+            arrays[key] = {"shape": list(values.shape), "dtype": str(values.dtype), "data": _plain(values)}
+        total = sum(math.prod(a["shape"]) for a in arrays.values())
+        if total > max_values:  # states, whose width the index does not record
+            raise PayloadTooLarge(
+                f"{total} values asked for, more than the limit of {max_values} "
+                "(DISCERN_MAX_TRAJECTORY_VALUES): ask for fewer keys or a larger stride"
+            )
+    return {"demo": demo.name, "length": demo.length, "stride": stride,
+            "steps": list(range(0, demo.length, stride)), "arrays": arrays}

@@ -1,0 +1,92 @@
+"""A cap on request bodies other than uploads, so a huge JSON body is refused instead of read into memory."""
+
+from __future__ import annotations
+
+import json
+
+from starlette.exceptions import HTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+
+class _TooLarge(HTTPException):
+    """An HTTPException, so FastAPI's body parsing passes it on as a 413 rather than a generic 400."""
+
+
+class BodyLimitMiddleware:
+    """413 for bodies over `limit` bytes, by Content-Length up front or by counting a chunked body.
+
+    Routes that stream their body to disk themselves (uploads) are exempt and enforce their own limit.
+    """
+
+    def __init__(self, app: ASGIApp, limit: int, exempt: set[tuple[str, str]]) -> None:
+        self.app = app
+        self.limit = limit
+        self.exempt = exempt
+
+    def _message(self) -> str:
+        return f"request body is larger than the limit of {self.limit} bytes (DISCERN_MAX_JSON_BYTES)"
+
+    async def _refuse(self, send: Send) -> None:
+        body = json.dumps({"detail": self._message()}).encode()
+        await send({"type": "http.response.start", "status": 413,
+                    "headers": [(b"content-type", b"application/json"),
+                                (b"content-length", str(len(body)).encode()),
+                                (b"connection", b"close")]})
+        await send({"type": "http.response.body", "body": body})
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or (scope["method"], scope["path"].rstrip("/")) in self.exempt:
+            await self.app(scope, receive, send)
+            return
+        for name, value in scope.get("headers", []):
+            if name == b"content-length":
+                try:
+                    declared = int(value)
+                except ValueError:
+                    declared = 0
+                if declared > self.limit:
+                    await self._refuse(send)
+                    return
+
+        received = 0
+        started = False
+
+        async def counting_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.limit:
+                    raise _TooLarge(413, self._message())
+            return message
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, counting_receive, tracking_send)
+        except _TooLarge:
+            if started:
+                raise
+            await self._refuse(send)
+
+
+class NulInUrlMiddleware:
+    """400 for a NUL character anywhere in the URL: no name Discern stores can contain one, and PostgreSQL
+    refuses to even compare text with it, so it is turned away before it reaches a query."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and ("\x00" in scope["path"] or b"%00" in scope.get("query_string", b"")):
+            body = json.dumps({"detail": "the URL contains a NUL character (%00), which no name may contain"})
+            await send({"type": "http.response.start", "status": 400,
+                        "headers": [(b"content-type", b"application/json"),
+                                    (b"content-length", str(len(body)).encode())]})
+            await send({"type": "http.response.body", "body": body.encode()})
+            return
+        await self.app(scope, receive, send)
