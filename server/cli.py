@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, NoReturn
 
 import typer
 from rich.console import Console
@@ -17,7 +17,161 @@ app = typer.Typer(help="Discern: find the good demonstrations in a mixed-quality
 app.add_typer(sim_app, name="sim")
 app.command()(fit)
 app.command()(rank)
+db_app = typer.Typer(help="The database schema (Alembic migrations).", no_args_is_help=True)
+token_app = typer.Typer(help="Bearer tokens for the service.", no_args_is_help=True)
+app.add_typer(db_app, name="db")
+app.add_typer(token_app, name="token")
 out = Console(stderr=True)
+
+
+def _say(message: str) -> None:
+    """A line on stderr, unwrapped (URLs and commands stay copyable)."""
+    typer.echo(message, err=True)
+
+
+def _fail(message: str) -> NoReturn:
+    _say(f"error: {message}")
+    raise typer.Exit(2)
+
+
+def _open_database(settings):  # type: ignore[no-untyped-def]
+    """The service's database, migrated on the embedded default, else checked (heavy imports load here)."""
+    from server.app import open_database
+    from server.migrate import SchemaOutOfDate
+
+    try:
+        return open_database(settings)
+    except SchemaOutOfDate as exc:
+        _fail(str(exc))
+
+
+@app.command()
+def serve(
+    host: Annotated[str | None, typer.Option(help="Address to listen on (default DISCERN_HOST, 127.0.0.1).")] = None,
+    port: Annotated[int | None, typer.Option(help="Port (default DISCERN_PORT, 8000).")] = None,
+) -> None:
+    """Run the HTTP service. On an empty database it creates an admin token and prints a sign-in URL."""
+    import uvicorn
+
+    from server.app import BindRefused, check_bind, create_app
+    from server.auth.service import ensure_first_admin
+
+    settings = get_settings()
+    updates = {k: v for k, v in (("host", host), ("port", port)) if v is not None}
+    settings = settings.model_copy(update=updates) if updates else settings
+    try:
+        check_bind(settings.host, settings.auth_enabled)
+    except BindRefused as exc:
+        _fail(str(exc))
+    database = _open_database(settings)
+    api = create_app(settings, database=database)
+    if settings.auth_enabled:
+        value = ensure_first_admin(database)
+        if value is not None:
+            typer.echo("Created the first admin token (shown only now; keep it, or make more with "
+                       "`discern token create`).")
+            typer.echo(f"Sign in: {settings.base_url()}/#token={value}")
+    else:
+        _say("Auth is disabled (DISCERN_AUTH_ENABLED=false): every request acts as admin.")
+    _say(f"API on {settings.base_url()}/api/v1, documentation on {settings.base_url()}/docs")
+    uvicorn.run(api, host=settings.host, port=settings.port, log_level="info")
+
+
+@db_app.command("upgrade")
+def db_upgrade(
+    revision: Annotated[str, typer.Option(help="Target revision.")] = "head",
+) -> None:
+    """Apply the migrations to DISCERN_DATABASE_URL (the embedded SQLite file when unset)."""
+    from server import migrate
+    from server.db import make_engine
+
+    settings = get_settings()
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    engine = make_engine(settings.resolved_database_url())
+    try:
+        before = migrate.current_revision(engine)
+        migrate.upgrade(engine, revision)
+        after = migrate.current_revision(engine)
+    finally:
+        engine.dispose()
+    where = engine.url.render_as_string(hide_password=True)
+    if before == after:
+        _say(f"{where} is already at {after}")
+    else:
+        _say(f"{where}: {before or 'empty'} -> {after}")
+
+
+@db_app.command("current")
+def db_current() -> None:
+    """Print the database's revision and the newest one this version knows."""
+    from server import migrate
+    from server.db import make_engine
+
+    engine = make_engine(get_settings().resolved_database_url())
+    try:
+        current = migrate.current_revision(engine)
+    finally:
+        engine.dispose()
+    typer.echo(f"current: {current or 'none'}\nhead: {migrate.head_revision()}")
+
+
+@token_app.command("create")
+def token_create(
+    name: Annotated[str, typer.Option(help="Who uses the token; recorded as the labeler of their labels.")],
+    role: Annotated[str, typer.Option(help="admin (everything) or labeler (read and label).")] = "labeler",
+) -> None:
+    """Create a token and print it on stdout (only its hash is stored)."""
+    from server.auth.service import create_token
+    from server.errors import ServiceError
+    from server.models import Role
+
+    if role not in {r.value for r in Role}:
+        _fail(f"unknown role {role!r}: use admin or labeler")
+    database = _open_database(get_settings())
+    try:
+        with database.transaction() as session:
+            _, value = create_token(session, name, Role(role))
+    except ServiceError as exc:
+        _fail(exc.message)
+    finally:
+        database.dispose()
+    _say(f"Created {role} token {name!r}.")
+    typer.echo(value)
+
+
+@token_app.command("list")
+def token_list() -> None:
+    """The tokens: id, name, role, first characters, creation time."""
+    from server.auth.service import list_tokens
+
+    database = _open_database(get_settings())
+    try:
+        with database.transaction(write=False) as session:
+            rows = [(t.id, t.name, t.role.value, t.prefix, t.created_at) for t in list_tokens(session)]
+    finally:
+        database.dispose()
+    for token_id, name, role, prefix, created in rows:
+        typer.echo(f"{token_id}\t{name}\t{role}\t{prefix}...\t{created:%Y-%m-%d %H:%M}")
+
+
+@token_app.command("delete")
+def token_delete(name: Annotated[str, typer.Option(help="Name of the token to revoke.")]) -> None:
+    """Revoke a token; the labels it recorded keep its name."""
+    from sqlalchemy import select
+
+    from server.auth.service import delete_token
+    from server.models import Token
+
+    database = _open_database(get_settings())
+    try:
+        with database.transaction() as session:
+            token_id = session.scalar(select(Token.id).where(Token.name == name))
+            if token_id is None:
+                _fail(f"no token named {name!r}")
+            delete_token(session, token_id)
+    finally:
+        database.dispose()
+    _say(f"Deleted token {name!r}.")
 
 
 @app.command()
