@@ -1,0 +1,208 @@
+"""Tokens and roles: every route but health needs a token; admin-only routes refuse labelers."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+from typer.testing import CliRunner
+
+from server.app import BindRefused, check_bind
+from server.auth.service import ensure_first_admin, hash_token
+from server.models import Token
+from tests.api.conftest import Api, make_settings, start_api
+
+# Routes a labeler may call: reading and labeling. Everything else is admin-only.
+LABELER_ROUTES = {
+    ("GET", "/api/v1/me"),
+    ("GET", "/api/v1/datasets"),
+    ("GET", "/api/v1/datasets/{dataset_id}"),
+    ("GET", "/api/v1/datasets/{dataset_id}/demos"),
+    ("GET", "/api/v1/datasets/{dataset_id}/demos/{demo}"),
+    ("GET", "/api/v1/datasets/{dataset_id}/demos/{demo}/trajectory"),
+    ("GET", "/api/v1/datasets/{dataset_id}/demos/{demo}/labels"),
+    ("GET", "/api/v1/datasets/{dataset_id}/label-counts"),
+    ("PUT", "/api/v1/datasets/{dataset_id}/demos/{demo}/label"),
+    ("DELETE", "/api/v1/datasets/{dataset_id}/demos/{demo}/label"),
+}
+PUBLIC_ROUTES = {("GET", "/api/v1/health")}
+
+
+def _routes(api: Api) -> list[tuple[str, str]]:
+    """Every API route, from the OpenAPI document (which lists what the app serves)."""
+    paths = api.app.openapi()["paths"]
+    return sorted((method.upper(), path) for path, methods in paths.items() for method in methods
+                  if path.startswith("/api/v1"))
+
+
+def _call(api: Api, method: str, path: str, headers: dict[str, str]):  # type: ignore[no-untyped-def]
+    url = path.replace("{dataset_id}", "1").replace("{demo}", "demo_0").replace("{token_id}", "1")
+    body = {"label": "good"} if method == "PUT" else {"name": "someone", "role": "labeler"}
+    kwargs = {"json": body} if method in ("PUT", "POST") else {}
+    return api.client.request(method, url, headers=headers, **kwargs)
+
+
+def test_the_route_table_is_the_one_these_tests_know(api: Api) -> None:
+    """A new route must be classified here, so the role checks below cover it."""
+    routes = set(_routes(api))
+    assert LABELER_ROUTES <= routes
+    assert PUBLIC_ROUTES <= routes
+    admin_only = routes - LABELER_ROUTES - PUBLIC_ROUTES
+    assert admin_only == {
+        ("POST", "/api/v1/datasets"), ("DELETE", "/api/v1/datasets/{dataset_id}"),
+        ("POST", "/api/v1/datasets/{dataset_id}/label-imports"),
+        ("GET", "/api/v1/tokens"), ("POST", "/api/v1/tokens"), ("DELETE", "/api/v1/tokens/{token_id}"),
+    }
+
+
+def test_every_route_but_health_is_401_without_a_valid_token(api: Api, demo_file) -> None:
+    api.upload(demo_file)
+    before = api.snapshot()
+    for method, path in _routes(api):
+        if (method, path) in PUBLIC_ROUTES:
+            continue
+        for headers, phrase in (({}, "missing bearer token"),
+                                ({"Authorization": "Bearer dsc_not-a-real-token"}, "invalid bearer token"),
+                                ({"Authorization": "Basic cm9vdDpyb290"}, "missing bearer token"),
+                                ({"Authorization": f"Bearer {'x' * 64}"}, "invalid bearer token")):
+            response = _call(api, method, path, headers)
+            assert response.status_code == 401, (method, path, headers, response.text)
+            assert phrase in response.json()["detail"]
+            assert response.headers["www-authenticate"] == "Bearer"
+    assert api.snapshot() == before
+    health = api.client.get("/api/v1/health")
+    assert health.status_code == 200
+    assert health.json()["status"] == "ok"
+
+
+def test_admin_routes_are_403_for_a_labeler(api: Api, demo_file) -> None:
+    api.upload(demo_file)
+    before = api.snapshot()
+    for method, path in _routes(api):
+        if (method, path) in LABELER_ROUTES | PUBLIC_ROUTES:
+            continue
+        response = _call(api, method, path, api.labeler)
+        assert response.status_code == 403, (method, path, response.text)
+        assert response.json()["detail"] == "this needs the admin role; token 'lena' has role labeler"
+    upload = api.client.post("/api/v1/datasets?name=x", content=demo_file.read_bytes(),
+                             headers={**api.labeler, "Content-Type": "application/x-hdf5"})
+    assert upload.status_code == 403
+    assert api.snapshot() == before
+
+
+def test_a_labeler_can_read_and_label(api: Api, demo_file) -> None:
+    api.upload(demo_file)
+    for method, path in sorted(LABELER_ROUTES):
+        response = _call(api, method, path, api.labeler)
+        assert response.status_code == 200, (method, path, response.text)
+    assert api.client.get("/api/v1/me", headers=api.labeler).json() == {"name": "lena", "role": "labeler"}
+
+
+def test_tokens_over_http(api: Api) -> None:
+    created = api.client.post("/api/v1/tokens", json={"name": "Ada", "role": "labeler"}, headers=api.admin)
+    assert created.status_code == 201, created.text
+    body = created.json()
+    assert body["name"] == "Ada" and body["role"] == "labeler"
+    assert re.fullmatch(r"dsc_[A-Za-z0-9_-]{43}", body["token"])
+    assert body["token"].startswith(body["prefix"])
+    ada = {"Authorization": f"Bearer {body['token']}"}
+    assert api.client.get("/api/v1/me", headers=ada).json() == {"name": "Ada", "role": "labeler"}
+
+    listed = api.client.get("/api/v1/tokens", headers=api.admin).json()
+    assert [t["name"] for t in listed] == ["root", "lena", "Ada"]
+    assert all("token" not in t for t in listed)
+    # only the hash is stored
+    with api.database.transaction(write=False) as session:
+        stored = {t.name: t.token_hash for t in session.query(Token)}
+    assert stored["Ada"] == hash_token(body["token"])
+    assert body["token"] not in repr(api.snapshot())
+
+    assert api.client.delete(f"/api/v1/tokens/{body['id']}", headers=api.admin).status_code == 204
+    gone = api.client.get("/api/v1/me", headers=ada)
+    assert gone.status_code == 401
+    assert "invalid bearer token" in gone.json()["detail"]
+
+
+def test_auth_disabled_acts_as_admin(tmp_path, database_url) -> None:
+    api = start_api(make_settings(tmp_path, database_url, auth_enabled=False))
+    try:
+        assert api.client.get("/api/v1/me").json() == {"name": "anonymous", "role": "admin"}
+        assert api.client.get("/api/v1/tokens").status_code == 200
+    finally:
+        api.client.close()
+        api.database.dispose()
+
+
+@pytest.mark.parametrize("host", ["0.0.0.0", "192.168.1.5", "::", "example.org", "10.0.0.1"])
+def test_no_binding_beyond_loopback_without_auth(host) -> None:
+    with pytest.raises(BindRefused, match="refusing to listen on .* with auth disabled"):
+        check_bind(host, auth_enabled=False)
+    check_bind(host, auth_enabled=True)
+
+
+@pytest.mark.parametrize("host", ["127.0.0.1", "127.1.2.3", "::1", "localhost"])
+def test_loopback_without_auth_is_allowed(host) -> None:
+    check_bind(host, auth_enabled=False)
+
+
+def test_first_admin_only_on_an_empty_token_table(tmp_path, database_url) -> None:
+    api = start_api(make_settings(tmp_path, database_url))
+    try:
+        assert ensure_first_admin(api.database) is None  # root and lena exist
+        with api.database.transaction() as session:
+            session.query(Token).delete()
+        value = ensure_first_admin(api.database)
+        assert value is not None
+        headers = {"Authorization": f"Bearer {value}"}
+        assert api.client.get("/api/v1/me", headers=headers).json() == {"name": "admin", "role": "admin"}
+        assert ensure_first_admin(api.database) is None
+    finally:
+        api.client.close()
+        api.database.dispose()
+
+
+def test_cli_token_create_prints_a_working_token(tmp_path, database_url, monkeypatch) -> None:
+    from server.cli import app as cli
+    from server.settings import get_settings
+
+    api = start_api(make_settings(tmp_path, database_url))
+    monkeypatch.setenv("DISCERN_DATA_DIR", str(tmp_path / "data"))
+    monkeypatch.setenv("DISCERN_DATABASE_URL", database_url)
+    get_settings.cache_clear()
+    try:
+        runner = CliRunner()
+        result = runner.invoke(cli, ["token", "create", "--name", "Grace", "--role", "admin"])
+        assert result.exit_code == 0, result.output
+        value = result.stdout.strip().splitlines()[-1]
+        me = api.client.get("/api/v1/me", headers={"Authorization": f"Bearer {value}"})
+        assert me.json() == {"name": "Grace", "role": "admin"}
+        duplicate = runner.invoke(cli, ["token", "create", "--name", "Grace", "--role", "admin"])
+        assert duplicate.exit_code == 2
+        assert "already exists" in duplicate.output
+        bad_role = runner.invoke(cli, ["token", "create", "--name", "X", "--role", "owner"])
+        assert bad_role.exit_code == 2
+        assert "unknown role 'owner'" in bad_role.output
+        listed = runner.invoke(cli, ["token", "list"])
+        assert [line.split("\t")[1] for line in listed.stdout.splitlines()] == ["root", "lena", "Grace"]
+        assert runner.invoke(cli, ["token", "delete", "--name", "Grace"]).exit_code == 0
+        assert api.client.get("/api/v1/me", headers={"Authorization": f"Bearer {value}"}).status_code == 401
+    finally:
+        get_settings.cache_clear()
+        api.client.close()
+        api.database.dispose()
+
+
+def test_cli_serve_refuses_a_public_address_without_auth(tmp_path, monkeypatch) -> None:
+    from server.cli import app as cli
+    from server.settings import get_settings
+
+    monkeypatch.setenv("DISCERN_DATA_DIR", str(tmp_path / "data"))
+    monkeypatch.setenv("DISCERN_AUTH_ENABLED", "false")
+    get_settings.cache_clear()
+    try:
+        result = CliRunner().invoke(cli, ["serve", "--host", "0.0.0.0", "--port", "8765"])
+    finally:
+        get_settings.cache_clear()
+    assert result.exit_code == 2
+    assert "refusing to listen on 0.0.0.0 with auth disabled" in result.output
+    assert not (tmp_path / "data").exists()  # refused before touching anything
