@@ -210,6 +210,54 @@ def _too_large(limit: int) -> PayloadTooLarge:
     return PayloadTooLarge(f"upload is larger than the limit of {limit} bytes (DISCERN_MAX_UPLOAD_BYTES)")
 
 
+async def _pump(request: Request, body: _RawBody | _MultipartBody, limit: int) -> int:
+    """Receive the body while a worker thread parses, hashes and writes the previous batch (both cores busy),
+    holding at most a batch in flight and one being gathered. Returns the number of bytes received."""
+    send, batches = anyio.create_memory_object_stream[list[bytes]](max_buffer_size=1)
+    received = 0
+
+    async def write_batches() -> None:
+        async with batches:
+            async for batch in batches:
+                await anyio.to_thread.run_sync(body.feed, batch)
+
+    async def receive() -> None:
+        nonlocal received
+        async with send:
+            batch: list[bytes] = []
+            pending = 0
+            try:
+                async for chunk in request.stream():
+                    received += len(chunk)
+                    if received > limit:
+                        raise _too_large(limit)
+                    batch.append(chunk)
+                    pending += len(chunk)
+                    if pending >= BATCH_BYTES:
+                        await send.send(batch)
+                        batch, pending = [], 0
+            except ClientDisconnect:
+                raise BadRequest(f"upload aborted by the client after {received} bytes") from None
+            if batch:
+                await send.send(batch)
+
+    try:
+        async with anyio.create_task_group() as tasks:
+            tasks.start_soon(write_batches)
+            await receive()
+    except BaseExceptionGroup as group:  # one side failed and the other was cancelled: raise that failure
+        errors = [e for e in _leaves(group) if not isinstance(e, anyio.get_cancelled_exc_class())]
+        raise (errors[0] if errors else group) from None
+    return received
+
+
+def _leaves(group: BaseExceptionGroup) -> list[BaseException]:
+    found: list[BaseException] = []
+    for exc in group.exceptions:
+        found += _leaves(exc) if isinstance(exc, BaseExceptionGroup) else [exc]
+    return found
+
+
 async def receive_upload(request: Request, staging: Path, limit: int, name: str | None) -> StagedUpload:
     """Stream the request body into staging/; any failure removes the partial file and raises a 4xx."""
     mime, params = parse_options_header(request.headers.get("content-type", ""))
@@ -235,24 +283,8 @@ async def receive_upload(request: Request, staging: Path, limit: int, name: str 
     staging.mkdir(parents=True, exist_ok=True)
     sink = _Sink(staging / f"upload-{secrets.token_hex(8)}.part")
     body = _RawBody(sink) if mime_type in RAW_TYPES else _MultipartBody(params[b"boundary"], sink)
-    received = 0
     try:
-        batch: list[bytes] = []
-        pending = 0
-        try:
-            async for chunk in request.stream():
-                received += len(chunk)
-                if received > limit:
-                    raise _too_large(limit)
-                batch.append(chunk)
-                pending += len(chunk)
-                if pending >= BATCH_BYTES:
-                    await anyio.to_thread.run_sync(body.feed, batch)
-                    batch, pending = [], 0
-        except ClientDisconnect:
-            raise BadRequest(f"upload aborted by the client after {received} bytes") from None
-        if batch:
-            await anyio.to_thread.run_sync(body.feed, batch)
+        received = await _pump(request, body, limit)
         if declared is not None and received != declared:
             raise BadRequest(f"upload ended after {received} of the {declared} bytes its Content-Length announced")
         await anyio.to_thread.run_sync(body.finish)
