@@ -81,8 +81,15 @@ def add_dataset(session: Session, blobs: BlobStore, staged: StagedUpload, princi
     """Index and store an upload in the caller's transaction. Returns (dataset, created); the same bytes
     again return the existing dataset. The blob is removed again if the transaction rolls back."""
     index = index_file(staged.path, staged.name)
+    # The blob goes in before any SQL runs, so no transaction (on SQLite: the write lock) is held while a big
+    # file travels to S3. Its key is new, so removing it again never touches another dataset's blob.
+    key = f"datasets/{uuid.uuid4().hex}.hdf5"
+    blobs.put_file(key, staged.path)
+    after_rollback(session, lambda: blobs.delete(key))
+
     existing = find_by_sha256(session, staged.sha256)
     if existing is not None:
+        blobs.delete(key)
         return existing, False
 
     env_name = index.env_args.get("env_name") if index.env_args else None
@@ -90,7 +97,7 @@ def add_dataset(session: Session, blobs: BlobStore, staged: StagedUpload, princi
         name=staged.name,
         sha256=staged.sha256,
         size_bytes=staged.size,
-        blob_key=f"datasets/{uuid.uuid4().hex}.hdf5",
+        blob_key=key,
         num_demos=len(index.infos),
         total_steps=sum(info.length for info in index.infos),
         env_name=str(env_name)[:255] if env_name is not None else None,
@@ -120,9 +127,9 @@ def add_dataset(session: Session, blobs: BlobStore, staged: StagedUpload, princi
             session.flush()
             demo_ids = {d.name: d.id for d in demos}
             members = [
-                {"filter_key_id": key.id, "demo_id": demo_ids[name]}
-                for key in keys
-                for name in dict.fromkeys(index.masks[key.name])  # a name listed twice counts once
+                {"filter_key_id": fk.id, "demo_id": demo_ids[name]}
+                for fk in keys
+                for name in dict.fromkeys(index.masks[fk.name])  # a name listed twice counts once
             ]
             if members:
                 session.execute(insert(FilterKeyDemo), members)
@@ -130,11 +137,8 @@ def add_dataset(session: Session, blobs: BlobStore, staged: StagedUpload, princi
         existing = find_by_sha256(session, staged.sha256)  # the same bytes, uploaded concurrently
         if existing is None:
             raise
+        blobs.delete(key)
         return existing, False
-
-    blobs.put_file(dataset.blob_key, staged.path)
-    key = dataset.blob_key
-    after_rollback(session, lambda: blobs.delete(key))
     return dataset, True
 
 

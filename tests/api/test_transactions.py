@@ -1,0 +1,91 @@
+"""One place owns commit and rollback: follow-ups outside SQL (blobs) go with the transaction's outcome."""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+
+import pytest
+from sqlalchemy import func, select
+
+from server.auth.service import ANONYMOUS
+from server.blobstore import LocalBlobStore
+from server.datasets.service import add_dataset, delete_dataset
+from server.datasets.upload import StagedUpload
+from server.db import Database, after_commit, after_rollback
+from server.models import Dataset, Demo
+
+
+class Boom(RuntimeError):
+    pass
+
+
+def _staged(tmp_path, demo_file) -> StagedUpload:
+    path = tmp_path / "staged.part"
+    shutil.copyfile(demo_file, path)
+    return StagedUpload(path=path, name="small", size=path.stat().st_size,
+                        sha256=hashlib.sha256(path.read_bytes()).hexdigest())
+
+
+def _count(database: Database, model) -> int:  # type: ignore[no-untyped-def]
+    with database.transaction(write=False) as session:
+        return session.scalar(select(func.count()).select_from(model)) or 0
+
+
+@pytest.fixture
+def database(database_url: str):  # type: ignore[no-untyped-def]
+    database = Database(database_url)
+    yield database
+    database.dispose()
+
+
+def test_hooks_follow_the_outcome(database: Database) -> None:
+    calls: list[str] = []
+    with database.transaction() as session:
+        after_commit(session, lambda: calls.append("commit"))
+        after_rollback(session, lambda: calls.append("rollback"))
+    assert calls == ["commit"]
+    calls.clear()
+    with pytest.raises(Boom), database.transaction() as session:
+        after_commit(session, lambda: calls.append("commit"))
+        after_rollback(session, lambda: calls.append("rollback"))
+        raise Boom
+    assert calls == ["rollback"]
+
+
+def test_an_upload_rolled_back_after_storing_leaves_no_blob(database: Database, tmp_path, demo_file) -> None:
+    blobs = LocalBlobStore(tmp_path / "blobs")
+    with pytest.raises(Boom), database.transaction() as session:
+        dataset, created = add_dataset(session, blobs, _staged(tmp_path, demo_file), ANONYMOUS)
+        assert created
+        assert blobs.keys() == [dataset.blob_key]
+        raise Boom  # e.g. the commit fails
+    assert blobs.keys() == []
+    assert _count(database, Dataset) == _count(database, Demo) == 0
+
+
+def test_a_delete_rolled_back_keeps_the_blob(database: Database, tmp_path, demo_file) -> None:
+    blobs = LocalBlobStore(tmp_path / "blobs")
+    with database.transaction() as session:
+        dataset, _ = add_dataset(session, blobs, _staged(tmp_path, demo_file), ANONYMOUS)
+    with pytest.raises(Boom), database.transaction() as session:
+        delete_dataset(session, blobs, dataset.id, [])
+        raise Boom
+    assert blobs.keys() == [dataset.blob_key]
+    assert _count(database, Demo) == 12
+    with database.transaction() as session:
+        delete_dataset(session, blobs, dataset.id, [])
+    assert blobs.keys() == []
+    assert _count(database, Demo) == 0
+
+
+def test_a_duplicate_upload_stores_nothing_new(database: Database, tmp_path, demo_file) -> None:
+    blobs = LocalBlobStore(tmp_path / "blobs")
+    with database.transaction() as session:
+        first, _ = add_dataset(session, blobs, _staged(tmp_path, demo_file), ANONYMOUS)
+    staged = _staged(tmp_path, demo_file)
+    with database.transaction() as session:
+        again, created = add_dataset(session, blobs, staged, ANONYMOUS)
+    assert (again.id, created) == (first.id, False)
+    assert blobs.keys() == [first.blob_key]
+    assert not staged.path.exists()
