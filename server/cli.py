@@ -36,6 +36,8 @@ def _fail(message: str) -> NoReturn:
 
 def _open_database(settings):  # type: ignore[no-untyped-def]
     """The service's database, migrated on the embedded default, else checked (heavy imports load here)."""
+    from sqlalchemy.exc import OperationalError
+
     from server.app import open_database
     from server.migrate import SchemaOutOfDate
 
@@ -43,6 +45,8 @@ def _open_database(settings):  # type: ignore[no-untyped-def]
         return open_database(settings)
     except SchemaOutOfDate as exc:
         _fail(str(exc))
+    except OperationalError as exc:
+        _fail(f"cannot reach the database ({settings.resolved_database_url().split('@')[-1]}): {exc.orig}")
 
 
 @app.command()

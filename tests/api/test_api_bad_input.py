@@ -210,6 +210,8 @@ def test_other_bad_uploads(loaded, demo_file) -> None:
              422, "no 'file' part")
     _refused(api, post("/api/v1/datasets", content=data,
                        headers={**api.admin, "Content-Type": "multipart/form-data"}), 400, "boundary")
+    _refused(api, post("/api/v1/datasets", headers=api.admin, data={"name": "n" * 5000},
+                       files={"file": ("f.hdf5", data)}), 422, "form field 'name' is longer than 4096 bytes")
     assert api.snapshot() == before
 
 

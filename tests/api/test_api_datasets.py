@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import hashlib
+import os
 import re
+import time
 
 from sqlalchemy import func, select
 
+from server.app import create_app
 from server.models import Demo, FilterKeyDemo
-from tests.api.conftest import Api
+from tests.api.conftest import Api, make_settings
 from worker.demofile import DemoFile
 
 
@@ -121,6 +124,20 @@ def test_delete_while_in_use_is_409_and_keeps_everything(api: Api, demo_file) ->
     assert api.snapshot() == before
     api.app.state.dataset_usage_checks.clear()
     assert api.client.delete(f"/api/v1/datasets/{dataset['id']}", headers=api.admin).status_code == 204
+
+
+def test_start_removes_uploads_a_crash_left_behind(tmp_path, database_url) -> None:
+    settings = make_settings(tmp_path, database_url)
+    settings.upload_dir.mkdir(parents=True)
+    old, recent = settings.upload_dir / "upload-old.part", settings.upload_dir / "upload-recent.part"
+    old.write_bytes(b"partial")
+    recent.write_bytes(b"in progress elsewhere")
+    two_days_ago = time.time() - 2 * 86400
+    os.utime(old, (two_days_ago, two_days_ago))
+    app = create_app(settings)
+    app.state.database.dispose()
+    assert not old.exists()
+    assert recent.exists()
 
 
 def test_generated_lift_dataset_indexes_like_the_file(api: Api, lift_file) -> None:
