@@ -60,8 +60,9 @@ class BlobStore(ABC):
         """A local file with the blob's bytes, for h5py. Raises BlobNotFound."""
 
     @abstractmethod
-    def iter_bytes(self, key: str, chunk_size: int = 1 << 20) -> Iterator[bytes]:
-        """The blob's bytes in chunks, for streamed downloads."""
+    def iter_bytes(self, key: str, chunk_size: int = 1 << 20, *, start: int = 0,
+                   stop: int | None = None) -> Iterator[bytes]:
+        """The blob's bytes [start, stop) in chunks, for streamed (and ranged) downloads."""
 
 
 class LocalBlobStore(BlobStore):
@@ -125,9 +126,17 @@ class LocalBlobStore(BlobStore):
             raise BlobNotFound(key)
         return path
 
-    def iter_bytes(self, key: str, chunk_size: int = 1 << 20) -> Iterator[bytes]:
+    def iter_bytes(self, key: str, chunk_size: int = 1 << 20, *, start: int = 0,
+                   stop: int | None = None) -> Iterator[bytes]:
         with open(self.local_path(key), "rb") as f:
-            while chunk := f.read(chunk_size):
+            f.seek(start)
+            left = None if stop is None else max(stop - start, 0)
+            while left is None or left > 0:
+                chunk = f.read(chunk_size if left is None else min(chunk_size, left))
+                if not chunk:
+                    return
+                if left is not None:
+                    left -= len(chunk)
                 yield chunk
 
 
@@ -202,11 +211,17 @@ class S3BlobStore(BlobStore):
             raise
         return cached
 
-    def iter_bytes(self, key: str, chunk_size: int = 1 << 20) -> Iterator[bytes]:
+    def iter_bytes(self, key: str, chunk_size: int = 1 << 20, *, start: int = 0,
+                   stop: int | None = None) -> Iterator[bytes]:
         from botocore.exceptions import ClientError
 
+        extra = {}
+        if start > 0 or stop is not None:
+            if stop is not None and stop <= start:
+                return
+            extra["Range"] = f"bytes={start}-{'' if stop is None else stop - 1}"
         try:
-            body = self.client.get_object(Bucket=self.bucket, Key=self._object(key))["Body"]
+            body = self.client.get_object(Bucket=self.bucket, Key=self._object(key), **extra)["Body"]
         except ClientError as exc:
             if self._missing(exc):
                 raise BlobNotFound(key) from None

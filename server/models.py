@@ -11,11 +11,13 @@ from sqlalchemy import (
     BigInteger,
     DateTime,
     Enum,
+    Float,
     ForeignKey,
     Index,
     Integer,
     MetaData,
     String,
+    Text,
     TypeDecorator,
     UniqueConstraint,
 )
@@ -71,10 +73,33 @@ class Role(enum.StrEnum):
     labeler = "labeler"  # read and label
 
 
+class JobKind(enum.StrEnum):
+    train = "train"  # fit a model on a dataset's labeled demos, then rank demos with it
+    score = "score"  # rank a dataset's demos with the model of an earlier train job
+    export = "export"  # write the selected demos of a ranking into a new HDF5 file
+    recording = "recording"  # a Rerun .rrd of a ranking's score timelines
+
+
+class JobStatus(enum.StrEnum):
+    queued = "queued"
+    running = "running"
+    succeeded = "succeeded"
+    failed = "failed"
+    cancelled = "cancelled"
+
+    @property
+    def finished(self) -> bool:
+        return self in (JobStatus.succeeded, JobStatus.failed, JobStatus.cancelled)
+
+
 LabelColumn = Enum(Label, name="label", native_enum=False, create_constraint=True, length=8,
                    values_callable=lambda e: [m.value for m in e])
 RoleColumn = Enum(Role, name="role", native_enum=False, create_constraint=True, length=16,
                   values_callable=lambda e: [m.value for m in e])
+JobKindColumn = Enum(JobKind, name="job_kind", native_enum=False, create_constraint=True, length=16,
+                     values_callable=lambda e: [m.value for m in e])
+JobStatusColumn = Enum(JobStatus, name="job_status", native_enum=False, create_constraint=True, length=16,
+                       values_callable=lambda e: [m.value for m in e])
 
 
 class Dataset(Base):
@@ -187,3 +212,80 @@ class Token(Base):
     prefix: Mapped[str] = mapped_column(String(16))
     """The first characters of the token, so people can tell their tokens apart."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class Job(Base):
+    """One unit of work for a worker. This row is the truth about it; the queue only carries its id.
+
+    A worker claims a queued job by setting it running with a fresh `claim_token` in one conditional UPDATE;
+    every later write of that worker (heartbeat, results) names the token, so a worker that lost the job
+    (cancelled, or reclaimed after its heartbeat went stale) can no longer change it.
+    """
+
+    __tablename__ = "jobs"
+    __table_args__ = (
+        Index("ix_jobs_status_heartbeat_at", "status", "heartbeat_at"),
+        {"sqlite_autoincrement": True},
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    kind: Mapped[JobKind] = mapped_column(JobKindColumn)
+    status: Mapped[JobStatus] = mapped_column(JobStatusColumn, default=JobStatus.queued)
+    dataset_id: Mapped[int] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"), index=True)
+    """train: the dataset whose labeled demos train the model; score: the dataset ranked; export: the file
+    copied."""
+    target_dataset_id: Mapped[int | None] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"),
+                                                          index=True)
+    """train only: another dataset (same obs keys) whose demos are ranked instead of the training dataset's."""
+    parent_job_id: Mapped[int | None] = mapped_column(ForeignKey("jobs.id", ondelete="SET NULL"), index=True)
+    """score: the train job whose model is used; export and recording: the ranking job."""
+    method: Mapped[str | None] = mapped_column(String(32))
+    parameters: Mapped[dict[str, Any]] = mapped_column(JSON)
+    """Everything the job needs, fixed at submit time: config, label snapshot, demos to rank, selection."""
+    progress: Mapped[float] = mapped_column(Float, default=0.0)
+    message: Mapped[str] = mapped_column(String(500), default="")
+    metrics: Mapped[dict[str, Any] | None] = mapped_column(JSON)
+    error: Mapped[str | None] = mapped_column(Text)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    """How many times a worker claimed the job; reclaiming stops at DISCERN_JOB_MAX_ATTEMPTS."""
+    claim_token: Mapped[str | None] = mapped_column(String(64))
+    worker: Mapped[str | None] = mapped_column(String(255))
+    output_key: Mapped[str | None] = mapped_column(String(512))
+    """The job's blob: the model (train), the HDF5 file (export), the .rrd (recording)."""
+    output_bytes: Mapped[int | None] = mapped_column(BigInteger)
+    created_by: Mapped[str] = mapped_column(String(100))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    heartbeat_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+
+
+class RankedDemo(Base):
+    """One demo's place in a job's ranking: score, share of good segments, predicted label, rank (1 = best)."""
+
+    __tablename__ = "ranked_demos"
+    __table_args__ = (UniqueConstraint("job_id", "rank", name="uq_ranked_demos_job_id_rank"),)
+
+    job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), primary_key=True)
+    demo_id: Mapped[int] = mapped_column(ForeignKey("demos.id", ondelete="CASCADE"), primary_key=True, index=True)
+    rank: Mapped[int] = mapped_column(Integer)
+    score: Mapped[float] = mapped_column(Float)
+    fraction_good: Mapped[float | None] = mapped_column(Float)
+    label: Mapped[Label | None] = mapped_column(LabelColumn)
+    """The label the model predicts for the demo."""
+    tiebreak: Mapped[float] = mapped_column(Float, default=0.0)
+
+
+class SegmentScore(Base):
+    """One scored segment of a ranked demo: frames [start_frame, end_frame), critic score, GMM component."""
+
+    __tablename__ = "segment_scores"
+
+    job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), primary_key=True)
+    demo_id: Mapped[int] = mapped_column(ForeignKey("demos.id", ondelete="CASCADE"), primary_key=True, index=True)
+    index: Mapped[int] = mapped_column(Integer, primary_key=True)
+    start_frame: Mapped[int] = mapped_column(Integer)
+    end_frame: Mapped[int] = mapped_column(Integer)
+    critic: Mapped[float] = mapped_column(Float)
+    component: Mapped[Label | None] = mapped_column(LabelColumn)
+    """The quality label of the GMM component the segment's critic score falls in."""

@@ -15,6 +15,7 @@ from worker.demofile import (
     DemoFile,
     DemoFileError,
     DemoWriter,
+    add_masks,
     demo_sort_key,
     validate,
     write_subset,
@@ -526,3 +527,20 @@ def test_write_subset_is_atomic(quirky, tmp_path, monkeypatch):
         write_subset(src, dst, ["demo_0"])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.hdf5", "quirky.hdf5"]
     assert dst.read_bytes() == b"old export"
+
+
+def test_add_masks_writes_and_replaces_filter_keys_in_place(quirky, tmp_path):
+    src, _ = quirky
+    copy = tmp_path / "copy.hdf5"
+    copy.write_bytes(src.read_bytes())
+    add_masks(copy, {"discern_selected": ["demo_2", "demo_0"], "better": ["demo_0"]})
+    with DemoFile(copy) as f:
+        assert f.masks["discern_selected"] == ["demo_2", "demo_0"]
+        assert f.masks["better"] == ["demo_0"]  # replaced
+        assert f.masks["train"] == ["demo_2", "demo_0", "demo_10"]  # others untouched
+    before = copy.read_bytes()
+    with pytest.raises(DemoFileError, match=r"mask 'x' names demos not in the file: demo_7"):
+        add_masks(copy, {"discern_selected": ["demo_0"], "x": ["demo_7"]})
+    with pytest.raises(DemoFileError, match="invalid filter key"):
+        add_masks(copy, {"a/b": ["demo_0"]})
+    assert copy.read_bytes() == before  # nothing written when a key is refused

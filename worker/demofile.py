@@ -38,6 +38,7 @@ __all__ = [
     "DemoFileError",
     "DemoInfo",
     "DemoWriter",
+    "add_masks",
     "demo_sort_key",
     "validate",
     "write_subset",
@@ -566,6 +567,26 @@ def write_subset(
             tmp.unlink(missing_ok=True)
             raise
     return renamed
+
+
+def add_masks(path: str | os.PathLike[str], masks: Mapping[str, Sequence[str]]) -> None:
+    """Write filter keys into an existing file in place, replacing keys of the same name.
+
+    For files Discern has just written (an export's copy), never for uploaded files, which are immutable.
+    Every name must be a demo of the file; nothing is written when one is not.
+    """
+    path = Path(path)
+    with DemoFile(path) as f:
+        known = set(f.demo_names)
+    for key, members in masks.items():
+        if isinstance(members, (str, bytes)):
+            raise TypeError(f"mask {key!r} must be a sequence of demo names, not a string")
+        _check_member_name(key, "filter key")
+        unknown = [m for m in members if m not in known]
+        if unknown:
+            raise DemoFileError(f"mask {key!r} names demos not in the file: {_abbreviated(unknown)}")
+    with h5py.File(path, "r+") as h5:
+        _write_masks(h5, masks)
 
 
 class DemoWriter:

@@ -135,3 +135,17 @@ def test_the_service_on_s3(tmp_path, database_url, s3_endpoint, demo_file) -> No
     finally:
         api.client.close()
         api.database.dispose()
+
+
+def test_ranged_reads(store, tmp_path) -> None:
+    payload = bytes(range(256)) * 5000
+    store.put_file("exports/x.hdf5", _file(tmp_path, "x.bin", payload))
+
+    def read(**kwargs) -> bytes:  # type: ignore[no-untyped-def]
+        return b"".join(store.iter_bytes("exports/x.hdf5", chunk_size=70_000, **kwargs))
+
+    assert read(start=1000, stop=250_000) == payload[1000:250_000]
+    assert read(start=len(payload) - 7) == payload[-7:]
+    assert read(stop=3) == payload[:3]
+    assert read(start=5, stop=5) == b""
+    assert read() == payload
