@@ -48,11 +48,12 @@ def test_features_are_normalised_with_training_statistics_and_get_one_more_chann
     assert without.build(demos[0], Normalizer.fit([without.raw(demos[0])])).shape == (10, 5)
 
 
-def test_velocity_channels_are_the_per_frame_changes_of_the_obs():
+def test_velocity_and_acceleration_channels_are_the_per_frame_changes_of_the_obs():
     demo = Demo("demo_0", {"x": np.array([[0.0], [1.0], [3.0], [6.0]])}, np.full((4, 2), 7.0), None)
     spec = FeatureSpec(("x",), use_actions=True, position_encoding=False, use_velocities=True)
     np.testing.assert_array_equal(spec.raw(demo), [[0, 0, 7, 7], [1, 1, 7, 7], [3, 2, 7, 7], [6, 3, 7, 7]])
-    assert FeatureSpec.of(L2DConfig(use_velocities=True)).use_velocities
+    both = FeatureSpec.of(L2DConfig(obs_keys=("x",), use_velocities=True, use_accelerations=True))
+    np.testing.assert_array_equal(both.raw(demo), [[0, 0, 0], [1, 1, 1], [3, 2, 1], [6, 3, 1]])
 
 
 def test_segments_cut_the_right_frames():
@@ -250,3 +251,24 @@ def test_same_seed_gives_the_same_model_in_another_process_whatever_the_hash_see
                              check=True)
         outputs.add(run.stdout.strip().splitlines()[-1])
     assert len(outputs) == 1, outputs
+
+
+def test_a_model_saved_before_the_derivative_channels_loads_without_them(tmp_path):
+    import json
+
+    from worker.l2d.pipeline import L2D
+
+    rng = np.random.default_rng(0)
+    demos = [Demo(f"demo_{i}", {"x": rng.normal(size=(30, 2)) * (1 + (i % 2))}, np.zeros((30, 2)),
+                  "good" if i % 2 else "bad") for i in range(6)]
+    tiny = L2DConfig(obs_keys=("x",), use_velocities=False, use_accelerations=False, contrastive_steps=2,
+                     critic_steps=2, num_segments=50, segment_length=8, device="cpu")
+    model = L2D(tiny).fit(demos)
+    model.save(tmp_path)
+    meta = json.loads((tmp_path / "model.json").read_text())
+    for key in ("use_velocities", "use_accelerations"):
+        del meta["config"][key]
+    (tmp_path / "model.json").write_text(json.dumps(meta))
+    loaded = L2D.load(tmp_path)
+    assert not loaded.config.use_velocities and not loaded.config.use_accelerations
+    assert [s.score for s in loaded.score(demos)] == [s.score for s in model.score(demos)]

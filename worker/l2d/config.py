@@ -18,7 +18,11 @@ class L2DConfig:
     # -- features (section 4, "Position Encoding")
     obs_keys: tuple[str, ...] = DEFAULT_OBS_KEYS
     use_actions: bool = False
-    use_velocities: bool = False  # per-frame changes of the obs channels (not in the paper; see features.py)
+    # Per-frame changes of the obs channels and their second differences. Not in the paper: on generated Lift,
+    # unseen demonstrators, seed 0, they took ROC-AUC good-vs-rest from 0.66 (obs only) through 0.75
+    # (+ velocities) to 0.96 (+ accelerations); see features.py for why.
+    use_velocities: bool = True
+    use_accelerations: bool = True
     position_encoding: bool = True  # use_pos_encoding: True
     # -- segments (appendix table)
     segment_length: int = 48  # discriminator_segment_length

@@ -123,11 +123,14 @@ def train_encoder(encoder: nn.Module, sampler: TripletSampler, config: L2DConfig
     losses = []
     encoder.train()
     for step in range(config.contrastive_steps):
-        loss = torch.zeros((), device=device)
+        batches = []  # anchor, positive, negative of each strategy in turn
         for name in strategies:
             triplets = sampler.s1(share) if name == "s1" else sampler.s2(share)
-            anchor, positive, negative = sampler.tensors(triplets, warp=name == "s2", device=device)
-            loss = loss + loss_fn(encoder(anchor), encoder(positive), encoder(negative))
+            batches += sampler.tensors(triplets, warp=name == "s2", device=device)
+        # one encoder pass over every segment of the step: the LSTM's 48 sequential steps dominate the cost,
+        # so one wide batch is cheaper than six narrow ones (each segment is encoded on its own either way)
+        embedded = encoder(torch.cat(batches)).split([len(b) for b in batches])
+        loss = sum(loss_fn(*embedded[i:i + 3]) for i in range(0, len(embedded), 3))
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()

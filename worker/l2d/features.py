@@ -14,18 +14,23 @@ import numpy as np
 from worker.l2d.data import Demo
 
 
-def raw_features(demo: Demo, obs_keys: Sequence[str], use_actions: bool, use_velocities: bool = False) -> np.ndarray:
+def raw_features(demo: Demo, obs_keys: Sequence[str], use_actions: bool, use_velocities: bool = False,
+                 use_accelerations: bool = False) -> np.ndarray:
     """(T, D) float64: the chosen obs keys flattened per frame, optionally their per-frame changes, then actions.
 
-    Velocities (first differences, the first frame's taken as zero) are there because the cues that separate
-    quality across people -- tremble, hesitation, overshoot -- are millimetre-scale motions that vanish when
-    absolute poses are z-normalised over a whole workspace, while absolute poses mostly carry a person's style.
+    Velocities and accelerations (first and second differences, zero at the first frame) are there because the
+    cues that separate quality across people -- tremble, hesitation, overshoot -- are millimetre-scale motions
+    that vanish when absolute poses are z-normalised over a whole workspace, while absolute poses mostly carry a
+    person's style. Accelerations see tremble apart from speed: a brisk smooth motion has little of them.
     """
     obs = np.concatenate([np.asarray(demo.obs[key], dtype=np.float64).reshape(demo.length, -1)
                           for key in obs_keys], axis=1)
     parts = [obs]
+    velocities = np.diff(obs, axis=0, prepend=obs[:1])
     if use_velocities:
-        parts.append(np.diff(obs, axis=0, prepend=obs[:1]))
+        parts.append(velocities)
+    if use_accelerations:
+        parts.append(np.diff(velocities, axis=0, prepend=velocities[:1]))
     if use_actions:
         parts.append(np.asarray(demo.actions, dtype=np.float64).reshape(demo.length, -1))
     return np.concatenate(parts, axis=1)
@@ -58,14 +63,16 @@ class FeatureSpec:
     use_actions: bool
     position_encoding: bool
     use_velocities: bool = False
+    use_accelerations: bool = False
 
     @classmethod
     def of(cls, config) -> FeatureSpec:
         """The feature spec an L2DConfig asks for."""
-        return cls(tuple(config.obs_keys), config.use_actions, config.position_encoding, config.use_velocities)
+        return cls(tuple(config.obs_keys), config.use_actions, config.position_encoding, config.use_velocities,
+                   config.use_accelerations)
 
     def raw(self, demo: Demo) -> np.ndarray:
-        return raw_features(demo, self.obs_keys, self.use_actions, self.use_velocities)
+        return raw_features(demo, self.obs_keys, self.use_actions, self.use_velocities, self.use_accelerations)
 
     def build(self, demo: Demo, normalizer: Normalizer) -> np.ndarray:
         """(T, D[+1]) float32 features of one demo, ready for segmenting."""

@@ -264,7 +264,8 @@ class L2D:
         meta = cls.read_meta(directory)
         if meta.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"{directory}: model format {meta.get('format_version')} is not {FORMAT_VERSION}")
-        config = L2DConfig.from_json(meta["config"])
+        # models saved before the derivative channels existed were trained without them
+        config = L2DConfig.from_json({"use_velocities": False, "use_accelerations": False, **meta["config"]})
         if device is not None:
             config = config.replace(device=device)
         model = cls(config)
