@@ -2,14 +2,16 @@
 
     python bench/l2d_split.py DATA.hdf5 [--method l2d] [--split unseen|familiar] [--config '{"use_actions": true}']
 
-Prints one JSON line: fit seconds, ROC-AUC good vs rest, composition of the top K, and for L2D each unknown
-operator's mean fraction-good and mean critic score (operators from the file's `*_operator_N` filter keys).
-This is the quick experiment behind the paper tables (`bench/paper.py` runs the full grid over seeds).
+Prints one JSON line: fit seconds, ROC-AUC good vs rest, composition of the top K, and for L2D the same two
+figures when demos are ordered by mean critic score alone, and each unknown operator's mean fraction-good and
+mean critic score (operators from the file's `*_operator_N` filter keys). This is the quick experiment behind
+the paper tables (`bench/paper.py` runs the full grid over seeds; `bench/l2d_budget.py` the step budgets).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from collections import defaultdict
@@ -23,6 +25,40 @@ from worker.l2d.metrics import composition, roc_auc_good_vs_rest
 from worker.methods import METHODS, make_method
 
 
+def evaluate(path: str, method_name: str, split: str, config: L2DConfig, top_k: int = 50) -> dict:
+    """Fit `method_name` on `<split>_known` of `path`, rank `<split>_unknown`, and measure the ranking."""
+    with DemoFile(path) as f:
+        truth = labels_from_masks(f.masks)
+        operator = {d: key for key, demos in f.masks.items()
+                    if "_operator_" in key and not key.endswith(("_train", "_valid")) for d in demos}
+    known = load_demos(path, filter_key=f"{split}_known", obs_keys=config.obs_keys, labels=truth)
+    unknown = load_demos(path, filter_key=f"{split}_unknown", obs_keys=config.obs_keys,
+                         labels=truth if method_name == "oracle" else None)
+    started = time.monotonic()
+    method = make_method(method_name, config)
+    method.fit(known)
+    seconds = time.monotonic() - started
+    scores = method.score(unknown)
+    ranking = Ranking.from_scores(method_name, scores, top_k=top_k)
+    result = {"method": method_name, "split": split, "fit_seconds": round(seconds, 1),
+              "roc_auc": round(roc_auc_good_vs_rest(scores, truth), 3),
+              f"top_{top_k}": composition(ranking.selected, truth)}
+    history = getattr(method, "history", {})
+    if history.get("critic"):
+        result["final_critic_loss"] = round(float(np.mean(history["critic"][-50:])), 4)
+    if scores and scores[0].fraction_good is not None:
+        by_mean = [dataclasses.replace(s, score=s.tiebreak) for s in scores]
+        result["mean_critic"] = {"roc_auc": round(roc_auc_good_vs_rest(by_mean, truth), 3),
+                                 f"top_{top_k}": composition(
+                                     Ranking.from_scores(method_name, by_mean, top_k=top_k).selected, truth)}
+        per_operator = defaultdict(list)
+        for s in scores:
+            per_operator[operator.get(s.demo, "?")].append((s.fraction_good, s.tiebreak))
+        result["per_operator_fraction_good_and_mean_critic"] = {
+            name: [round(float(x), 3) for x in np.mean(v, axis=0)] for name, v in sorted(per_operator.items())}
+    return result
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("data")
@@ -32,32 +68,8 @@ def main() -> None:
     parser.add_argument("--top-k", type=int, default=50)
     args = parser.parse_args()
     overrides = json.loads(args.config)
-    if "obs_keys" in overrides:
-        overrides["obs_keys"] = tuple(overrides["obs_keys"])
-    config = L2DConfig(**overrides)
-    with DemoFile(args.data) as f:
-        truth = labels_from_masks(f.masks)
-        operator = {d: key for key, demos in f.masks.items()
-                    if "_operator_" in key and not key.endswith(("_train", "_valid")) for d in demos}
-    known = load_demos(args.data, filter_key=f"{args.split}_known", obs_keys=config.obs_keys, labels=truth)
-    unknown = load_demos(args.data, filter_key=f"{args.split}_unknown", obs_keys=config.obs_keys,
-                         labels=truth if args.method == "oracle" else None)
-    started = time.monotonic()
-    method = make_method(args.method, config)
-    method.fit(known)
-    seconds = time.monotonic() - started
-    scores = method.score(unknown)
-    ranking = Ranking.from_scores(args.method, scores, top_k=args.top_k)
-    result = {"method": args.method, "split": args.split, "config": overrides, "fit_seconds": round(seconds, 1),
-              "roc_auc": round(roc_auc_good_vs_rest(scores, truth), 3),
-              f"top_{args.top_k}": composition(ranking.selected, truth)}
-    if scores and scores[0].fraction_good is not None:
-        per_operator = defaultdict(list)
-        for s in scores:
-            per_operator[operator.get(s.demo, "?")].append((s.fraction_good, s.tiebreak))
-        result["per_operator_fraction_good_and_mean_critic"] = {
-            name: [round(float(x), 3) for x in np.mean(v, axis=0)] for name, v in sorted(per_operator.items())}
-    print(json.dumps(result))
+    result = evaluate(args.data, args.method, args.split, L2DConfig.from_json(overrides), args.top_k)
+    print(json.dumps({"config": overrides, **result}))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """The paper's tables on generated Lift and Square (and, unchanged, on a real robomimic MH file).
 
     python bench/paper.py [--seeds 0 1 2] [--tasks lift square] [--mh PATH/TO/square_mh.hdf5] [--steps N]
+                          [--config '{"use_velocities": false}']
 
 - Table 1, ablation (unseen demonstrators): Wasserstein distances between the critic's segment-score
   distributions of the unknown demos' true labels, for Preference, +S1, +position encoding, +S2 (= L2D).
@@ -66,11 +67,33 @@ def counts(values) -> str:
     return f"{values.mean():.1f} ± {values.std():.1f}" if len(values) > 1 else f"{values.mean():.0f}"
 
 
+SPLITS = ("unseen_known", "unseen_unknown", "familiar_known", "familiar_unknown")
+
+
+def paper_splits(masks: dict[str, list[str]]) -> dict[str, list[str]]:
+    """The paper's two splits: the file's own filter keys where it has them (generated data), else derived
+    from robomimic MH's operator keys (`better_operator_1` ...): operators `_1` known and `_2` unseen, and
+    for the familiar split half of every operator's demos, drawn with a fixed seed."""
+    if all(name in masks for name in SPLITS):
+        return {name: masks[name] for name in SPLITS}
+    operators = {key: demos for key, demos in masks.items()
+                 if "_operator_" in key and not key.endswith(("_train", "_valid"))}
+    if not operators:
+        raise SystemExit("the file has neither the paper's split filter keys nor robomimic's *_operator_N keys")
+    rng = np.random.default_rng(0)
+    known = {d for key in sorted(operators) for d in rng.permutation(operators[key])[: len(operators[key]) // 2]}
+    everything = sorted({d for demos in operators.values() for d in demos}, key=lambda d: int(d.split("_")[-1]))
+    return {"unseen_known": [d for key, demos in operators.items() if key.endswith("_1") for d in demos],
+            "unseen_unknown": [d for key, demos in operators.items() if key.endswith("_2") for d in demos],
+            "familiar_known": [d for d in everything if d in known],
+            "familiar_unknown": [d for d in everything if d not in known]}
+
+
 def run(path: Path, seeds: list[int], base: L2DConfig, log) -> dict:
     with DemoFile(path) as f:
         truth = labels_from_masks(f.masks)
-    split = {name: load_demos(path, filter_key=name, obs_keys=base.obs_keys, labels=truth)
-             for name in ("unseen_known", "unseen_unknown", "familiar_known", "familiar_unknown")}
+        names = paper_splits(f.masks)
+    split = {name: load_demos(path, demos=names[name], obs_keys=base.obs_keys, labels=truth) for name in SPLITS}
     # The methods see the unknown demos without labels; only the oracle is handed them.
     blind = {name: [Demo(d.name, d.obs, d.actions) for d in demos] for name, demos in split.items()}
     result = {"ablation": {}, "unseen": {}, "familiar": {}, "seconds": {}}
@@ -91,12 +114,14 @@ def run(path: Path, seeds: list[int], base: L2DConfig, log) -> dict:
         for method in METHODS:
             if method in ("l2d", "preference"):
                 continue
-            model = make_method(method, base.replace(seed=seed)).fit(split["unseen_known"])
+            model = make_method(method, base.replace(seed=seed))
+            model.fit(split["unseen_known"])
             demos = split["unseen_unknown"] if method == "oracle" else blind["unseen_unknown"]
             result["unseen"].setdefault(method, []).append(_selection(model, demos, truth))
             log(f"seed {seed} unseen {method}: {result['unseen'][method][-1]['composition']}")
         for method in FAMILIAR_METHODS:
-            model = make_method(method, base.replace(seed=seed)).fit(split["familiar_known"])
+            model = make_method(method, base.replace(seed=seed))
+            model.fit(split["familiar_known"])
             demos = split["familiar_unknown"] if method == "oracle" else blind["familiar_unknown"]
             result["familiar"].setdefault(method, []).append(_selection(model, demos, truth))
             log(f"seed {seed} familiar {method}: {result['familiar'][method][-1]['composition']}")
@@ -111,8 +136,10 @@ def _selection(model, demos: list[Demo], truth: dict[str, str]) -> dict:
 
 def markdown(title: str, result: dict, seeds: list[int], base: L2DConfig) -> str:
     lines = [f"# {title}", "", f"Seeds {seeds}; top {TOP_K}; steps: contrastive {base.contrastive_steps}, "
-             f"critic {base.critic_steps}; mean ± standard deviation over seeds. Paper's figures (robomimic "
-             "Square MH) in brackets.", "",
+             f"critic {base.critic_steps}; features: {', '.join(base.obs_keys)}"
+             f"{' + velocities' if base.use_velocities else ''}{' + accelerations' if base.use_accelerations else ''}"
+             f"{' + actions' if base.use_actions else ''}; "
+             "mean ± standard deviation over seeds. Paper's figures (robomimic Square MH) in brackets.", "",
              "## Table 1: ablation, unseen demonstrators (Wasserstein distances, standardised scores)", "",
              "| method | good vs okay | good vs bad | okay vs bad | total | fit seconds |",
              "| --- | --- | --- | --- | --- | ---: |"]
@@ -138,11 +165,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--tasks", nargs="+", default=["lift", "square"])
-    parser.add_argument("--mh", type=Path, help="a real robomimic MH file (needs the paper's split filter keys)")
+    parser.add_argument("--mh", type=Path, help="a real robomimic MH file; splits come from its *_operator_N filter keys")
     parser.add_argument("--steps", type=int, help="critic steps (contrastive gets half); default: L2DConfig's")
     parser.add_argument("--data-dir", type=Path, default=HERE / "data")
+    parser.add_argument("--render", action="store_true",
+                        help="rewrite bench/results/paper_<task>.md from its .json instead of running")
+    parser.add_argument("--config", default="{}", help="L2DConfig fields as JSON, for every method, e.g. "
+                        "'{\"use_velocities\": false}'")
     args = parser.parse_args()
-    base = L2DConfig(device="auto")
+    base = L2DConfig.from_json({"device": "auto", **json.loads(args.config)})
     if args.steps:
         base = base.replace(critic_steps=args.steps, contrastive_steps=max(1, args.steps // 2))
     datasets = [(args.mh.stem, args.mh)] if args.mh else []
@@ -156,10 +187,23 @@ def main() -> None:
         datasets.append((task, path))
     (HERE / "results").mkdir(exist_ok=True)
     for name, path in datasets:
-        result = run(path, args.seeds, base, log=lambda m, n=name: print(f"[{n}] {m}", flush=True))
-        text = markdown(f"Paper tables on {name} ({path.name})", result, args.seeds, base)
-        (HERE / "results" / f"paper_{name}.md").write_text(text)
-        (HERE / "results" / f"paper_{name}.json").write_text(json.dumps(result, indent=1))
+        saved = HERE / "results" / f"paper_{name}.json"
+        if args.render:  # only rewrite the markdown from the figures of an earlier run
+            result = json.loads(saved.read_text())
+            seeds = result.get("seeds", args.seeds)
+            (HERE / "results" / f"paper_{name}.md").write_text(
+                markdown(f"Paper tables on {name} ({path.name})", result, seeds, base))
+            continue
+        result: dict = {}
+        for done, seed in enumerate(args.seeds, 1):  # the tables are rewritten after every seed
+            one = run(path, [seed], base, log=lambda m, n=name: print(f"[{n}] {m}", flush=True))
+            for table, rows in one.items():
+                for row, runs in rows.items():
+                    result.setdefault(table, {}).setdefault(row, []).extend(runs)
+            result["seeds"] = args.seeds[:done]
+            text = markdown(f"Paper tables on {name} ({path.name})", result, result["seeds"], base)
+            (HERE / "results" / f"paper_{name}.md").write_text(text)
+            saved.write_text(json.dumps(result, indent=1))
         print(text)
 
 
