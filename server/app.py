@@ -20,12 +20,16 @@ from server.datasets.service import UsageCheck
 from server.datasets.upload import remove_stale_uploads
 from server.db import Database, DatabaseDep
 from server.demos.router import router as demos_router
+from server.deps import API_PREFIX
 from server.errors import install_handlers
+from server.exports.router import router as exports_router
+from server.jobs import service as jobs_service
+from server.jobs.router import router as jobs_router
 from server.labels.router import router as labels_router
 from server.limits import BodyLimitMiddleware, NulInUrlMiddleware
 from server.settings import Settings, get_settings
+from worker.queue import JobQueue, make_queue
 
-API_PREFIX = "/api/v1"
 UPLOAD_ROUTE = ("POST", f"{API_PREFIX}/datasets")
 
 
@@ -74,18 +78,21 @@ def create_app(
     *,
     database: Database | None = None,
     blobs: BlobStore | None = None,
+    queue: JobQueue | None = None,
     dataset_usage_checks: list[UsageCheck] | None = None,
 ) -> FastAPI:
-    """The HTTP app. Pass `database` / `blobs` to reuse ones the caller manages (tests, the CLI)."""
+    """The HTTP app. Pass `database` / `blobs` / `queue` to reuse ones the caller manages (tests, the CLI)."""
     settings = settings or get_settings()
     database = database or open_database(settings)
     blobs = blobs or blob_store_from_settings(settings)
+    queue = queue or make_queue(settings)
     remove_stale_uploads(settings.upload_dir)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
         yield
         database.dispose()
+        queue.close()
 
     app = FastAPI(
         title="Discern",
@@ -98,7 +105,9 @@ def create_app(
     app.state.settings = settings
     app.state.database = database
     app.state.blobs = blobs
-    app.state.dataset_usage_checks = list(dataset_usage_checks or [])
+    app.state.queue = queue
+    app.state.dataset_usage_checks = [jobs_service.dataset_in_use, *(dataset_usage_checks or [])]
+    app.state.dataset_delete_hooks = [jobs_service.delete_dataset_jobs]
     install_handlers(app)
     app.add_middleware(BodyLimitMiddleware, limit=settings.max_json_bytes, exempt={UPLOAD_ROUTE})
     app.add_middleware(NulInUrlMiddleware)
@@ -119,5 +128,7 @@ def create_app(
     api.include_router(datasets_router)
     api.include_router(demos_router)
     api.include_router(labels_router)
+    api.include_router(jobs_router)
+    api.include_router(exports_router)
     app.include_router(api)
     return app

@@ -53,12 +53,17 @@ def _open_database(settings):  # type: ignore[no-untyped-def]
 def serve(
     host: Annotated[str | None, typer.Option(help="Address to listen on (default DISCERN_HOST, 127.0.0.1).")] = None,
     port: Annotated[int | None, typer.Option(help="Port (default DISCERN_PORT, 8000).")] = None,
+    worker: Annotated[bool | None, typer.Option(
+        "--worker/--no-worker", help="Also run one worker process for jobs (default DISCERN_SERVE_WORKER, on); "
+                                     "off where workers run on their own.")] = None,
 ) -> None:
-    """Run the HTTP service. On an empty database it creates an admin token and prints a sign-in URL."""
+    """Run the HTTP service (and one worker). On an empty database it creates an admin token and prints a
+    sign-in URL."""
     import uvicorn
 
     from server.app import BindRefused, check_bind, create_app
     from server.auth.service import ensure_first_admin
+    from worker.consumer import EmbeddedWorker
 
     settings = get_settings()
     updates = {k: v for k, v in (("host", host), ("port", port)) if v is not None}
@@ -78,7 +83,49 @@ def serve(
     else:
         _say("Auth is disabled (DISCERN_AUTH_ENABLED=false): every request acts as admin.")
     _say(f"API on {settings.base_url()}/api/v1, documentation on {settings.base_url()}/docs")
-    uvicorn.run(api, host=settings.host, port=settings.port, log_level="info")
+    embedded = EmbeddedWorker() if (settings.serve_worker if worker is None else worker) else None
+    if embedded is not None:
+        embedded.start()
+        _say("A worker process runs jobs beside the API (--no-worker to run workers on their own).")
+    try:
+        uvicorn.run(api, host=settings.host, port=settings.port, log_level="info")
+    finally:
+        if embedded is not None:
+            embedded.stop()
+
+
+@app.command("worker")
+def worker_command(
+    threads: Annotated[int, typer.Option(min=1, help="Jobs this process runs at once (more processes or "
+                                                     "machines scale further).")] = 1,
+    check: Annotated[bool, typer.Option(
+        "--check", help="Only check that a worker on this machine is alive (it touched "
+                        "DISCERN_WORKER_ALIVE_FILE lately), for container health checks; exit code 1 if not.")] = False,
+    parent_pid: Annotated[int | None, typer.Option(hidden=True, help="Stop when this process is gone "
+                                                                     "(the worker `discern serve` starts).")] = None,
+) -> None:
+    """Run jobs from the queue (DISCERN_REDIS_URL, or the SQLite queue in the data directory) until SIGINT or
+    SIGTERM. At start it queues again the jobs whose worker died."""
+    import logging
+
+    settings = get_settings()
+    if check:
+        from worker.consumer import alive_file_fresh
+
+        if settings.worker_alive_file is None:
+            _fail("DISCERN_WORKER_ALIVE_FILE is not set, so there is nothing to check")
+        if not alive_file_fresh(settings.worker_alive_file, 3 * settings.sweep_seconds + 5):
+            _say(f"no worker touched {settings.worker_alive_file} in the last {3 * settings.sweep_seconds + 5:g} s")
+            raise typer.Exit(1)
+        return
+    from worker.consumer import run_worker
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    database = _open_database(settings)
+    try:
+        run_worker(settings, database, workers=threads, parent_pid=parent_pid)
+    finally:
+        database.dispose()
 
 
 @db_app.command("upgrade")

@@ -1,4 +1,4 @@
-"""App-wide dependencies (settings, blob store, dataset usage checks), swappable per app in tests."""
+"""App-wide dependencies (settings, blob store, job queue, dataset hooks), swappable per app in tests."""
 
 from __future__ import annotations
 
@@ -7,8 +7,11 @@ from typing import Annotated
 from fastapi import Depends, Request
 
 from server.blobstore import BlobStore
-from server.datasets.service import UsageCheck
+from server.datasets.service import DeleteHook, UsageCheck
 from server.settings import Settings
+from worker.queue import JobQueue
+
+API_PREFIX = "/api/v1"
 
 
 def get_settings_dep(request: Request) -> Settings:
@@ -23,6 +26,16 @@ def get_usage_checks(request: Request) -> list[UsageCheck]:
     return request.app.state.dataset_usage_checks
 
 
+def get_delete_hooks(request: Request) -> list[DeleteHook]:
+    return request.app.state.dataset_delete_hooks
+
+
+def get_queue(request: Request) -> JobQueue:
+    return request.app.state.queue
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
 BlobsDep = Annotated[BlobStore, Depends(get_blobs)]
 UsageChecksDep = Annotated[list[UsageCheck], Depends(get_usage_checks)]
+DeleteHooksDep = Annotated[list[DeleteHook], Depends(get_delete_hooks)]
+QueueDep = Annotated[JobQueue, Depends(get_queue)]

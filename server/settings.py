@@ -57,6 +57,30 @@ class Settings(BaseSettings):
     public_url: str | None = None
     """Base URL people open in a browser, for the sign-in link; unset means http://host:port."""
 
+    redis_url: str | None = None
+    """The job queue: unset means a SQLite file in `data_dir` (one machine); `redis://host:6379/0` lets workers
+    on many machines share one queue."""
+
+    queue_name: str = Field(default="discern", min_length=1, max_length=100)
+    """Name of the queue inside that store, so several deployments can share one Redis."""
+
+    job_heartbeat_seconds: float = Field(default=1.0, gt=0)
+    """How often a running job writes its progress and heartbeat (and notices it was cancelled)."""
+
+    job_stale_seconds: float = Field(default=60.0, gt=0)
+    """A running job whose heartbeat is older than this has lost its worker: it is queued again (or failed,
+    after `job_max_attempts` claims). Keep it well above `job_heartbeat_seconds` and any clock skew."""
+
+    job_max_attempts: int = Field(default=3, ge=1)
+    """How many workers may claim one job before a job whose workers keep dying is failed."""
+
+    serve_worker: bool = True
+    """`discern serve` starts one worker process next to the API (the embedded default). Off where workers
+    run on their own (`discern worker`, the compose file)."""
+
+    worker_alive_file: Path | None = None
+    """A file `discern worker` touches while it runs, for container health checks; unset means none."""
+
     def resolved_database_url(self) -> str:
         if self.database_url:
             return self.database_url
@@ -74,6 +98,22 @@ class Settings(BaseSettings):
     def upload_dir(self) -> Path:
         """Staging area for uploads in progress, next to the local blob store so the final move is a rename."""
         return self.data_dir / "uploads"
+
+    @property
+    def queue_path(self) -> Path:
+        """The SQLite queue of the embedded default."""
+        return self.data_dir / "queue.db"
+
+    @property
+    def work_dir(self) -> Path:
+        """Scratch space of workers (models and exports being written), next to the local blob store so storing
+        a finished file is a rename."""
+        return self.data_dir / "work"
+
+    @property
+    def sweep_seconds(self) -> float:
+        """How often a worker looks for jobs whose heartbeat went stale."""
+        return min(max(self.job_stale_seconds / 2, 0.5), 30.0)
 
     @property
     def blob_cache_dir(self) -> Path:

@@ -10,7 +10,7 @@ from server.datasets import service
 from server.datasets.schemas import DatasetOut
 from server.datasets.upload import receive_upload
 from server.db import SessionDep
-from server.deps import BlobsDep, SettingsDep, UsageChecksDep
+from server.deps import BlobsDep, DeleteHooksDep, SettingsDep, UsageChecksDep
 
 router = APIRouter(prefix="/datasets", tags=["datasets"])
 
@@ -89,6 +89,7 @@ def get_dataset(dataset_id: int, session: SessionDep, _: PrincipalDep) -> Datase
 @router.delete("/{dataset_id}", status_code=status.HTTP_204_NO_CONTENT,
                responses={409: {"description": "A job is using the dataset."}})
 def delete_dataset(dataset_id: int, session: SessionDep, blobs: BlobsDep, checks: UsageChecksDep,
-                   _: AdminDep) -> None:
-    """Delete a dataset: its rows, labels included, and its stored file."""
-    service.delete_dataset(session, blobs, dataset_id, checks)
+                   hooks: DeleteHooksDep, _: AdminDep) -> None:
+    """Delete a dataset: its rows, labels included, its stored file, and the jobs that read it with their
+    rankings, models and exports."""
+    service.delete_dataset(session, blobs, dataset_id, checks, hooks)

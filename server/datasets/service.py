@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +30,10 @@ UsageCheck = Callable[[Session, Dataset], str | None]
 The app keeps a list of these (`app.state.dataset_usage_checks`); the jobs service adds its own, so deleting a
 dataset a job is using answers 409 without this module knowing about jobs.
 """
+
+DeleteHook = Callable[[Session, BlobStore, Dataset], None]
+"""Removes what belongs to a dataset being deleted, in the same transaction (`app.state.dataset_delete_hooks`):
+the jobs service deletes the dataset's jobs and, once that commits, their blobs."""
 
 
 @dataclass
@@ -165,13 +169,16 @@ def sources_of(session: Session, dataset_ids: list[int]) -> dict[int, list[str]]
     return {i: sorted(s) for i, s in found.items()}
 
 
-def delete_dataset(session: Session, blobs: BlobStore, dataset_id: int, checks: list[UsageCheck]) -> None:
+def delete_dataset(session: Session, blobs: BlobStore, dataset_id: int, checks: list[UsageCheck],
+                   hooks: Sequence[DeleteHook] = ()) -> None:
     """Remove the rows now and the blob once that has committed; 409 while something uses the dataset."""
     dataset = get_dataset(session, dataset_id)
     for check in checks:
         reason = check(session, dataset)
         if reason:
             raise Conflict(f"dataset {dataset_id} is in use and cannot be deleted: {reason}")
+    for hook in hooks:
+        hook(session, blobs, dataset)
     key = dataset.blob_key
     session.delete(dataset)  # demos, labels and filter keys go by ON DELETE CASCADE
     session.flush()

@@ -24,6 +24,18 @@ LABELER_ROUTES = {
     ("GET", "/api/v1/datasets/{dataset_id}/label-counts"),
     ("PUT", "/api/v1/datasets/{dataset_id}/demos/{demo}/label"),
     ("DELETE", "/api/v1/datasets/{dataset_id}/demos/{demo}/label"),
+    ("GET", "/api/v1/jobs"),
+    ("GET", "/api/v1/exports"),
+}
+# Reading a job's results: a labeler may, and tests/api/test_jobs.py reads them all with a labeler's token
+# (they need a finished job, which the tests here do not make).
+LABELER_JOB_READS = {
+    ("GET", "/api/v1/jobs/{job_id}"),
+    ("GET", "/api/v1/jobs/{job_id}/events"),
+    ("GET", "/api/v1/jobs/{job_id}/ranking"),
+    ("GET", "/api/v1/jobs/{job_id}/demos/{demo}/segments"),
+    ("GET", "/api/v1/exports/{export_id}"),
+    ("GET", "/api/v1/exports/{export_id}/download"),
 }
 PUBLIC_ROUTES = {("GET", "/api/v1/health")}
 
@@ -37,6 +49,7 @@ def _routes(api: Api) -> list[tuple[str, str]]:
 
 def _call(api: Api, method: str, path: str, headers: dict[str, str]):  # type: ignore[no-untyped-def]
     url = path.replace("{dataset_id}", "1").replace("{demo}", "demo_0").replace("{token_id}", "1")
+    url = url.replace("{job_id}", "1").replace("{export_id}", "1")
     body = {"label": "good"} if method == "PUT" else {"name": "someone", "role": "labeler"}
     kwargs = {"json": body} if method in ("PUT", "POST") else {}
     return api.client.request(method, url, headers=headers, **kwargs)
@@ -47,11 +60,14 @@ def test_the_route_table_is_the_one_these_tests_know(api: Api) -> None:
     routes = set(_routes(api))
     assert LABELER_ROUTES <= routes
     assert PUBLIC_ROUTES <= routes
-    admin_only = routes - LABELER_ROUTES - PUBLIC_ROUTES
+    assert LABELER_JOB_READS <= routes
+    admin_only = routes - LABELER_ROUTES - LABELER_JOB_READS - PUBLIC_ROUTES
     assert admin_only == {
         ("POST", "/api/v1/datasets"), ("DELETE", "/api/v1/datasets/{dataset_id}"),
         ("POST", "/api/v1/datasets/{dataset_id}/label-imports"),
         ("GET", "/api/v1/tokens"), ("POST", "/api/v1/tokens"), ("DELETE", "/api/v1/tokens/{token_id}"),
+        ("POST", "/api/v1/jobs"), ("POST", "/api/v1/jobs/{job_id}/cancel"),
+        ("POST", "/api/v1/exports"), ("POST", "/api/v1/exports/{export_id}/cancel"),
     }
 
 
@@ -79,7 +95,7 @@ def test_admin_routes_are_403_for_a_labeler(api: Api, demo_file) -> None:
     api.upload(demo_file)
     before = api.snapshot()
     for method, path in _routes(api):
-        if (method, path) in LABELER_ROUTES | PUBLIC_ROUTES:
+        if (method, path) in LABELER_ROUTES | LABELER_JOB_READS | PUBLIC_ROUTES:
             continue
         response = _call(api, method, path, api.labeler)
         assert response.status_code == 403, (method, path, response.text)

@@ -1,0 +1,80 @@
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request, Response, status
+from fastapi.responses import StreamingResponse
+
+from server.auth.deps import AdminDep, PrincipalDep
+from server.db import SessionDep
+from server.deps import API_PREFIX, BlobsDep, QueueDep
+from server.exports import service
+from server.exports.schemas import ExportCreate, ExportOut, ExportPage
+from server.jobs.schemas import JobOut
+from server.jobs.service import cancel
+from server.models import JobKind
+
+router = APIRouter(prefix="/exports", tags=["exports"])
+CHUNK = 1 << 20
+
+
+@router.post("", response_model=ExportOut, status_code=status.HTTP_201_CREATED,
+             responses={409: {"description": "The ranking job has not succeeded."},
+                        422: {"description": "No such job, demos or rule; nothing selected."}})
+def create_export(body: ExportCreate, session: SessionDep, queue: QueueDep, principal: AdminDep) -> ExportOut:
+    """Select demos from a job's ranking (top-K, minimum score or a list) and write them to a new HDF5 file."""
+    return ExportOut.build(service.create_export(session, queue, body, principal), API_PREFIX)
+
+
+@router.get("", response_model=ExportPage)
+def list_exports(
+    session: SessionDep,
+    _: PrincipalDep,
+    offset: Annotated[int, Query(ge=0)] = 0,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    job_id: Annotated[int | None, Query(description="Only exports of this ranking job.")] = None,
+) -> ExportPage:
+    items, total = service.list_exports(session, offset=offset, limit=limit, job_id=job_id)
+    return ExportPage(items=[ExportOut.build(j, API_PREFIX) for j in items], total=total, offset=offset,
+                      limit=limit)
+
+
+@router.get("/{export_id}", response_model=ExportOut)
+def get_export(export_id: int, session: SessionDep, _: PrincipalDep) -> ExportOut:
+    return ExportOut.build(service.get_export(session, export_id), API_PREFIX)
+
+
+@router.post("/{export_id}/cancel", response_model=JobOut)
+def cancel_export(export_id: int, session: SessionDep, principal: AdminDep) -> JobOut:
+    return JobOut.build(cancel(session, export_id, principal, (JobKind.export,), "export"))
+
+
+@router.head("/{export_id}/download", include_in_schema=False)
+@router.get(
+    "/{export_id}/download", response_class=StreamingResponse,
+    responses={200: {"content": {"application/x-hdf5": {}}, "description": "The whole file."},
+               206: {"description": "The requested byte range (`Range: bytes=a-b`)."},
+               409: {"description": "The export has not succeeded."},
+               416: {"description": "The range starts past the end of the file."}})
+def download_export(export_id: int, request: Request, session: SessionDep, blobs: BlobsDep,
+                    _: PrincipalDep) -> Response:
+    """The exported file, streamed, with Content-Length; one byte range per request (resumable downloads)."""
+    found = service.download(session, export_id)
+    headers = {"Accept-Ranges": "bytes", "ETag": found.etag,
+               "Content-Disposition": f'attachment; filename="{found.filename}"'}
+    if_range = request.headers.get("if-range")
+    wanted = request.headers.get("range") if if_range in (None, found.etag) else None
+    try:
+        span = service.byte_range(wanted, found.size)
+    except service.RangeNotSatisfiable:
+        return Response(status_code=416, headers={**headers, "Content-Range": f"bytes */{found.size}"})
+    start, stop = span or (0, found.size)
+    headers["Content-Length"] = str(stop - start)
+    code = status.HTTP_200_OK
+    if span is not None:
+        code = status.HTTP_206_PARTIAL_CONTENT
+        headers["Content-Range"] = f"bytes {start}-{stop - 1}/{found.size}"
+    if request.method == "HEAD":
+        return Response(status_code=code, headers=headers, media_type="application/x-hdf5")
+    return StreamingResponse(blobs.iter_bytes(found.key, CHUNK, start=start, stop=stop), status_code=code,
+                             headers=headers, media_type="application/x-hdf5")

@@ -1,0 +1,155 @@
+"""Exports: pick demos from a ranking by a rule, queue the job that writes the file, serve byte ranges of it.
+
+The selection is made at submit time and stored in the export job's parameters, so the file holds exactly the
+demos the response listed, whatever happens to the ranking afterwards.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import PurePath
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from server.auth.service import Principal
+from server.db import after_commit
+from server.errors import Conflict, Unprocessable
+from server.exports.schemas import ExportCreate
+from server.jobs import store
+from server.jobs.service import (
+    RANKING_KINDS,
+    a_kind,
+    get_job,
+    list_jobs,
+    ranked_dataset_id,
+)
+from server.jobs.store import SELECTED_KEY
+from server.models import Dataset, Demo, Job, JobKind, JobStatus, RankedDemo
+from worker.queue import JobQueue
+
+_UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+def _abbreviated(names: list[str], limit: int = 10) -> str:
+    return ", ".join(names[:limit]) + (f", ... ({len(names)} in all)" if len(names) > limit else "")
+
+
+def _source_job(session: Session, job_id: int) -> Job:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise Unprocessable(f"job_id: no job with id {job_id}")
+    if job.kind not in RANKING_KINDS:
+        raise Unprocessable(f"job_id: job {job_id} is {a_kind(job.kind.value)} job; exports select from the ranking "
+                            "of a train or score job")
+    if job.status != JobStatus.succeeded:
+        raise Conflict(f"job {job_id} is {job.status.value}: export from its ranking once it has succeeded")
+    return job
+
+
+def _select(session: Session, job: Job, dataset: Dataset, body: ExportCreate) -> tuple[list[str], dict[str, Any]]:
+    """The chosen demo names, in the order they are written, and the rule as stored."""
+    ranked = (select(Demo.name).join(RankedDemo, RankedDemo.demo_id == Demo.id)
+              .where(RankedDemo.job_id == job.id).order_by(RankedDemo.rank))
+    if body.top_k is not None:
+        return list(session.scalars(ranked.limit(body.top_k))), {"top_k": body.top_k}
+    if body.min_score is not None:
+        names = list(session.scalars(ranked.where(RankedDemo.score >= body.min_score)))
+        if not names:
+            best = session.scalar(select(func.max(RankedDemo.score)).where(RankedDemo.job_id == job.id))
+            raise Unprocessable(f"min_score: no demo of job {job.id}'s ranking scores at least {body.min_score:g}"
+                                f" (the best scores {best:.4g})")
+        return names, {"min_score": body.min_score}
+    assert body.demos is not None
+    duplicates = sorted((d for d, n in Counter(body.demos).items() if n > 1), key=str)
+    if duplicates:
+        raise Unprocessable(f"demos: listed more than once: {_abbreviated(duplicates)}")
+    known = set(session.scalars(select(Demo.name).where(Demo.dataset_id == dataset.id)))
+    unknown = [d for d in body.demos if d not in known]
+    if unknown:
+        raise Unprocessable(f"demos: dataset {dataset.id} ({dataset.name!r}) has no demos {_abbreviated(unknown)}")
+    return list(body.demos), {"demos": len(body.demos)}
+
+
+def _filename(dataset: Dataset, mode: str, export_id: int) -> str:
+    stem = _UNSAFE.sub("_", PurePath(dataset.name).stem).strip("._") or "dataset"
+    return f"{stem[:100]}-{mode}-export{export_id}.hdf5"
+
+
+def create_export(session: Session, queue: JobQueue, body: ExportCreate, principal: Principal) -> Job:
+    source = _source_job(session, body.job_id)
+    dataset = session.get(Dataset, ranked_dataset_id(source))
+    assert dataset is not None  # a job goes with the datasets it reads
+    names, rule = _select(session, source, dataset, body)
+    job = store.new_job(session, kind=JobKind.export, dataset_id=dataset.id, parent_job_id=source.id,
+                        created_by=principal.name, parameters={})
+    job.parameters = {"mode": body.mode, "rule": rule, "demos": names, "filter_key": SELECTED_KEY,
+                      "filename": _filename(dataset, body.mode, job.id)}
+    session.flush()
+    after_commit(session, lambda: queue.enqueue(job.id))
+    return job
+
+
+def get_export(session: Session, export_id: int) -> Job:
+    return get_job(session, export_id, (JobKind.export,), "export")
+
+
+def list_exports(session: Session, *, offset: int, limit: int, job_id: int | None) -> tuple[list[Job], int]:
+    if job_id is None:
+        return list_jobs(session, offset=offset, limit=limit, dataset_id=None, kinds=[JobKind.export], statuses=[])
+    query = select(Job).where(Job.kind == JobKind.export, Job.parent_job_id == job_id)
+    total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
+    return list(session.scalars(query.order_by(Job.id.desc()).offset(offset).limit(limit))), total
+
+
+@dataclass(frozen=True)
+class Download:
+    key: str
+    size: int
+    filename: str
+    etag: str
+
+
+def download(session: Session, export_id: int) -> Download:
+    job = get_export(session, export_id)
+    if job.status == JobStatus.failed:
+        raise Conflict(f"export {export_id} failed and has no file: {job.error}")
+    if job.status != JobStatus.succeeded or not job.output_key or job.output_bytes is None:
+        done = f" ({job.progress:.0%})" if job.status == JobStatus.running else ""
+        raise Conflict(f"export {export_id} is {job.status.value}{done}: download it once it has succeeded")
+    etag = f'"{hashlib.sha256(job.output_key.encode()).hexdigest()[:20]}-{job.output_bytes}"'
+    return Download(job.output_key, job.output_bytes, job.parameters["filename"], etag)
+
+
+_RANGE = re.compile(r"bytes=(\d*)-(\d*)")
+
+
+class RangeNotSatisfiable(Exception):
+    pass
+
+
+def byte_range(header: str | None, size: int) -> tuple[int, int] | None:
+    """[start, stop) of a single `Range: bytes=a-b` / `a-` / `-n` header; None means send the whole file
+    (no header, or one this server does not serve: several ranges, other units, malformed, which RFC 9110
+    lets a server ignore). RangeNotSatisfiable when it starts past the end."""
+    if not header:
+        return None
+    match = _RANGE.fullmatch(header.strip())
+    if match is None or not (match[1] or match[2]):
+        return None
+    if match[1]:
+        start = int(match[1])
+        last = int(match[2]) if match[2] else None
+        if last is not None and last < start:
+            return None
+        if start >= size:
+            raise RangeNotSatisfiable
+        return start, size if last is None else min(last, size - 1) + 1
+    suffix = int(match[2])
+    if suffix == 0 or size == 0:
+        raise RangeNotSatisfiable
+    return max(size - suffix, 0), size

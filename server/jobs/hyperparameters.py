@@ -1,0 +1,103 @@
+"""Hyperparameters of a job request, checked against L2DConfig's fields before anything is stored.
+
+The L2D library's config is a plain dataclass that trusts its caller; a value of the wrong type or out of range
+would only fail minutes later inside a worker. Here every name must be a field of L2DConfig and every value
+must fit the field's type (and the range it makes sense in), so a bad request is a 422 that says which one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from typing import Any
+
+from pydantic import TypeAdapter, ValidationError
+
+from server.errors import Unprocessable
+from worker.l2d.config import L2DConfig
+
+# Fields that must be at least 1 (counts and sizes); every other int must be >= 0 (numpy refuses negative seeds).
+_POSITIVE = {"num_segments", "segment_length", "initial_segment_length", "final_segment_length",
+             "embedding_size", "hidden_size", "attention_heads", "critic_steps", "batch_size",
+             "min_demos_per_level", "cpu_threads"}
+_STRICTLY_POSITIVE_FLOAT = {"learning_rate", "contrastive_learning_rate", "gmm_segments_factor"}
+_CHOICES = {"scoring": ("fraction_good", "rank_gmm"), "device": ("auto", "cpu", "cuda")}
+_UNIT_INTERVAL = {"label_noise": (0.0, 0.5), "time_warp": (0.0, 1.0)}
+
+
+def _describe(hint: Any) -> str:
+    """A type as a JSON client thinks of it."""
+    names = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+    if hint in names:
+        return names[hint]
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is tuple:
+        return f"a list of {_describe(args[0]).removeprefix('a ').removeprefix('an ')}s"
+    if args and type(None) in args:
+        return " or ".join(_describe(a) for a in args if a is not type(None)) + " or null"
+    return str(hint)
+
+
+def _fields() -> dict[str, Any]:
+    hints = typing.get_type_hints(L2DConfig)
+    return {f.name: hints[f.name] for f in dataclasses.fields(L2DConfig)}
+
+
+def _check_range(name: str, value: Any) -> str | None:
+    if isinstance(value, bool) or value is None:
+        return None
+    if isinstance(value, int):
+        if name in _POSITIVE and value < 1:
+            return "must be at least 1"
+        if name not in _POSITIVE and value < 0:
+            return "must not be negative"
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            return "must be a finite number"
+        if name in _STRICTLY_POSITIVE_FLOAT and value <= 0:
+            return "must be greater than 0"
+        if name in _UNIT_INTERVAL:
+            low, high = _UNIT_INTERVAL[name]
+            if not low <= value <= high:
+                return f"must be between {low:g} and {high:g}"
+        elif value < 0:
+            return "must not be negative"
+    if name in _CHOICES and value not in _CHOICES[name]:
+        return f"must be one of {', '.join(map(repr, _CHOICES[name]))}"
+    if name == "obs_keys" and not value:
+        return "must name at least one observation key"
+    return None
+
+
+def build_config(hyperparameters: dict[str, Any], base: L2DConfig | None = None) -> L2DConfig:
+    """L2DConfig with the given fields replaced; Unprocessable naming every unknown name or bad value."""
+    fields = _fields()
+    unknown = sorted(set(hyperparameters) - set(fields))
+    if unknown:
+        raise Unprocessable(
+            f"unknown hyperparameters: {', '.join(unknown)}; L2DConfig has: {', '.join(sorted(fields))}"
+        )
+    values: dict[str, Any] = {}
+    problems: list[str] = []
+    for name, raw in hyperparameters.items():
+        hint = fields[name]
+        try:
+            value = TypeAdapter(hint).validate_python(raw, strict=not isinstance(raw, list))
+        except ValidationError as exc:
+            problems.append(f"{name}: expected {_describe(hint)}, got {raw!r} ({exc.errors()[0]['msg']})")
+            continue
+        if isinstance(value, float) and isinstance(raw, int) and not isinstance(raw, bool):
+            value = float(raw)
+        problem = _check_range(name, value)
+        if problem:
+            problems.append(f"{name}: {problem}, got {raw!r}")
+            continue
+        values[name] = value
+    if problems:
+        raise Unprocessable("bad hyperparameters: " + "; ".join(problems))
+    config = (base or L2DConfig()).replace(**values)
+    if config.hidden_size % config.attention_heads:
+        raise Unprocessable(f"bad hyperparameters: hidden_size ({config.hidden_size}) must be a multiple of "
+                            f"attention_heads ({config.attention_heads})")
+    return config

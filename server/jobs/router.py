@@ -1,0 +1,151 @@
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections.abc import AsyncIterator
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request, status
+from fastapi.responses import StreamingResponse
+from starlette.concurrency import run_in_threadpool
+
+from server.auth.deps import AdminDep, PrincipalDep
+from server.db import Database, DatabaseDep, SessionDep
+from server.deps import QueueDep
+from server.errors import NotFound
+from server.jobs import service
+from server.jobs.schemas import (
+    JobCreate,
+    JobOut,
+    JobPage,
+    RankedDemoOut,
+    RankingPage,
+    SegmentOut,
+    SegmentTimeline,
+)
+from server.models import JobKind, JobStatus
+
+router = APIRouter(prefix="/jobs", tags=["jobs"])
+
+EVENTS_POLL_SECONDS = 0.25
+EVENTS_KEEPALIVE_SECONDS = 15.0
+_RANKING_SORT = "^-?(" + "|".join(service.RANKING_SORT) + ")$"
+
+
+@router.post("", response_model=JobOut, status_code=status.HTTP_201_CREATED,
+             responses={409: {"description": "The model job has not succeeded."},
+                        422: {"description": "Too few labels, unknown hyperparameters, missing obs keys, ..."}})
+def create_job(body: JobCreate, session: SessionDep, queue: QueueDep, principal: AdminDep) -> JobOut:
+    """Train on a dataset's labeled demos and rank its unlabeled demos (or all, or another dataset's), or
+    rank a dataset with an earlier job's model (`kind: score`). The labels are read now: later label edits do
+    not change the job."""
+    return JobOut.build(service.submit(session, queue, body, principal))
+
+
+@router.get("", response_model=JobPage)
+def list_jobs(
+    session: SessionDep,
+    _: PrincipalDep,
+    offset: Annotated[int, Query(ge=0)] = 0,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    dataset_id: Annotated[int | None, Query(description="Jobs that read this dataset.")] = None,
+    kind: Annotated[list[JobKind] | None, Query(description="Only these kinds (repeatable).")] = None,
+    status_: Annotated[list[JobStatus] | None, Query(alias="status", description="Only these (repeatable).")] = None,
+) -> JobPage:
+    """Jobs, newest first."""
+    items, total = service.list_jobs(session, offset=offset, limit=limit, dataset_id=dataset_id,
+                                     kinds=kind or [], statuses=status_ or [])
+    return JobPage(items=[JobOut.build(j) for j in items], total=total, offset=offset, limit=limit)
+
+
+@router.get("/{job_id}", response_model=JobOut)
+def get_job(job_id: int, session: SessionDep, _: PrincipalDep) -> JobOut:
+    return JobOut.build(service.get_job(session, job_id))
+
+
+@router.post("/{job_id}/cancel", response_model=JobOut, responses={409: {"description": "Already finished."}})
+def cancel_job(job_id: int, session: SessionDep, principal: AdminDep) -> JobOut:
+    """Cancel a queued or running job; a running training stops at its next step and stores nothing."""
+    return JobOut.build(service.cancel(session, job_id, principal))
+
+
+def _state(database: Database, job_id: int) -> dict | None:
+    with database.transaction(write=False) as session:
+        return service.event_state(session, job_id)
+
+
+def _event(name: str, number: int, data: dict) -> str:
+    return f"event: {name}\nid: {number}\ndata: {json.dumps(data, default=str)}\n\n"
+
+
+@router.get("/{job_id}/events", response_class=StreamingResponse,
+            responses={200: {"content": {"text/event-stream": {}},
+                             "description": "`progress` events while the job changes, one `end` event when it "
+                                            "has finished, then the stream closes."}})
+async def job_events(job_id: int, request: Request, database: DatabaseDep, _: PrincipalDep) -> StreamingResponse:
+    """Server-sent events with the job's status, progress and message, read from its row."""
+    first = await run_in_threadpool(_state, database, job_id)
+    if first is None:
+        raise NotFound(f"no job with id {job_id}")
+
+    async def stream() -> AsyncIterator[str]:
+        yield f"retry: {int(EVENTS_POLL_SECONDS * 4000)}\n\n"
+        state: dict | None = first
+        last: dict | None = None
+        number = 0
+        quiet_since = time.monotonic()
+        while True:
+            if state is None:
+                yield _event("end", number, {"id": job_id, "status": "deleted"})
+                return
+            if state != last:
+                number += 1
+                finished = JobStatus(state["status"]).finished
+                yield _event("end" if finished else "progress", number, state)
+                if finished:
+                    return
+                last, quiet_since = state, time.monotonic()
+            elif time.monotonic() - quiet_since > EVENTS_KEEPALIVE_SECONDS:
+                yield ": keep-alive\n\n"
+                quiet_since = time.monotonic()
+            if await request.is_disconnected():
+                return
+            await asyncio.sleep(EVENTS_POLL_SECONDS)
+            state = await run_in_threadpool(_state, database, job_id)
+
+    return StreamingResponse(stream(), media_type="text/event-stream",
+                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+@router.get("/{job_id}/ranking", response_model=RankingPage,
+            responses={409: {"description": "The job has not succeeded (yet)."}})
+def get_ranking(
+    job_id: int,
+    session: SessionDep,
+    _: PrincipalDep,
+    offset: Annotated[int, Query(ge=0)] = 0,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    sort: Annotated[str, Query(pattern=_RANKING_SORT, description="rank (default: best first), score, "
+                                                                  "fraction_good, name (numeric) or length; "
+                                                                  "'-' in front for descending.")] = "rank",
+) -> RankingPage:
+    """The job's ranked demos: score, share of good segments, predicted label, rank."""
+    job, rows, total = service.ranking(session, job_id, offset=offset, limit=limit, sort=sort)
+    items = [RankedDemoOut(rank=r.rank, demo=d.name, score=r.score, fraction_good=r.fraction_good,
+                           predicted_label=r.label, label=d.label, source=d.source, length=d.length)
+             for r, d in rows]
+    return RankingPage(job_id=job.id, dataset_id=service.ranked_dataset_id(job), method=job.method, items=items,
+                       total=total, offset=offset, limit=limit)
+
+
+@router.get("/{job_id}/demos/{demo}/segments", response_model=SegmentTimeline)
+def get_segments(job_id: int, demo: str, session: SessionDep, _: PrincipalDep) -> SegmentTimeline:
+    """One ranked demo's score timeline: each scored segment's frames, critic score and GMM component."""
+    ranked, row, found = service.segments(session, job_id, demo)
+    return SegmentTimeline(
+        job_id=job_id, demo=row.name, rank=ranked.rank, score=ranked.score, fraction_good=ranked.fraction_good,
+        predicted_label=ranked.label, length=row.length,
+        segments=[SegmentOut(index=s.index, start=s.start_frame, end=s.end_frame, critic=s.critic,
+                             component=s.component) for s in found],
+    )

@@ -1,0 +1,129 @@
+from __future__ import annotations
+
+from collections import Counter
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.models import Job, JobKind, JobStatus, Label
+
+Scope = Literal["unlabeled", "all"]
+
+
+class JobCreate(BaseModel):
+    """A training job (the default) or a scoring job with the model of an earlier training job."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    kind: JobKind = Field(default=JobKind.train, description="`train` or `score` (exports: POST /exports).")
+    dataset_id: int = Field(description="train: the dataset whose labeled demos train the model; score: the "
+                                        "dataset whose demos are ranked.")
+    target_dataset_id: int | None = Field(
+        default=None, description="train only: rank this dataset's demos (it needs the same obs keys) instead "
+                                  "of the training dataset's.")
+    model_job_id: int | None = Field(default=None, description="score only: the succeeded train job whose "
+                                                               "model ranks the demos.")
+    method: str | None = Field(default=None, description="train only: `l2d` (default) or `preference`.")
+    hyperparameters: dict[str, Any] = Field(
+        default_factory=dict, description="train only: L2DConfig fields, e.g. {\"critic_steps\": 2000, "
+                                          "\"seed\": 1}; unnamed ones keep their defaults.")
+    scope: Scope | None = Field(
+        default=None, description="Which demos of the ranked dataset to rank: `unlabeled` (default for train on "
+                                  "its own dataset) or `all` (default otherwise). Fixed at submit time.")
+
+
+class JobOut(BaseModel):
+    id: int
+    kind: JobKind
+    status: JobStatus
+    dataset_id: int
+    target_dataset_id: int | None
+    parent_job_id: int | None = Field(description="score: the train job whose model it uses; export: the "
+                                                  "ranking it selects from.")
+    method: str | None
+    scope: str | None
+    config: dict[str, Any] | None = Field(description="The full L2DConfig the job trains or scores with.")
+    hyperparameters: dict[str, Any] = Field(description="The hyperparameters as requested.")
+    label_counts: dict[str, int] | None = Field(description="The label snapshot taken at submit time, counted.")
+    demos_to_rank: int | None
+    progress: float = Field(description="0..1")
+    message: str
+    metrics: dict[str, Any] | None
+    error: str | None
+    attempts: int = Field(description="How many times a worker claimed the job.")
+    worker: str | None
+    output_bytes: int | None = Field(description="Size of the job's stored result (model or file).")
+    created_by: str
+    created_at: datetime
+    started_at: datetime | None
+    heartbeat_at: datetime | None
+    finished_at: datetime | None
+
+    @classmethod
+    def build(cls, job: Job) -> JobOut:
+        params = job.parameters or {}
+        labels = params.get("labels")
+        rank_demos = params.get("rank_demos")
+        return cls(
+            id=job.id, kind=job.kind, status=job.status, dataset_id=job.dataset_id,
+            target_dataset_id=job.target_dataset_id, parent_job_id=job.parent_job_id, method=job.method,
+            scope=params.get("scope"), config=params.get("config"),
+            hyperparameters=params.get("hyperparameters", {}),
+            label_counts=dict(sorted(Counter(labels.values()).items())) if labels is not None else None,
+            demos_to_rank=len(rank_demos) if rank_demos is not None else None,
+            progress=job.progress, message=job.message, metrics=job.metrics, error=job.error,
+            attempts=job.attempts, worker=job.worker, output_bytes=job.output_bytes, created_by=job.created_by,
+            created_at=job.created_at, started_at=job.started_at, heartbeat_at=job.heartbeat_at,
+            finished_at=job.finished_at,
+        )
+
+
+class JobPage(BaseModel):
+    items: list[JobOut]
+    total: int
+    offset: int
+    limit: int
+
+
+class RankedDemoOut(BaseModel):
+    rank: int = Field(description="1 is the best.")
+    demo: str
+    score: float = Field(description="Higher is better (L2D: the share of good segments, ties broken by the "
+                                     "mean critic score).")
+    fraction_good: float | None
+    predicted_label: Label | None
+    label: Label | None = Field(description="The demo's current human label, if any.")
+    source: str | None
+    length: int
+
+
+class RankingPage(BaseModel):
+    job_id: int
+    dataset_id: int
+    method: str | None
+    items: list[RankedDemoOut]
+    total: int
+    offset: int
+    limit: int
+
+
+class SegmentOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    index: int
+    start: int = Field(description="First frame of the segment.")
+    end: int = Field(description="One past its last frame.")
+    critic: float
+    component: Label | None = Field(description="The quality label of the GMM component it falls in.")
+
+
+class SegmentTimeline(BaseModel):
+    job_id: int
+    demo: str
+    rank: int
+    score: float
+    fraction_good: float | None
+    predicted_label: Label | None
+    length: int
+    segments: list[SegmentOut]
