@@ -26,11 +26,11 @@ def _free_port() -> int:
 
 
 class Server:
-    def __init__(self, data_dir: Path) -> None:
+    def __init__(self, data_dir: Path, extra_env: dict[str, str] | None = None) -> None:
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         env = {k: v for k, v in os.environ.items() if not k.startswith("DISCERN_")}
-        env.update(DISCERN_DATA_DIR=str(data_dir), DISCERN_PORT=str(self.port))
+        env.update(DISCERN_DATA_DIR=str(data_dir), DISCERN_PORT=str(self.port), **(extra_env or {}))
         self.process = subprocess.Popen([sys.executable, "-m", "server.cli", "serve"], env=env, text=True,
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         self.stdout: queue.Queue[str] = queue.Queue()
