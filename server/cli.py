@@ -9,6 +9,7 @@ from rich.console import Console
 
 from server.settings import get_settings
 from worker.rank_cli import fit, rank
+from worker.record_cli import record
 from worker.sim.cli import app as sim_app
 from worker.sim.cli import generate_with_progress
 
@@ -17,6 +18,7 @@ app = typer.Typer(help="Discern: find the good demonstrations in a mixed-quality
 app.add_typer(sim_app, name="sim")
 app.command()(fit)
 app.command()(rank)
+app.command()(record)
 db_app = typer.Typer(help="The database schema (Alembic migrations).", no_args_is_help=True)
 token_app = typer.Typer(help="Bearer tokens for the service.", no_args_is_help=True)
 app.add_typer(db_app, name="db")
