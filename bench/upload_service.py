@@ -1,6 +1,6 @@
-"""Shared by the upload benchmarks: a big valid robomimic file, and `discern serve` in a subprocess.
+"""Shared by the service benchmarks: a big valid robomimic file, and `discern serve` in a subprocess.
 
-Not a benchmark itself; bench/upload_throughput.py and bench/upload_memory.py use it.
+Not a benchmark itself; bench/upload_throughput.py, bench/upload_memory.py and bench/job_latency.py use it.
 """
 
 from __future__ import annotations
@@ -48,14 +48,17 @@ def _free_port() -> int:
 class Service:
     """`discern serve` on a fresh data directory; its admin token comes from the first-run sign-in URL."""
 
-    def __init__(self, data_dir: Path) -> None:
+    def __init__(self, data_dir: Path, extra_env: dict[str, str] | None = None, *, worker: bool = False) -> None:
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.data_dir = data_dir
         env = {k: v for k, v in os.environ.items() if not k.startswith("DISCERN_")}
-        env.update(DISCERN_DATA_DIR=str(data_dir), DISCERN_PORT=str(self.port), DISCERN_MAX_UPLOAD_BYTES=str(2**40))
-        self.process = subprocess.Popen([sys.executable, "-m", "server.cli", "serve"], env=env, text=True,
-                                        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        env.update(DISCERN_DATA_DIR=str(data_dir), DISCERN_PORT=str(self.port), DISCERN_MAX_UPLOAD_BYTES=str(2**40),
+                   **(extra_env or {}))
+        self.env = env
+        command = [sys.executable, "-m", "server.cli", "serve", "--worker" if worker else "--no-worker"]
+        self.process = subprocess.Popen(command, env=env, text=True, stdout=subprocess.PIPE,
+                                        stderr=subprocess.DEVNULL)
         assert self.process.stdout is not None
         self.token = ""
         deadline = time.monotonic() + 120
