@@ -3,7 +3,9 @@ every file, frames from image obs or rendered from states, `discern record`, and
 
 from __future__ import annotations
 
+import base64
 import io
+import json
 import re
 import shutil
 import socket
@@ -364,34 +366,136 @@ def _get(url: str) -> tuple[int, str, bytes]:
         return response.status, response.headers.get("Content-Type", ""), response.read()
 
 
+class _Viewer:
+    """`rerun --serve-web` on free ports, stopped on exit."""
+
+    def __enter__(self):
+        self.port = _free_port()
+        self.process = subprocess.Popen([RERUN, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
+                                         str(self.port), "--port", str(_free_port())],
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                _get(f"http://127.0.0.1:{self.port}/")
+                return self
+            except OSError:
+                assert self.process.poll() is None, "the web viewer exited"
+                assert time.monotonic() < deadline, "the web viewer did not answer in 60 s"
+                time.sleep(0.5)
+
+    def __exit__(self, *exc):
+        _stop(self.process)
+
+
+def _stop(process: subprocess.Popen) -> None:
+    process.terminate()
+    try:
+        process.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+
+
+def _serve_directory(directory: Path):
+    """A thread serving `directory` over HTTP with the CORS header a viewer on another port needs."""
+    import functools
+    import http.server
+    import threading
+
+    class Handler(http.server.SimpleHTTPRequestHandler):
+        def end_headers(self):
+            self.send_header("Access-Control-Allow-Origin", "*")
+            super().end_headers()
+
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(Handler, directory=str(directory)))
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    return server
+
+
 def test_the_sdk_serves_a_web_viewer_of_its_own_build():
     """`rerun --serve-web` serves index, JS and wasm; the wasm is the build the CLI and the SDK report."""
     version = subprocess.run([RERUN, "--version"], check=True, capture_output=True, text=True, timeout=60).stdout
     assert f"rerun-cli {rr.__version__} " in version
     commit = re.search(r"\b([0-9a-f]{7,40}), built", version).group(1)
-    web, grpc = _free_port(), _free_port()
-    viewer = subprocess.Popen([RERUN, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(web),
-                               "--port", str(grpc)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                status, _, index = _get(f"http://127.0.0.1:{web}/")
-                break
-            except OSError:
-                assert viewer.poll() is None, "the web viewer exited"
-                assert time.monotonic() < deadline, "the web viewer did not answer in 60 s"
-                time.sleep(0.5)
+    with _Viewer() as viewer:
+        status, _, index = _get(f"http://127.0.0.1:{viewer.port}/")
         assert status == 200 and b"re_viewer_bg.wasm" in index
-        status, kind, script = _get(f"http://127.0.0.1:{web}/re_viewer.js")
+        status, _, script = _get(f"http://127.0.0.1:{viewer.port}/re_viewer.js")
         assert status == 200 and script
-        status, kind, wasm = _get(f"http://127.0.0.1:{web}/re_viewer_bg.wasm")
+        status, kind, wasm = _get(f"http://127.0.0.1:{viewer.port}/re_viewer_bg.wasm")
         assert status == 200 and kind == "application/wasm"
         assert wasm[:4] == b"\0asm" and commit.encode() in wasm
+
+
+CHROMIUM = shutil.which("chromium")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (apt-get install chromium)")
+def test_the_web_viewer_draws_the_score_plot_in_a_browser(lift_file, tmp_path):
+    """Headless chromium opens the SDK's web viewer on a recording fetched over HTTP, as the UI will, and the
+    score plot's line and label points are drawn in their colours where the blueprint puts the plot."""
+    from websockets.sync.client import connect
+
+    from worker.recording import CRITIC_COLOR, LABEL_COLORS
+
+    (record,) = hand_made(lift_file, ["demo_5"], seed=2)
+    write_recording(tmp_path / "demo.rrd", lift_file, [record], render=False)
+    width, height = 1400, 900
+    files = _serve_directory(tmp_path)
+    debug_port = _free_port()
+    browser = subprocess.Popen(
+        [CHROMIUM, "--headless=new", "--no-sandbox", f"--remote-debugging-port={debug_port}",
+         "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist",
+         f"--window-size={width},{height}", f"--user-data-dir={tmp_path / 'profile'}", "about:blank"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        with _Viewer() as viewer:
+            deadline = time.monotonic() + 60
+            while True:
+                try:
+                    pages = json.loads(_get(f"http://127.0.0.1:{debug_port}/json")[2])
+                    break
+                except OSError:
+                    assert time.monotonic() < deadline, "chromium's debugging port did not answer"
+                    time.sleep(0.5)
+            page = next(p for p in pages if p["type"] == "page")
+            with connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=30) as ws:
+                ids = iter(range(1, 1_000_000))
+
+                def call(method, **params):
+                    my = next(ids)
+                    ws.send(json.dumps({"id": my, "method": method, "params": params}))
+                    while True:
+                        message = json.loads(ws.recv(timeout=120))
+                        if message.get("id") == my:
+                            return message.get("result", {})
+
+                call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1,
+                     mobile=False)
+                rrd_url = f"http://127.0.0.1:{files.server_address[1]}/demo.rrd"
+                call("Page.navigate", url=f"http://127.0.0.1:{viewer.port}/?url={rrd_url}")
+                deadline = time.monotonic() + 300  # a 43 MB wasm compiled on a busy CPU
+                while True:
+                    time.sleep(10)
+                    shot = call("Page.captureScreenshot", format="png")
+                    pixels = np.asarray(Image.open(io.BytesIO(base64.b64decode(shot["data"])))
+                                        .convert("RGB")).astype(int)
+                    # the score plot: top of the left column, below the viewer's top bar
+                    plot = pixels[int(0.06 * height):int(0.40 * height), :int(0.58 * width)]
+
+                    def count(color, plot=plot):
+                        return int((np.abs(plot - np.array(color)).max(axis=-1) <= 12).sum())
+
+                    line = count(CRITIC_COLOR)
+                    points = sum(count(LABEL_COLORS[label]) for label in set(record.labels))
+                    if line > 300 and points > 50:
+                        break
+                    assert time.monotonic() < deadline, f"no score plot drawn (line {line} px, points {points} px)"
     finally:
-        viewer.terminate()
-        try:
-            viewer.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            viewer.kill()
-            viewer.wait()
+        _stop(browser)
+        files.shutdown()

@@ -170,7 +170,7 @@ def _component_names(key: str, width: int) -> list[str]:
         return ["x", "y", "z"]
     if width == 4 and "quat" in key:
         return ["x", "y", "z", "w"]  # robosuite stores quaternions x, y, z, w
-    return [f"{key}[{i}]" for i in range(width)]
+    return [f"[{i}]" for i in range(width)]  # the view is titled with the key
 
 
 def _entity(*parts: str) -> str:
