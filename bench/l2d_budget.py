@@ -1,7 +1,7 @@
 """How many training steps L2D needs on the CPU: quality and fit time against the step budget.
 
     python bench/l2d_budget.py [--data bench/data/lift_mh_50x6_seed0.hdf5] [--seeds 0 1]
-                               [--budgets 250 500 1000 2000] [--config '{}']
+                               [--budgets 250 500 1000 2000] [--splits familiar unseen] [--config '{}']
 
 A budget B means B critic steps and B/2 contrastive steps. Each budget is fitted on both of the paper's
 splits (`familiar_known`, `unseen_known`) and its ranking of the matching `*_unknown` demos is measured:
@@ -30,13 +30,14 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=HERE / "data" / "lift_mh_50x6_seed0.hdf5")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--budgets", type=int, nargs="+", default=[250, 500, 1000, 2000])
+    parser.add_argument("--splits", nargs="+", default=["familiar", "unseen"], choices=["familiar", "unseen"])
     parser.add_argument("--config", default="{}", help="other L2DConfig fields as JSON")
     args = parser.parse_args()
     base = L2DConfig.from_json(json.loads(args.config))
     rows = []
     for budget in args.budgets:
         config = base.replace(critic_steps=budget, contrastive_steps=max(1, budget // 2))
-        for split in ("familiar", "unseen"):
+        for split in args.splits:
             runs = [evaluate(str(args.data), "l2d", split, config.replace(seed=seed)) for seed in args.seeds]
             row = {"budget": budget, "split": split,
                    "auc": [r["roc_auc"] for r in runs], "good": [r["top_50"]["good"] for r in runs],
@@ -46,7 +47,9 @@ def main() -> None:
     lines = [f"# L2D step budget on {args.data.name}", "",
              f"Seeds {args.seeds}; budget B = B critic steps + B/2 contrastive steps; other settings: "
              f"{json.dumps(json.loads(args.config)) if args.config != '{}' else 'L2DConfig defaults'}; "
-             f"CPU, {torch.get_num_threads()} torch threads on {os.cpu_count()} cores. Mean (min-max) over seeds.",
+             f"CPU, {base.cpu_threads or torch.get_num_threads()} torch thread(s) on {os.cpu_count()} cores, "
+             f"load average {os.getloadavg()[0]:.1f} at the end (fit seconds grow with the load). "
+             "Mean (min-max) over seeds.",
              "", "| budget | split | ROC-AUC good vs rest | good in top 50 | final critic loss | fit seconds |",
              "| ---: | --- | --- | --- | --- | ---: |"]
     for row in rows:

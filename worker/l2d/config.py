@@ -1,8 +1,10 @@
 """L2D's hyperparameters in one place; defaults quote the paper's appendix table where it gives one.
 
-The paper trains for 500k steps on a GPU; on two CPU cores that would take days. The step counts below are a
-provisional CPU budget (a fit on 150 demos takes about a minute on two cores); they are still to be settled by
-a convergence measurement over several seeds and tasks. Everything else is as published.
+The paper trains for 500k steps on a GPU; on two CPU cores that would take days. The CPU budget below (500
+contrastive + 1000 critic steps) was measured with `bench/l2d_budget.py` on generated Lift, unseen
+demonstrators, seed 0: budgets 250 / 500 / 1000 reached ROC-AUC 0.904 / 0.905 / 0.956 (35 / 37 / 42 good demos
+in the top 50), the critic's loss flattening at 0.357 from 500 on; a fit on 150 demos took 2 to 7 minutes on
+2 cores, depending on what else ran. Besides the budget and the derivative channels, everything is as published.
 """
 
 from __future__ import annotations
