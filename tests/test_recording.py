@@ -279,6 +279,20 @@ def test_rendering_that_cannot_happen_is_noted_on_auto_and_an_error_when_asked(t
     assert list(tmp_path.glob("*never*")) == []  # nothing half-written is left behind
 
 
+def test_tabs_are_capped_but_every_demo_is_recorded(tmp_path):
+    path = tmp_path / "plain.hdf5"
+    _write_file(path, images=False)
+    out = tmp_path / "capped.rrd"
+    write_recording(out, path, hand_made(path, ["demo_0", "demo_1"]), render=False, max_tabs=1)
+    verify(out)
+    origins = blueprint_origins(out)
+    assert "/demos/demo_0/score" in origins and "/demos/demo_1/score" not in origins and "/ranking" in origins
+    data = read_rrd(out)
+    assert "Tabs show the best 1 of 2 demos" in static(data, "/ranking", "TextDocument:text")[0]
+    frames, _ = series(data, "/demos/demo_1/channels/robot0_eef_pos", "Scalars:scalars")
+    assert frames.tolist() == list(range(14))
+
+
 def test_bad_input_is_refused_before_anything_is_written(tmp_path):
     path = tmp_path / "plain.hdf5"
     _write_file(path, images=False)
@@ -293,6 +307,8 @@ def test_bad_input_is_refused_before_anything_is_written(tmp_path):
         write_recording(tmp_path / "x.rrd", path, [record], obs_keys=["object"])
     with pytest.raises(ValueError, match="render must be"):
         write_recording(tmp_path / "x.rrd", path, [record], render="yes")
+    with pytest.raises(ValueError, match="max_tabs must be at least 1"):
+        write_recording(tmp_path / "x.rrd", path, [record], max_tabs=0)
     assert list(tmp_path.glob("*.rrd*")) == []
 
 

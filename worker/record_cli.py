@@ -35,6 +35,7 @@ def record(
     frame_stride: Annotated[int, typer.Option(min=1, help="Show every Nth frame (and the last).")] = 5,
     max_frames: Annotated[int | None, typer.Option(min=1, help="At most this many frames per demo.")] = None,
     camera: Annotated[str, typer.Option(help="The robosuite camera to render from.")] = "agentview",
+    max_tabs: Annotated[int, typer.Option(min=1, help="Tabs for the best N demos (all demos' data is recorded).")] = 50,
     obs_key: Annotated[list[str] | None, typer.Option(
         "--obs-key", help="An obs/ key to plot as channels (repeat it); default: eef position and gripper.")] = None,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
@@ -57,7 +58,7 @@ def record(
             bar = progress.add_task("recording", total=1.0, message="")
             report = write_recording(
                 out, data, records, render="auto" if render is None else render, image_size=image_size,
-                frame_stride=frame_stride, max_frames=max_frames, camera=camera, obs_keys=obs_key,
+                frame_stride=frame_stride, max_frames=max_frames, camera=camera, obs_keys=obs_key, max_tabs=max_tabs,
                 progress=lambda fraction, message: progress.update(bar, completed=fraction, message=message))
     except (DemoFileError, FileNotFoundError, RenderUnavailable, ValueError) as e:
         _fail(str(e))

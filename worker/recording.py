@@ -207,8 +207,13 @@ def _summary_markdown(record: DemoRecord, total: int, length: int, frames_note: 
     ])
 
 
-def _ranking_markdown(records: Sequence[DemoRecord]) -> str:
-    rows = ["| rank | demo | label | fraction good | score |", "| ---: | --- | --- | ---: | ---: |"]
+def _ranking_markdown(records: Sequence[DemoRecord], tabs: int) -> str:
+    rows = []
+    if tabs < len(records):
+        note = (f"Tabs show the best {tabs} of {len(records)} demos; every demo's data is in the recording "
+                "(streams panel), and each demo has a recording of its own.")
+        rows += [note, ""]
+    rows += ["| rank | demo | label | fraction good | score |", "| ---: | --- | --- | ---: | ---: |"]
     for r in records:
         rows.append(f"| {r.rank if r.rank is not None else ''} | {r.name} | {r.label or ''} | "
                     f"{_fmt(r.fraction_good, 2)} | {_fmt(r.score, 4)} |")
@@ -322,9 +327,11 @@ def _demo_layout(name: str, channel_keys: Sequence[str], frame_entities: Sequenc
 
 
 def _blueprint(records: Sequence[DemoRecord], channel_keys: Sequence[str],
-               frame_entities: Mapping[str, Sequence[str]]) -> rrb.Blueprint:
-    layouts = [_demo_layout(r.name, channel_keys, frame_entities[r.name]) for r in records]
-    if len(layouts) == 1:
+               frame_entities: Mapping[str, Sequence[str]], tabs: int) -> rrb.Blueprint:
+    """One demo: its layout alone. Several: a ranking tab, then a tab per demo for the first `tabs` demos
+    (a blueprint costs ~20 KB per tab, and hundreds of tabs are no way to browse)."""
+    layouts = [_demo_layout(r.name, channel_keys, frame_entities[r.name]) for r in records[:tabs]]
+    if len(records) == 1:
         root: rrb.Container = layouts[0]
     else:
         overview = rrb.Horizontal(
@@ -353,6 +360,7 @@ def write_recording(
     obs_keys: Sequence[str] | None = None,
     image_keys: Sequence[str] | None = None,
     jpeg_quality: int | None = 90,
+    max_tabs: int | None = 50,
     recording_id: str | None = None,
     name: str | None = None,
     progress: ProgressFn | None = None,
@@ -364,8 +372,8 @@ def write_recording(
     `camera` from the stored states at `image_size` pixels and raises RenderUnavailable when it cannot; "auto"
     does the same but notes why and goes on without frames; False never renders (rendering costs ~0.1 s a
     frame on one core). Channels: `obs_keys` (default: those of DEFAULT_CHANNELS the file has). One demo gives
-    that demo's layout alone, for the per-demo endpoint. The file is written next to `path_out` and moved into
-    place only when complete.
+    that demo's layout alone, for the per-demo endpoint; several get a ranking tab and a tab each for the best
+    `max_tabs`. The file is written next to `path_out` and moved into place only when complete.
     """
     started = time.perf_counter()
     if not demos:
@@ -377,6 +385,9 @@ def write_recording(
     names = [d.name for d in demos]
     if len(set(names)) != len(names):
         raise ValueError("a demo is named more than once")
+    if max_tabs is not None and max_tabs < 1:
+        raise ValueError(f"max_tabs must be at least 1, got {max_tabs}")
+    tabs = len(demos) if max_tabs is None else min(max_tabs, len(demos))
     path_out = Path(path_out)
     ordered = sorted(demos, key=lambda d: (d.rank is None, d.rank if d.rank is not None else 0))
     report = RecordingReport(path_out, [d.name for d in ordered], {}, {})
@@ -425,10 +436,10 @@ def write_recording(
         try:
             rec.set_log_time_enabled(False)  # every row is placed on the frame timeline (or static)
             rec.set_log_tick_enabled(False)
-            rec.save(tmp, default_blueprint=_blueprint(ordered, channel_keys, frame_entities))
+            rec.save(tmp, default_blueprint=_blueprint(ordered, channel_keys, frame_entities, tabs))
             rec.send_recording_name(name or f"Discern: {Path(dataset_path).name}, {len(ordered)} demo(s)")
             if len(ordered) > 1:
-                rec.log("/ranking", rr.TextDocument(_ranking_markdown(ordered), media_type="text/markdown"),
+                rec.log("/ranking", rr.TextDocument(_ranking_markdown(ordered, tabs), media_type="text/markdown"),
                         static=True)
                 fractions = [d.fraction_good if d.fraction_good is not None else d.score for d in ordered]
                 rec.log("/ranking/fraction_good",
