@@ -9,7 +9,8 @@ attributes and compression kept, masks restricted, `discern_selected` added) and
 plus that filter key). Baselines on the same disk: for `subset`, h5py copying the same demo groups into a new
 file with nothing else; for `mask`, `shutil.copyfile`. The export's seconds are the worker's own (writing the
 file); "end to end" adds claiming the job, storing the file in the blob store and recording the result.
-Medians of --repeat runs, warm page cache. Writes bench/results/export_throughput.md.
+Medians of --repeat runs, alternating which goes first, each after `sync` (no dirty pages from the last), warm
+page cache for the source. Writes bench/results/export_throughput.md.
 """
 
 from __future__ import annotations
@@ -125,22 +126,27 @@ def main() -> None:
         sizes: dict[str, int] = {}
         scratch = settings.data_dir / "raw.hdf5"
         raw_subset(source, scratch, chosen)  # warm the page cache, as for the exports
+        def export(mode: str, runs: dict[str, list[float]]) -> None:
+            created = client.post("/api/v1/exports", json={"job_id": job["id"], "top_k": top_k, "mode": mode}).json()
+            os.sync()
+            start = time.perf_counter()
+            queue.run_pending()
+            runs["end to end"].append(time.perf_counter() - start)
+            done = client.get(f"/api/v1/exports/{created['id']}").json()
+            if done["status"] != "succeeded":
+                raise SystemExit(f"export failed: {done['error']}")
+            runs["export"].append(done["metrics"]["seconds"])
+            sizes[mode] = done["size_bytes"]
+
+        def raw(mode: str, runs: dict[str, list[float]]) -> None:
+            os.sync()
+            runs["raw"].append(raw_subset(source, scratch, chosen) if mode == "subset" else raw_copy(source, scratch))
+
         for mode in ("subset", "mask"):
-            runs: dict[str, list[float]] = {"export": [], "end to end": [], "raw": []}
-            for _ in range(args.repeat):
-                created = client.post("/api/v1/exports", json={"job_id": job["id"], "top_k": top_k,
-                                                               "mode": mode}).json()
-                start = time.perf_counter()
-                queue.run_pending()
-                runs["end to end"].append(time.perf_counter() - start)
-                done = client.get(f"/api/v1/exports/{created['id']}").json()
-                if done["status"] != "succeeded":
-                    raise SystemExit(f"export failed: {done['error']}")
-                runs["export"].append(done["metrics"]["seconds"])
-                sizes[mode] = done["size_bytes"]
-                runs["raw"].append(raw_subset(source, scratch, chosen) if mode == "subset"
-                                   else raw_copy(source, scratch))
-            results[mode] = runs
+            results[mode] = {"export": [], "end to end": [], "raw": []}
+            for i in range(args.repeat):  # alternate which goes first, and start each with no dirty pages
+                for run in (export, raw) if i % 2 == 0 else (raw, export):
+                    run(mode, results[mode])
     finally:
         client.close()
         database.dispose()

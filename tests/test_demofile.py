@@ -544,3 +544,18 @@ def test_add_masks_writes_and_replaces_filter_keys_in_place(quirky, tmp_path):
     with pytest.raises(DemoFileError, match="invalid filter key"):
         add_masks(copy, {"a/b": ["demo_0"]})
     assert copy.read_bytes() == before  # nothing written when a key is refused
+
+
+def test_write_subset_of_a_validated_file_skips_the_checks_not_the_result(quirky, tmp_path):
+    src, _ = quirky
+    checked, trusted = tmp_path / "checked.hdf5", tmp_path / "trusted.hdf5"
+    write_subset(src, checked, ["demo_2", "demo_0"])
+    write_subset(src, trusted, ["demo_2", "demo_0"], validated=True)
+    with DemoFile(checked) as a, DemoFile(trusted) as b:
+        assert (a.demo_names, a.total, a.masks, a.env_args) == (b.demo_names, b.total, b.masks, b.env_args)
+    with h5py.File(src, "a") as h:  # break demo_0: the default still checks every chosen demo
+        del h["data/demo_0/obs/eef_pos"]
+        h["data/demo_0/obs"].create_dataset("eef_pos", data=np.zeros((2, 3)))
+    with pytest.raises(DemoFileError, match="demo_0: obs/eef_pos has 2 steps but actions has 5"):
+        write_subset(src, tmp_path / "refused.hdf5", ["demo_0"])
+    assert not (tmp_path / "refused.hdf5").exists()

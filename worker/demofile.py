@@ -22,6 +22,7 @@ import json
 import os
 import re
 import secrets
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -508,6 +509,7 @@ def write_subset(
     *,
     renumber: bool = False,
     extra_masks: Mapping[str, Sequence[str]] | None = None,
+    validated: bool = False,
 ) -> dict[str, str]:
     """Copy chosen demos into a new file. Returns mapping old name -> new name.
 
@@ -515,6 +517,9 @@ def write_subset(
     dtype, chunks and compression (HDF5 object copy). Source masks are restricted to
     the kept demos, extra_masks (source names) become new filter keys, and data/total
     is updated. dst is written atomically: on any error it is left as it was.
+    validated=True skips checking each chosen demo's members and lengths again, for a
+    file `validate` has passed before (an uploaded dataset, immutable since): that check
+    costs a few ms per demo, a third of an export of large demos.
     """
     src_path, dst_path = Path(src), Path(dst)
     if isinstance(demos, (str, bytes)):
@@ -526,13 +531,14 @@ def write_subset(
     with DemoFile(src_path) as f:
         if not chosen:
             raise DemoFileError("no demos chosen: refusing to write an empty demo file")
-        duplicates = sorted({d for d in chosen if chosen.count(d) > 1}, key=str)
+        duplicates = sorted((d for d, n in Counter(chosen).items() if n > 1), key=str)
         if duplicates:
             raise DemoFileError(f"demos chosen more than once: {', '.join(duplicates)}")
         for demo in chosen:
             f._demo(demo)  # unknown demo -> DemoFileError
         f.env_args  # refuse to copy a broken env_args
-        total = sum(_check_demo(f, demo).length for demo in chosen)
+        length = f.length if validated else (lambda demo: _check_demo(f, demo).length)
+        total = sum(length(demo) for demo in chosen)
 
         renamed = {old: (f"demo_{i}" if renumber else old) for i, old in enumerate(chosen)}
         masks = {

@@ -275,7 +275,7 @@ class JobRunner:
         started = time.monotonic()
         beat.report(0.0, f"writing {len(demos)} demos ({mode})")
         if mode == "subset":
-            write_subset(source, target, demos)
+            write_subset(source, target, demos, validated=True)  # checked at upload, immutable since
         else:
             shutil.copyfile(source, target)
         beat.check()
