@@ -8,7 +8,7 @@ Each setup runs `discern serve --no-worker` and one `discern worker` as processe
 After one small training job, --jobs export jobs (top-1, cheap, so they end quickly) are submitted one at a time
 over HTTP, each after the worker has been idle for --idle seconds, as when a person presses a button. The
 latency is the job row's `started_at - created_at`: from the committed submit to the worker's claim, which
-covers enqueueing after the commit, the worker noticing the message (SQLite: polling, at most 1 s apart when
+covers enqueueing after the commit, the worker noticing the message (SQLite: polling, at most 0.25 s apart when
 idle; Redis: a blocking pop) and the atomic claim. Writes bench/results/job_latency.md.
 """
 

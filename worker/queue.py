@@ -68,9 +68,10 @@ class JobQueue:
         return done
 
     def consumer(self, workers: int = 1) -> Consumer:
-        """A Huey consumer with `workers` threads, polling at most a second apart when the queue is idle."""
+        """A Huey consumer with `workers` threads. On the SQLite queue an idle worker polls at most 0.25 s apart
+        (a cheap indexed read), so a job starts within about that; Redis wakes it at once (a blocking pop)."""
         return self.huey.create_consumer(workers=workers, worker_type="thread", periodic=False,
-                                         initial_delay=0.05, backoff=1.5, max_delay=1.0)
+                                         initial_delay=0.05, backoff=1.5, max_delay=0.25)
 
     def close(self) -> None:
         close = getattr(self.huey.storage, "close", None)
