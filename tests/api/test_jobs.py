@@ -248,6 +248,31 @@ def test_train_rank_timelines_score_and_export(jobs: Jobs, demo_file: Path, othe
     assert jobs.get(f"/jobs/{scored['id']}/ranking").json()["total"] == 5
 
 
+def test_train_on_one_dataset_rank_another_with_the_preference_baseline(jobs: Jobs, demo_file: Path,
+                                                                        other_demo_file: Path) -> None:
+    dataset = _labeled(jobs, demo_file)
+    other = jobs.api.upload(other_demo_file)
+    job = jobs.submit({"dataset_id": dataset["id"], "target_dataset_id": other["id"], "method": "preference",
+                       "hyperparameters": SMALL})
+    assert (job["scope"], job["demos_to_rank"], job["target_dataset_id"]) == ("all", 6, other["id"])
+    jobs.queue.run_pending()
+    done = jobs.job(job["id"])
+    assert (done["status"], done["method"]) == ("succeeded", "preference"), done["error"]
+    ranking = jobs.get(f"/jobs/{job['id']}/ranking").json()
+    assert ranking["dataset_id"] == other["id"] and ranking["method"] == "preference"
+    assert sorted(i["demo"] for i in ranking["items"]) == [f"demo_{n}" for n in (0, 2, 3, 4, 5)]  # demo_1: NaN
+    # Its saved model (a preference model, loaded by the method it records) scores the training dataset.
+    scored = jobs.submit({"kind": "score", "model_job_id": job["id"], "dataset_id": dataset["id"],
+                          "scope": "unlabeled"})
+    jobs.queue.run_pending()
+    assert jobs.job(scored["id"])["status"] == "succeeded"
+    assert jobs.get(f"/jobs/{scored['id']}/ranking").json()["total"] == 5
+    deleted = jobs.api.client.delete(f"/api/v1/datasets/{other['id']}", headers=jobs.api.admin)
+    assert deleted.status_code == 204  # nothing runs any more; the train job that ranked it goes with it
+    assert jobs.get(f"/jobs/{job['id']}").status_code == 404
+    assert jobs.job(scored["id"])["parent_job_id"] is None
+
+
 def test_bad_job_requests_change_nothing(jobs: Jobs, demo_file: Path) -> None:
     dataset = _labeled(jobs, demo_file)
     queued = jobs.submit({"dataset_id": dataset["id"], "hyperparameters": SMALL})

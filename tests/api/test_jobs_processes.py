@@ -156,6 +156,13 @@ def test_postgresql_redis_workers_survive_a_kill_and_never_share_a_job(tmp_path:
                                    headers=api.admin)
         assert response.status_code == 201, response.text
         job_id = response.json()["id"]
+        events: list[tuple[str, dict]] = []
+
+        def follow() -> None:
+            with api.client.stream("GET", f"/api/v1/jobs/{job_id}/events", headers=api.labeler) as stream:
+                _events(stream.iter_lines(), events)
+
+        watcher = Background(follow)
 
         def read() -> dict:
             return api.client.get(f"/api/v1/jobs/{job_id}", headers=api.labeler).json()
@@ -176,6 +183,10 @@ def test_postgresql_redis_workers_survive_a_kill_and_never_share_a_job(tmp_path:
         done = wait_for(read, finished, timeout=180)
         assert done["status"] == "succeeded", done["error"]
         assert done["attempts"] == 2 and done["worker"] != training["worker"]
+        watcher.join()  # the progress events tell the story: training, started again from 0, done
+        trained = next(i for i, (_, data) in enumerate(events) if "contrastive step" in data["message"])
+        assert any(data["progress"] < events[trained][1]["progress"] for _, data in events[trained:])
+        assert events[-1][0] == "end" and events[-1][1]["status"] == "succeeded"
         assert f"job {job_id}: its worker stopped responding; queued again" in "".join(w.log for w in workers)
         assert done["metrics"]["ranked_demos"] == 18
         ranking = api.client.get(f"/api/v1/jobs/{job_id}/ranking", headers=api.labeler).json()
@@ -203,7 +214,8 @@ def test_postgresql_redis_workers_survive_a_kill_and_never_share_a_job(tmp_path:
             path.write_bytes(api.client.get(state["download_url"], headers=api.labeler).content)
             return path
 
-        subset, mask = export({"top_k": 10}), export({"top_k": 10, "mode": "mask"})
+        top50, subset, mask = export({"top_k": 50}), export({"top_k": 10}), export({"top_k": 10, "mode": "mask"})
+        check_subset_export(download(top50["id"]), lift_file, best)  # 18 ranked: all of them, best first
         check_subset_export(download(subset["id"]), lift_file, best[:10])
         check_mask_export(download(mask["id"]), lift_file, best[:10])
 
@@ -216,7 +228,7 @@ def test_postgresql_redis_workers_survive_a_kill_and_never_share_a_job(tmp_path:
         logs = "".join(w.log for w in workers)
         with api.database.transaction(write=False) as session:
             attempts = dict(session.execute(sa.select(Job.id, Job.attempts)).all())
-        for item in [subset, mask, *burst]:
+        for item in [top50, subset, mask, *burst]:
             assert attempts[item["id"]] == 1
             assert len(re.findall(rf"job {item['id']} \(export\) claimed by", logs)) == 1, item["id"]
             assert len(api.app.state.blobs.keys(f"jobs/{item['id']}/")) == 1
