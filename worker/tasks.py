@@ -223,7 +223,7 @@ class JobRunner:
         inputs = store.load_claimed_inputs(self.database, claim)
         beat.report(0.0, "loading the model")
         model_dir = _unpack(self.blobs.local_path(params["model_key"]), work / "model")
-        method = L2D.load_any(model_dir)
+        method = L2D.load_any(model_dir, device="auto")  # this worker's device, whatever trained the model
         self._rank_and_store(claim, beat, work, method, inputs["ranked"]["blob_key"], {"skipped_demos": {}},
                              save_model=False)
 
