@@ -6,8 +6,10 @@ from __future__ import annotations
 import base64
 import io
 import json
+import os
 import re
 import shutil
+import signal
 import socket
 import subprocess
 import time
@@ -234,11 +236,11 @@ def test_rendered_frames_from_states_for_one_demo(lift_file, tmp_path):
     assert "/demos/demo_2/frames/agentview" in origins and "/ranking" not in origins
 
 
-def _write_file(path: Path, *, images: bool) -> None:
-    """Two short demos without states, with or without an `agentview_image` key."""
+def _write_file(path: Path, *, images: bool, lengths: tuple[int, ...] = (30, 14)) -> None:
+    """Short demos without states, with or without an `agentview_image` key."""
     rng = np.random.default_rng(1)
     with DemoWriter(path, {"env_name": "Lift", "type": 1, "env_kwargs": {}}) as w:
-        for length in (30, 14):
+        for length in lengths:
             obs = {"robot0_eef_pos": rng.normal(size=(length, 3)), "robot0_gripper_qpos": rng.normal(size=(length, 2))}
             if images:
                 obs["agentview_image"] = rng.integers(0, 255, size=(length, 12, 16, 3), dtype=np.uint8)
@@ -389,7 +391,7 @@ class _Viewer:
         self.port = _free_port()
         self.process = subprocess.Popen([RERUN, "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port",
                                          str(self.port), "--port", str(_free_port())],
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         deadline = time.monotonic() + 60
         while True:
             try:
@@ -405,12 +407,24 @@ class _Viewer:
 
 
 def _stop(process: subprocess.Popen) -> None:
-    process.terminate()
-    try:
-        process.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        process.wait()
+    """Stop a process started in a session of its own, and its children: the `rerun` script is a Python wrapper
+    that runs the real binary as a child, which outlives the wrapper when only the wrapper is signalled."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(process.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            continue
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:  # the group outlives its leader until the children exit
+            try:
+                os.killpg(process.pid, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.1)
 
 
 def _serve_directory(directory: Path):
@@ -452,15 +466,17 @@ CHROMIUM = shutil.which("chromium")
 
 @pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (apt-get install chromium)")
-def test_the_web_viewer_draws_the_score_plot_in_a_browser(lift_file, tmp_path):
+def test_the_web_viewer_draws_the_score_plot_in_a_browser(tmp_path):
     """Headless chromium opens the SDK's web viewer on a recording fetched over HTTP, as the UI will, and the
     score plot's line and label points are drawn in their colours where the blueprint puts the plot."""
     from websockets.sync.client import connect
 
     from worker.recording import CRITIC_COLOR, LABEL_COLORS
 
-    (record,) = hand_made(lift_file, ["demo_5"], seed=2)
-    write_recording(tmp_path / "demo.rrd", lift_file, [record], render=False)
+    path = tmp_path / "long.hdf5"
+    _write_file(path, images=False, lengths=(150,))
+    (record,) = hand_made(path, ["demo_0"], seed=2)  # 13 segments
+    write_recording(tmp_path / "demo.rrd", path, [record], render=False)
     width, height = 1400, 900
     files = _serve_directory(tmp_path)
     debug_port = _free_port()
@@ -468,7 +484,7 @@ def test_the_web_viewer_draws_the_score_plot_in_a_browser(lift_file, tmp_path):
         [CHROMIUM, "--headless=new", "--no-sandbox", f"--remote-debugging-port={debug_port}",
          "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist",
          f"--window-size={width},{height}", f"--user-data-dir={tmp_path / 'profile'}", "about:blank"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         with _Viewer() as viewer:
             deadline = time.monotonic() + 60
