@@ -14,7 +14,7 @@ import pytest
 import sqlalchemy as sa
 
 from server.jobs import store
-from server.models import Job, JobKind, RankedDemo, SegmentScore, utcnow
+from server.models import Dataset, Job, JobKind, RankedDemo, SegmentScore, utcnow
 from tests.api.conftest import Api, make_settings, start_api
 from tests.api.jobtools import (
     SMALL_FILE_KEYS,
@@ -340,6 +340,23 @@ def test_no_unlabeled_demos_to_rank(jobs: Jobs, demo_file: Path) -> None:
     assert refused.status_code == 422 and "no unlabeled demos to rank" in refused.json()["detail"]
     accepted = jobs.submit({"dataset_id": dataset["id"], "hyperparameters": SMALL, "scope": "all"})
     assert accepted["demos_to_rank"] == 12
+
+
+def test_a_job_that_fails_says_why(jobs: Jobs, demo_file: Path) -> None:
+    dataset = _labeled(jobs, demo_file)
+    job = jobs.submit({"dataset_id": dataset["id"], "hyperparameters": SMALL})
+    with jobs.api.database.transaction(write=False) as session:
+        key = session.get(Dataset, dataset["id"]).blob_key
+    jobs.api.app.state.blobs.delete(key)  # the stored file is gone (a store outside Discern lost it)
+    jobs.queue.run_pending()
+    failed = jobs.job(job["id"])
+    assert (failed["status"], failed["message"], failed["attempts"]) == ("failed", "failed", 1)
+    assert f"the stored file {key!r} is missing from the blob store" in failed["error"]
+    for response, phrase in ((jobs.get(f"/jobs/{job['id']}/ranking"), "is failed"),
+                             (jobs.post("/exports", {"job_id": job["id"], "top_k": 1}), "is failed"),
+                             (jobs.post(f"/jobs/{job['id']}/cancel"), "has already failed")):
+        assert response.status_code == 409 and phrase in response.json()["detail"], response.text
+    assert jobs.blob_keys() == [] and not any(jobs.api.settings.work_dir.iterdir())
 
 
 def _running(jobs: Jobs, job_id: int) -> dict:
