@@ -86,7 +86,7 @@ def _label_snapshot(session: Session, dataset: Dataset) -> dict[str, str]:
 def _check_labels(snapshot: dict[str, str], config: L2DConfig, dataset: Dataset) -> None:
     """The library's own rule (fewer than two quality levels, or too few demos per level), as a 422."""
     from worker.l2d.data import Demo as MethodDemo
-    from worker.l2d.pipeline import NotEnoughLabels, check_labels
+    from worker.l2d.data import NotEnoughLabels, check_labels
 
     demos = [MethodDemo(name, {}, None, label) for name, label in snapshot.items()]  # type: ignore[arg-type]
     try:

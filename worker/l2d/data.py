@@ -113,6 +113,34 @@ def load_demos(
         ]
 
 
+class NotEnoughLabels(ValueError):
+    """The labeled demos cannot train a quality model; the message says what is missing.
+
+    Here, beside the demos and away from torch, so the API can check a job's labels without importing torch.
+    """
+
+
+def check_labels(demos: Sequence[Demo], min_per_level: int) -> dict[str, int]:
+    """Counts per label; NotEnoughLabels unless two levels have at least `min_per_level` demos each."""
+    counts = {label: 0 for label in RANK}
+    for demo in demos:
+        if demo.label not in RANK:
+            raise NotEnoughLabels(f"{demo.name} has no quality label (got {demo.label!r})")
+        counts[demo.label] += 1
+    usable = {label: n for label, n in counts.items() if n > 0}
+    if len(usable) < 2:
+        raise NotEnoughLabels(
+            f"need labeled demos of at least two quality levels; have {', '.join(f'{n} {k}' for k, n in usable.items()) or 'none'}"
+        )
+    short = {label: n for label, n in usable.items() if n < min_per_level}
+    if short:
+        raise NotEnoughLabels(
+            f"need at least {min_per_level} demos per labeled level; have "
+            + ", ".join(f"{n} {label}" for label, n in short.items())
+        )
+    return usable
+
+
 ProgressFn = Callable[[float, str], None]  # (fraction done 0..1, message)
 
 

@@ -19,7 +19,7 @@ import torch
 from worker.l2d.config import L2DConfig
 from worker.l2d.contrastive import SegmentPool, TripletSampler, train_encoder
 from worker.l2d.critic import QualityCritic, bradley_terry_loss
-from worker.l2d.data import RANK, Demo, DemoScore, ProgressFn
+from worker.l2d.data import RANK, Demo, DemoScore, NotEnoughLabels, ProgressFn, check_labels
 from worker.l2d.encoder import SegmentEncoder
 from worker.l2d.features import FeatureSpec, Normalizer
 from worker.l2d.gmm import QualityGMM
@@ -27,31 +27,7 @@ from worker.l2d.scoring import SegmentScores, fraction_good_scores, rank_feature
 from worker.l2d.segments import SegmentBank
 
 FORMAT_VERSION = 1
-
-
-class NotEnoughLabels(ValueError):
-    """The labeled demos cannot train a quality model; the message says what is missing."""
-
-
-def check_labels(demos: Sequence[Demo], min_per_level: int) -> dict[str, int]:
-    """Counts per label; NotEnoughLabels unless two levels have at least `min_per_level` demos each."""
-    counts = {label: 0 for label in RANK}
-    for demo in demos:
-        if demo.label not in RANK:
-            raise NotEnoughLabels(f"{demo.name} has no quality label (got {demo.label!r})")
-        counts[demo.label] += 1
-    usable = {label: n for label, n in counts.items() if n > 0}
-    if len(usable) < 2:
-        raise NotEnoughLabels(
-            f"need labeled demos of at least two quality levels; have {', '.join(f'{n} {k}' for k, n in usable.items()) or 'none'}"
-        )
-    short = {label: n for label, n in usable.items() if n < min_per_level}
-    if short:
-        raise NotEnoughLabels(
-            f"need at least {min_per_level} demos per labeled level; have "
-            + ", ".join(f"{n} {label}" for label, n in short.items())
-        )
-    return usable
+__all__ = ["L2D", "NotEnoughLabels", "check_labels", "resolve_device", "with_cpu_threads"]
 
 
 def resolve_device(name: str) -> torch.device:
