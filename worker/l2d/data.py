@@ -129,9 +129,8 @@ def check_labels(demos: Sequence[Demo], min_per_level: int) -> dict[str, int]:
         counts[demo.label] += 1
     usable = {label: n for label, n in counts.items() if n > 0}
     if len(usable) < 2:
-        raise NotEnoughLabels(
-            f"need labeled demos of at least two quality levels; have {', '.join(f'{n} {k}' for k, n in usable.items()) or 'none'}"
-        )
+        have = ", ".join(f"{n} {label}" for label, n in usable.items()) or "none"
+        raise NotEnoughLabels(f"need labeled demos of at least two quality levels; have {have}")
     short = {label: n for label, n in usable.items() if n < min_per_level}
     if short:
         raise NotEnoughLabels(

@@ -112,11 +112,11 @@ class L2D:
         self.history["critic"] = self._train_critic(bank, pool, rng, lambda n, m: report(done + n, m))
         # 4. the GMM over the known demos' segment scores
         lines = self._timelines([d.name for d in labeled], features)  # the features built above, not again
-        by_label = {label: np.concatenate([l.critic for l, d in zip(lines, labeled) if d.label == label])
+        by_label = {label: np.concatenate([line.critic for line, d in zip(lines, labeled) if d.label == label])
                     for label in self.labels_seen}
         self.gmm = QualityGMM.fit(by_label, cfg.seed)
         if cfg.scoring == "rank_gmm":
-            self.reference_scores = np.concatenate([l.critic for l in lines])
+            self.reference_scores = np.concatenate([line.critic for line in lines])
             ranks = rank_features(lines, self.reference_scores)
             self.demo_gmm = QualityGMM.fit(
                 {label: ranks[[d.label == label for d in labeled]] for label in self.labels_seen}, cfg.seed)
