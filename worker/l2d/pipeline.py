@@ -41,9 +41,9 @@ def resolve_device(name: str) -> torch.device:
 def with_cpu_threads(method):
     """Run a method with torch's intra-op threads set to `self.config.cpu_threads`, restored afterwards.
 
-    L2D's batches are small (a few hundred 48-frame segments), so one thread is about as fast as two on an idle
-    machine, and far faster on a busy one: with a simulator or a test run beside it, two threads spin-waiting for
-    each other made a training step 8x slower (`bench/l2d_budget.py` notes the figures).
+    L2D's batches are small (a few hundred 48-frame segments), so a second thread gains little, and on a busy
+    machine it costs a lot: with a simulator and tests running beside it on 2 cores, a contrastive step took
+    0.39 s with one thread and 3.2 s with two, spin-waiting for each other.
     """
 
     @functools.wraps(method)
