@@ -127,8 +127,8 @@ def train_encoder(encoder: nn.Module, sampler: TripletSampler, config: L2DConfig
         for name in strategies:
             triplets = sampler.s1(share) if name == "s1" else sampler.s2(share)
             batches += sampler.tensors(triplets, warp=name == "s2", device=device)
-        # one encoder pass over every segment of the step: the LSTM's 48 sequential steps dominate the cost,
-        # so one wide batch is cheaper than six narrow ones (each segment is encoded on its own either way)
+        # one encoder pass over every segment of the step (each segment is still encoded on its own);
+        # bench/l2d_threads.py finds it about as fast as six narrow passes
         embedded = encoder(torch.cat(batches)).split([len(b) for b in batches])
         loss = sum(loss_fn(*embedded[i:i + 3]) for i in range(0, len(embedded), 3))
         optimizer.zero_grad()

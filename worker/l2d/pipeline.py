@@ -41,9 +41,10 @@ def resolve_device(name: str) -> torch.device:
 def with_cpu_threads(method):
     """Run a method with torch's intra-op threads set to `self.config.cpu_threads`, restored afterwards.
 
-    L2D's batches are small (a few hundred 48-frame segments), so a second thread gains little, and on a busy
-    machine it costs a lot: with a simulator and tests running beside it on 2 cores, a contrastive step took
-    0.39 s with one thread and 3.2 s with two, spin-waiting for each other.
+    Two threads spin-wait for each other when the cores are busy: `bench/l2d_threads.py` on 2 cores measured a
+    contrastive step at 0.29 s with one thread and 2.8 s with two while other processes ran, against 0.23 s and
+    0.12 s on an idle machine. The embedded default shares its cores with the API and the simulator, so one
+    thread is the default; a dedicated worker may set `cpu_threads=None` (torch's own choice).
     """
 
     @functools.wraps(method)
