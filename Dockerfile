@@ -16,6 +16,9 @@ COPY server server
 COPY worker worker
 COPY migrations migrations
 RUN pip install .
+# The browser UI: static files, read from here rather than from the installed package.
+COPY web web
+ENV DISCERN_WEB_DIR=/app/web
 
 RUN useradd --create-home --uid 1000 discern && mkdir /data && chown discern /data
 USER discern

@@ -27,7 +27,10 @@ from server.jobs import service as jobs_service
 from server.jobs.router import router as jobs_router
 from server.labels.router import router as labels_router
 from server.limits import BodyLimitMiddleware, NulInUrlMiddleware
+from server.recordings.router import router as recordings_router
+from server.rerun_viewer import ViewerFiles, viewer_router
 from server.settings import Settings, get_settings
+from server.web import web_files
 from worker.queue import JobQueue, make_queue
 
 UPLOAD_ROUTE = ("POST", f"{API_PREFIX}/datasets")
@@ -130,5 +133,10 @@ def create_app(
     api.include_router(labels_router)
     api.include_router(jobs_router)
     api.include_router(exports_router)
+    api.include_router(recordings_router)
     app.include_router(api)
+    app.include_router(viewer_router(ViewerFiles(settings.data_dir / "rerun-viewer")))
+    ui = web_files(settings.web_dir)
+    if ui is not None:
+        app.mount("/", ui, name="web")  # last: API and viewer routes match first
     return app

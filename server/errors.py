@@ -54,6 +54,10 @@ class Unprocessable(ServiceError):
     status_code = 422
 
 
+class ServiceUnavailable(ServiceError):
+    status_code = 503
+
+
 def _location(loc: tuple[Any, ...]) -> str:
     parts = [str(p) for p in loc if p != "body"]
     return ".".join(parts) if parts else "body"

@@ -81,6 +81,13 @@ class Settings(BaseSettings):
     worker_alive_file: Path | None = None
     """A file `discern worker` touches while it runs, for container health checks; unset means none."""
 
+    record_rankings: bool = True
+    """Each succeeded train or score job queues a Rerun recording of its whole ranking (no rendered frames,
+    the dataset's image obs if it has any): seconds for hundreds of demos, and "Open in Rerun" needs it."""
+
+    web_dir: Path | None = None
+    """The browser UI's static files; unset means the `web/` folder beside the server package."""
+
     def resolved_database_url(self) -> str:
         if self.database_url:
             return self.database_url

@@ -157,7 +157,8 @@ class JobRunner:
         try:
             work.mkdir(parents=True, exist_ok=True)
             with Heartbeat(self.database, claim, self.settings.job_heartbeat_seconds, self.shutting_down) as beat:
-                bodies = {JobKind.train: self._train, JobKind.score: self._score, JobKind.export: self._export}
+                bodies = {JobKind.train: self._train, JobKind.score: self._score, JobKind.export: self._export,
+                          JobKind.recording: self._record}
                 body = bodies.get(claim.kind)
                 if body is None:
                     raise ValueError(f"this worker cannot run {claim.kind.value} jobs")
@@ -264,6 +265,19 @@ class JobRunner:
             if undo is not None:
                 undo()  # idempotent; covers a failure before the transaction even began
             raise
+        if self.settings.record_rankings:
+            self._queue_recording(claim.job_id)
+
+    def _queue_recording(self, job_id: int) -> None:
+        """The ranking is stored whatever happens here: a recording that cannot be queued is only logged."""
+        from server.recordings.service import queue_ranking_recording
+
+        try:
+            recording_id = queue_ranking_recording(self.database, job_id)
+            if recording_id is not None and self.enqueue is not None:
+                self.enqueue(recording_id)
+        except Exception:
+            log.exception("could not queue the recording of job %s", job_id)
 
     def _export(self, claim: Claim, beat: Heartbeat, work: Path) -> None:
         params = claim.parameters
@@ -286,6 +300,44 @@ class JobRunner:
         self.blobs.put_file(key, target)
         metrics = {"mode": mode, "demos": len(demos), "bytes": size, "seconds": round(seconds, 3),
                    "filter_key": SELECTED_KEY}
+        try:
+            store.finish_output(self.database, claim, output_key=key, output_bytes=size, metrics=metrics,
+                                undo=lambda: self.blobs.delete(key))
+        except BaseException:
+            self.blobs.delete(key)
+            raise
+
+
+    def _record(self, claim: Claim, beat: Heartbeat, work: Path) -> None:
+        from server.recordings.service import FILENAME, load_records
+        from worker.recording import DemoRecord, RenderUnavailable, write_recording
+
+        params = claim.parameters
+        inputs = store.load_claimed_inputs(self.database, claim)
+        assert claim.parent_job_id is not None  # a recording is made of a ranking job
+        beat.report(0.0, "reading the segment scores")
+        records = [DemoRecord(r["name"], np.asarray(r["starts"]), np.asarray(r["ends"]), np.asarray(r["critic"]),
+                              r["labels"], r["score"], r["fraction_good"], r["label"], r["rank"])
+                   for r in load_records(self.database, claim.parent_job_id, params["demos"])]
+        beat.check()
+        target = work / FILENAME
+        render = "auto" if params.get("render") is None else params["render"]
+        try:
+            report = write_recording(
+                target, self._dataset_path(inputs["dataset"]["blob_key"]), records, render=render,
+                image_size=params["image_size"], frame_stride=params["frame_stride"],
+                max_frames=params.get("max_frames"),
+                recording_id=f"discern-job{claim.parent_job_id}-recording{claim.job_id}",
+                name=f"{inputs['dataset']['name']}: job {claim.parent_job_id}", progress=beat.scaled(0.02, 0.97))
+        except RenderUnavailable as exc:  # asked to render on a file or machine that cannot: the user's to fix
+            raise ValueError(str(exc)) from exc
+        beat.check()
+        size = target.stat().st_size
+        key = output_prefix(claim.job_id, claim.token) + FILENAME
+        self.blobs.put_file(key, target)
+        metrics = {"demos": len(report.demos), "frames": sum(report.frames.values()),
+                   "frame_sources": dict(sorted(Counter(report.frame_source.values()).items())),
+                   "notes": report.notes, "bytes": size, "seconds": round(report.seconds, 3)}
         try:
             store.finish_output(self.database, claim, output_key=key, output_bytes=size, metrics=metrics,
                                 undo=lambda: self.blobs.delete(key))

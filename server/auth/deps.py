@@ -14,6 +14,17 @@ from server.models import Role
 
 _bearer = HTTPBearer(auto_error=False, description="A token from `discern token create` or POST /api/v1/tokens.")
 _CHALLENGE = {"WWW-Authenticate": "Bearer"}
+TOKEN_QUERY = "access_token"
+"""The query parameter that carries the token where a browser cannot send a header: EventSource, a viewer
+fetching a recording, a download link. Only on GET and HEAD, so it never authorises a change."""
+
+
+def _token(request: Request, credentials: HTTPAuthorizationCredentials | None) -> str | None:
+    if credentials is not None and credentials.credentials:
+        return credentials.credentials
+    if request.method in ("GET", "HEAD"):
+        return request.query_params.get(TOKEN_QUERY) or None
+    return None
 
 
 def get_principal(
@@ -23,11 +34,13 @@ def get_principal(
 ) -> Principal:
     if not request.app.state.settings.auth_enabled:
         return ANONYMOUS
-    if credentials is None or not credentials.credentials:
-        raise Unauthorized("missing bearer token: send 'Authorization: Bearer <token>'", headers=_CHALLENGE)
+    token = _token(request, credentials)
+    if token is None:
+        raise Unauthorized(f"missing bearer token: send 'Authorization: Bearer <token>' (or, on GET, "
+                           f"?{TOKEN_QUERY}=<token>)", headers=_CHALLENGE)
     # A short read of its own, so no transaction stays open while a long upload streams in.
     with database.transaction(write=False) as session:
-        principal = authenticate(session, credentials.credentials)
+        principal = authenticate(session, token)
     if principal is None:
         raise Unauthorized("invalid bearer token: unknown or deleted", headers=_CHALLENGE)
     return principal

@@ -8,6 +8,7 @@ from fastapi.responses import StreamingResponse
 from server.auth.deps import AdminDep, PrincipalDep
 from server.db import SessionDep
 from server.deps import API_PREFIX, BlobsDep, QueueDep
+from server.downloads import blob_response
 from server.exports import service
 from server.exports.schemas import ExportCreate, ExportOut, ExportPage
 from server.jobs.schemas import JobOut
@@ -15,7 +16,6 @@ from server.jobs.service import cancel
 from server.models import JobKind
 
 router = APIRouter(prefix="/exports", tags=["exports"])
-CHUNK = 1 << 20
 
 
 @router.post("", response_model=ExportOut, status_code=status.HTTP_201_CREATED,
@@ -60,21 +60,5 @@ def download_export(export_id: int, request: Request, session: SessionDep, blobs
                     _: PrincipalDep) -> Response:
     """The exported file, streamed, with Content-Length; one byte range per request (resumable downloads)."""
     found = service.download(session, export_id)
-    headers = {"Accept-Ranges": "bytes", "ETag": found.etag,
-               "Content-Disposition": f'attachment; filename="{found.filename}"'}
-    if_range = request.headers.get("if-range")
-    wanted = request.headers.get("range") if if_range in (None, found.etag) else None
-    try:
-        span = service.byte_range(wanted, found.size)
-    except service.RangeNotSatisfiable:
-        return Response(status_code=416, headers={**headers, "Content-Range": f"bytes */{found.size}"})
-    start, stop = span or (0, found.size)
-    headers["Content-Length"] = str(stop - start)
-    code = status.HTTP_200_OK
-    if span is not None:
-        code = status.HTTP_206_PARTIAL_CONTENT
-        headers["Content-Range"] = f"bytes {start}-{stop - 1}/{found.size}"
-    if request.method == "HEAD":
-        return Response(status_code=code, headers=headers, media_type="application/x-hdf5")
-    return StreamingResponse(blobs.iter_bytes(found.key, CHUNK, start=start, stop=stop), status_code=code,
-                             headers=headers, media_type="application/x-hdf5")
+    return blob_response(request, blobs, found.key, found.size, media_type="application/x-hdf5",
+                         headers={"Content-Disposition": f'attachment; filename="{found.filename}"'})

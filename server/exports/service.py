@@ -6,7 +6,6 @@ demos the response listed, whatever happens to the ranking afterwards.
 
 from __future__ import annotations
 
-import hashlib
 import re
 from collections import Counter
 from dataclasses import dataclass
@@ -111,7 +110,6 @@ class Download:
     key: str
     size: int
     filename: str
-    etag: str
 
 
 def download(session: Session, export_id: int) -> Download:
@@ -121,35 +119,4 @@ def download(session: Session, export_id: int) -> Download:
     if job.status != JobStatus.succeeded or not job.output_key or job.output_bytes is None:
         done = f" ({job.progress:.0%})" if job.status == JobStatus.running else ""
         raise Conflict(f"export {export_id} is {job.status.value}{done}: download it once it has succeeded")
-    etag = f'"{hashlib.sha256(job.output_key.encode()).hexdigest()[:20]}-{job.output_bytes}"'
-    return Download(job.output_key, job.output_bytes, job.parameters["filename"], etag)
-
-
-_RANGE = re.compile(r"bytes=(\d*)-(\d*)")
-
-
-class RangeNotSatisfiable(Exception):
-    pass
-
-
-def byte_range(header: str | None, size: int) -> tuple[int, int] | None:
-    """[start, stop) of a single `Range: bytes=a-b` / `a-` / `-n` header; None means send the whole file
-    (no header, or one this server does not serve: several ranges, other units, malformed, which RFC 9110
-    lets a server ignore). RangeNotSatisfiable when it starts past the end."""
-    if not header:
-        return None
-    match = _RANGE.fullmatch(header.strip())
-    if match is None or not (match[1] or match[2]):
-        return None
-    if match[1]:
-        start = int(match[1])
-        last = int(match[2]) if match[2] else None
-        if last is not None and last < start:
-            return None
-        if start >= size:
-            raise RangeNotSatisfiable
-        return start, size if last is None else min(last, size - 1) + 1
-    suffix = int(match[2])
-    if suffix == 0 or size == 0:
-        raise RangeNotSatisfiable
-    return max(size - suffix, 0), size
+    return Download(job.output_key, job.output_bytes, job.parameters["filename"])

@@ -103,7 +103,7 @@ def submit(session: Session, queue: JobQueue, body: JobCreate, principal: Princi
     if body.kind == JobKind.export:
         raise Unprocessable("kind: exports are made with POST /api/v1/exports")
     if body.kind == JobKind.recording:
-        raise Unprocessable("kind: recording jobs cannot be submitted in this version; use train or score")
+        raise Unprocessable("kind: recordings are made with POST /api/v1/recordings")
     if body.kind == JobKind.train:
         return _submit_train(session, queue, body, principal)
     return _submit_score(session, queue, body, principal)

@@ -26,8 +26,9 @@ LABELER_ROUTES = {
     ("DELETE", "/api/v1/datasets/{dataset_id}/demos/{demo}/label"),
     ("GET", "/api/v1/jobs"),
     ("GET", "/api/v1/exports"),
+    ("GET", "/api/v1/recordings"),
 }
-# Reading a job's results: a labeler may, and tests/api/test_jobs.py reads them all with a labeler's token
+# Reading a job's results (and recording them): a labeler may, and tests/api/test_jobs.py reads them all with a labeler's token
 # (they need a finished job, which the tests here do not make).
 LABELER_JOB_READS = {
     ("GET", "/api/v1/jobs/{job_id}"),
@@ -36,6 +37,14 @@ LABELER_JOB_READS = {
     ("GET", "/api/v1/jobs/{job_id}/demos/{demo}/segments"),
     ("GET", "/api/v1/exports/{export_id}"),
     ("GET", "/api/v1/exports/{export_id}/download"),
+    # Recordings only show a ranking that exists, so any role may make one or stop one
+    # (tests/api/test_recordings.py does both with a labeler's token).
+    ("POST", "/api/v1/recordings"),
+    ("POST", "/api/v1/recordings/{recording_id}/cancel"),
+    ("GET", "/api/v1/recordings/{recording_id}"),
+    ("GET", "/api/v1/recordings/{recording_id}/recording.rrd"),
+    ("GET", "/api/v1/jobs/{job_id}/recording.rrd"),
+    ("GET", "/api/v1/jobs/{job_id}/demos/{demo}/recording.rrd"),
 }
 PUBLIC_ROUTES = {("GET", "/api/v1/health")}
 
@@ -49,7 +58,7 @@ def _routes(api: Api) -> list[tuple[str, str]]:
 
 def _call(api: Api, method: str, path: str, headers: dict[str, str]):  # type: ignore[no-untyped-def]
     url = path.replace("{dataset_id}", "1").replace("{demo}", "demo_0").replace("{token_id}", "1")
-    url = url.replace("{job_id}", "1").replace("{export_id}", "1")
+    url = url.replace("{job_id}", "1").replace("{export_id}", "1").replace("{recording_id}", "1")
     body = {"label": "good"} if method == "PUT" else {"name": "someone", "role": "labeler"}
     kwargs = {"json": body} if method in ("PUT", "POST") else {}
     return api.client.request(method, url, headers=headers, **kwargs)

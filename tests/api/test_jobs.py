@@ -66,7 +66,8 @@ class Jobs:
 
 @pytest.fixture
 def jobs(tmp_path: Path, database_url: str) -> Iterator[Jobs]:
-    api = start_api(make_settings(tmp_path, database_url, job_heartbeat_seconds=0.1))
+    # Recordings of rankings are tested in test_recordings.py; here they would only add jobs to count.
+    api = start_api(make_settings(tmp_path, database_url, job_heartbeat_seconds=0.1, record_rankings=False))
     queue = api.app.state.queue
     runner = JobRunner(api.database, api.app.state.blobs, api.settings, enqueue=queue.enqueue)
     queue.bind(runner)
@@ -293,7 +294,7 @@ def test_bad_job_requests_change_nothing(jobs: Jobs, demo_file: Path) -> None:
         ({"dataset_id": ds, "scope": "some"}, 422, "scope"),
         ({"dataset_id": ds, "priority": 3}, 422, "priority"),
         ({"kind": "export", "dataset_id": ds}, 422, "POST /api/v1/exports"),
-        ({"kind": "recording", "dataset_id": ds}, 422, "recording jobs cannot be submitted"),
+        ({"kind": "recording", "dataset_id": ds}, 422, "recordings are made with POST /api/v1/recordings"),
         ({"kind": "score", "dataset_id": ds}, 422, "model_job_id: a score job needs"),
         ({"kind": "score", "dataset_id": ds, "model_job_id": 999}, 422, "no job with id 999"),
         ({"kind": "score", "dataset_id": ds, "model_job_id": queued["id"]}, 409, "is queued"),

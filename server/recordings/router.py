@@ -1,0 +1,95 @@
+from __future__ import annotations
+
+import re
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request, Response, status
+
+from server.auth.deps import PrincipalDep
+from server.db import SessionDep
+from server.deps import API_PREFIX, BlobsDep, QueueDep
+from server.downloads import blob_response
+from server.jobs.schemas import JobOut
+from server.jobs.service import cancel
+from server.models import Job
+from server.recordings import service
+from server.recordings.schemas import RecordingCreate, RecordingOut, RecordingPage
+
+router = APIRouter(tags=["recordings"])
+
+RRD_TYPE = "application/octet-stream"
+_UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
+_RRD_RESPONSES: dict[int | str, dict] = {
+    200: {"content": {RRD_TYPE: {}}, "description": "The Rerun recording (`Range` requests answer 206)."},
+    404: {"description": "No such job or demo, or no recording of it yet (the message says how to make one)."},
+    409: {"description": "The recording is still queued or running, or failed."},
+}
+
+
+@router.post("/recordings", response_model=RecordingOut, status_code=status.HTTP_201_CREATED,
+             responses={409: {"description": "The ranking job has not succeeded."},
+                        422: {"description": "No such job; demos not in its ranking; no segment scores."}})
+def create_recording(body: RecordingCreate, session: SessionDep, queue: QueueDep,
+                     principal: PrincipalDep) -> RecordingOut:
+    """Queue a Rerun recording of a ranking (or of some of its demos): segment scores, labels, channels, frames.
+    Any role may ask: it only shows what the ranking already holds."""
+    return RecordingOut.build(service.create_recording(session, queue, body, principal), API_PREFIX)
+
+
+@router.get("/recordings", response_model=RecordingPage)
+def list_recordings(
+    session: SessionDep,
+    _: PrincipalDep,
+    offset: Annotated[int, Query(ge=0)] = 0,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    job_id: Annotated[int | None, Query(description="Only recordings of this ranking job.")] = None,
+) -> RecordingPage:
+    items, total = service.list_recordings(session, offset=offset, limit=limit, job_id=job_id)
+    return RecordingPage(items=[RecordingOut.build(j, API_PREFIX) for j in items], total=total, offset=offset,
+                         limit=limit)
+
+
+@router.get("/recordings/{recording_id}", response_model=RecordingOut)
+def get_recording(recording_id: int, session: SessionDep, _: PrincipalDep) -> RecordingOut:
+    return RecordingOut.build(service.get_recording(session, recording_id), API_PREFIX)
+
+
+@router.post("/recordings/{recording_id}/cancel", response_model=JobOut)
+def cancel_recording(recording_id: int, session: SessionDep, principal: PrincipalDep) -> JobOut:
+    return JobOut.build(cancel(session, recording_id, principal, service.KINDS, "recording"))
+
+
+def _rrd(request: Request, blobs: BlobsDep, recording: Job, filename: str) -> Response:
+    """CORS is open because a viewer on another origin (app.rerun.io, `rerun --serve-web`) fetches the file with
+    `?access_token=`, never with cookies, so no credentials ride along that the header would expose."""
+    key, size = service.stored_file(recording)
+    return blob_response(request, blobs, key, size, media_type=RRD_TYPE, headers={
+        "Access-Control-Allow-Origin": "*",
+        "Access-Control-Expose-Headers": "Content-Length, Content-Range, Accept-Ranges, ETag",
+        "Cache-Control": "no-cache",
+        "Content-Disposition": f'attachment; filename="{filename}"',
+    })
+
+
+@router.head("/recordings/{recording_id}/recording.rrd", include_in_schema=False)
+@router.get("/recordings/{recording_id}/recording.rrd", responses=_RRD_RESPONSES)
+def download_recording(recording_id: int, request: Request, session: SessionDep, blobs: BlobsDep,
+                       _: PrincipalDep) -> Response:
+    """One recording's `.rrd` file."""
+    recording = service.get_recording(session, recording_id)
+    return _rrd(request, blobs, recording, f"discern-recording{recording.id}.rrd")
+
+
+@router.head("/jobs/{job_id}/recording.rrd", include_in_schema=False)
+@router.get("/jobs/{job_id}/recording.rrd", responses=_RRD_RESPONSES)
+def job_recording(job_id: int, request: Request, session: SessionDep, blobs: BlobsDep, _: PrincipalDep) -> Response:
+    """The newest recording of the job's whole ranking (each succeeded train or score job queues one)."""
+    return _rrd(request, blobs, service.latest_for(session, job_id, None), f"discern-job{job_id}.rrd")
+
+
+@router.head("/jobs/{job_id}/demos/{demo}/recording.rrd", include_in_schema=False)
+@router.get("/jobs/{job_id}/demos/{demo}/recording.rrd", responses=_RRD_RESPONSES)
+def demo_recording(job_id: int, demo: str, request: Request, session: SessionDep, blobs: BlobsDep,
+                   _: PrincipalDep) -> Response:
+    """The newest recording of this one ranked demo (`POST /recordings` with `"demos": [demo]` makes one)."""
+    return _rrd(request, blobs, service.latest_for(session, job_id, demo), f"discern-job{job_id}-{_UNSAFE.sub('_', demo)}.rrd")

@@ -1,0 +1,169 @@
+"""Recordings: queue a Rerun `.rrd` of a ranking's segment scores, find the one a URL asks for, feed the worker.
+
+A recording is a job (kind `recording`) whose parent is the ranking job, so it gets the queue, progress
+events, cancel and reclaim of every other job. Every succeeded train or score job queues one of its whole
+ranking (`DISCERN_RECORD_RANKINGS`); per-demo recordings, and ones with rendered frames, are asked for.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from server.auth.service import Principal
+from server.db import Database, after_commit
+from server.errors import Conflict, NotFound, Unprocessable
+from server.jobs import store
+from server.jobs.service import (
+    RANKING_KINDS,
+    a_kind,
+    get_job,
+    list_jobs,
+    ranked_dataset_id,
+)
+from server.models import Demo, Job, JobKind, JobStatus, RankedDemo, SegmentScore
+from server.recordings.schemas import RecordingCreate
+from worker.queue import JobQueue
+
+KINDS = (JobKind.recording,)
+FILENAME = "recording.rrd"
+
+
+def _abbreviated(names: list[str], limit: int = 10) -> str:
+    return ", ".join(names[:limit]) + (f", ... ({len(names)} in all)" if len(names) > limit else "")
+
+
+def _ranking_job(session: Session, job_id: int, error: type[Exception] = Unprocessable, field: str = "job_id: "
+                 ) -> Job:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise error(f"{field}no job with id {job_id}")
+    if job.kind not in RANKING_KINDS:
+        raise error(f"{field}job {job_id} is {a_kind(job.kind.value)} job; recordings show the ranking of a train "
+                    "or score job")
+    if job.status != JobStatus.succeeded:
+        raise Conflict(f"job {job_id} is {job.status.value}: record its ranking once it has succeeded")
+    return job
+
+
+def _has_segments(session: Session, job_id: int) -> bool:
+    return session.scalar(select(SegmentScore.job_id).where(SegmentScore.job_id == job_id).limit(1)) is not None
+
+
+def _check_demos(session: Session, job: Job, demos: list[str]) -> list[str]:
+    """The asked-for demos in ranking order; 422 naming any that the ranking lacks or that repeat."""
+    repeated = sorted(d for d, n in Counter(demos).items() if n > 1)
+    if repeated:
+        raise Unprocessable(f"demos: listed more than once: {_abbreviated(repeated)}")
+    ranked = dict(session.execute(select(Demo.name, RankedDemo.rank).join(RankedDemo, RankedDemo.demo_id == Demo.id)
+                                  .where(RankedDemo.job_id == job.id, Demo.name.in_(demos))).all())
+    unknown = [d for d in demos if d not in ranked]
+    if unknown:
+        raise Unprocessable(f"demos: not in job {job.id}'s ranking: {_abbreviated(unknown)}")
+    return sorted(demos, key=ranked.__getitem__)
+
+
+def _new_recording(session: Session, job: Job, demos: list[str] | None, created_by: str, **options: Any) -> Job:
+    return store.new_job(session, kind=JobKind.recording, dataset_id=ranked_dataset_id(job), parent_job_id=job.id,
+                         method=job.method, created_by=created_by, parameters={"demos": demos, **options})
+
+
+def create_recording(session: Session, queue: JobQueue, body: RecordingCreate, principal: Principal) -> Job:
+    job = _ranking_job(session, body.job_id)
+    if not _has_segments(session, job.id):
+        raise Unprocessable(f"job_id: job {job.id}'s ranking ({job.method}) has no segment scores to record")
+    demos = None if body.demos is None else _check_demos(session, job, body.demos)
+    recording = _new_recording(session, job, demos, principal.name, render=body.render,
+                               frame_stride=body.frame_stride, image_size=body.image_size,
+                               max_frames=body.max_frames)
+    after_commit(session, lambda: queue.enqueue(recording.id))
+    return recording
+
+
+def queue_ranking_recording(database: Database, job_id: int) -> int | None:
+    """After a ranking job succeeded: queue the recording of its whole ranking (no rendered frames), unless it
+    has no segment scores. The caller enqueues the returned id; if it cannot, the worker's sweep will."""
+    with database.transaction() as session:
+        job = session.get(Job, job_id)
+        if job is None or job.status != JobStatus.succeeded or not _has_segments(session, job_id):
+            return None
+        return _new_recording(session, job, None, job.created_by, render=False, frame_stride=5,
+                              image_size=128, max_frames=None).id
+
+
+def get_recording(session: Session, recording_id: int) -> Job:
+    return get_job(session, recording_id, KINDS, "recording")
+
+
+def list_recordings(session: Session, *, offset: int, limit: int, job_id: int | None) -> tuple[list[Job], int]:
+    if job_id is None:
+        return list_jobs(session, offset=offset, limit=limit, dataset_id=None, kinds=list(KINDS), statuses=[])
+    query = select(Job).where(Job.kind == JobKind.recording, Job.parent_job_id == job_id)
+    total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
+    return list(session.scalars(query.order_by(Job.id.desc()).offset(offset).limit(limit))), total
+
+
+def stored_file(recording: Job) -> tuple[str, int]:
+    """The blob key and size of a succeeded recording; 409 saying why there is none yet."""
+    if recording.status == JobStatus.failed:
+        raise Conflict(f"recording {recording.id} failed and has no file: {recording.error}")
+    if recording.status != JobStatus.succeeded or not recording.output_key or recording.output_bytes is None:
+        done = f" ({recording.progress:.0%})" if recording.status == JobStatus.running else ""
+        raise Conflict(f"recording {recording.id} is {recording.status.value}{done}: its file is there once it "
+                       "has succeeded")
+    return recording.output_key, recording.output_bytes
+
+
+def latest_for(session: Session, job_id: int, demo: str | None) -> Job:
+    """The newest succeeded recording of job `job_id`'s whole ranking (demo None) or of that one demo; else the
+    newest one still on its way (409 from `stored_file`); else 404 saying how to make one."""
+    job = _ranking_job(session, job_id, NotFound, "")
+    if demo is not None and session.scalar(
+            select(RankedDemo.rank).join(Demo, Demo.id == RankedDemo.demo_id)
+            .where(RankedDemo.job_id == job_id, Demo.name == demo)) is None:
+        raise NotFound(f"demo {demo!r} is not in job {job_id}'s ranking")
+    wanted = None if demo is None else [demo]
+    candidates = [r for r in session.scalars(select(Job).where(Job.kind == JobKind.recording,
+                                                               Job.parent_job_id == job.id).order_by(Job.id.desc()))
+                  if r.parameters.get("demos") == wanted]
+    for status in (JobStatus.succeeded, JobStatus.running, JobStatus.queued):
+        for recording in candidates:
+            if recording.status == status:
+                return recording
+    body = f'{{"job_id": {job_id}}}' if demo is None else f'{{"job_id": {job_id}, "demos": ["{demo}"]}}'
+    what = f"job {job_id}'s ranking" if demo is None else f"demo {demo!r} of job {job_id}"
+    raise NotFound(f"no recording of {what}: make one with POST /api/v1/recordings {body}")
+
+
+def load_records(database: Database, job_id: int, demos: list[str] | None) -> list[dict[str, Any]]:
+    """What the worker draws, per demo best first: name, rank, score, fraction good, predicted label, and the
+    segments' start and end frames, critic scores and GMM labels."""
+    with database.transaction(write=False) as session:
+        query = (select(Demo.id, Demo.name, RankedDemo.rank, RankedDemo.score, RankedDemo.fraction_good,
+                        RankedDemo.label).join(RankedDemo, RankedDemo.demo_id == Demo.id)
+                 .where(RankedDemo.job_id == job_id).order_by(RankedDemo.rank))
+        if demos is not None:
+            query = query.where(Demo.name.in_(demos))
+        rows = session.execute(query).all()
+        if demos is not None and len(rows) != len(demos):
+            found = {r.name for r in rows}
+            raise store.InputsGone(f"job {job_id}'s ranking no longer has demos "
+                                   f"{_abbreviated([d for d in demos if d not in found])}")
+        if not rows:
+            raise store.InputsGone(f"job {job_id}'s ranking is gone")
+        segments: dict[int, list[SegmentScore]] = {r.id: [] for r in rows}
+        for segment in session.scalars(select(SegmentScore).where(SegmentScore.job_id == job_id)
+                                       .order_by(SegmentScore.demo_id, SegmentScore.index)):
+            if segment.demo_id in segments:
+                segments[segment.demo_id].append(segment)
+        return [
+            {"name": r.name, "rank": r.rank, "score": r.score, "fraction_good": r.fraction_good,
+             "label": r.label.value if r.label else None,
+             "starts": [s.start_frame for s in segments[r.id]], "ends": [s.end_frame for s in segments[r.id]],
+             "critic": [s.critic for s in segments[r.id]],
+             "labels": [s.component.value if s.component else "" for s in segments[r.id]]}
+            for r in rows if segments[r.id]
+        ]
