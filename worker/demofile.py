@@ -391,8 +391,7 @@ class DemoFile:
         """Number of time steps T (the number of actions)."""
         return int(self._actions(demo).shape[0])
 
-    def obs(self, demo: str, key: str) -> np.ndarray:
-        """One observation array, read now."""
+    def _obs_dataset(self, demo: str, key: str) -> h5py.Dataset:
         group = self._obs_group(demo)
         obj = group.get(key)
         if obj is None:
@@ -401,7 +400,18 @@ class DemoFile:
             )
         if not isinstance(obj, h5py.Dataset):
             raise DemoFileError(f"{demo}/obs/{key} is not a dataset")
-        return obj[()]
+        return obj
+
+    def obs(self, demo: str, key: str) -> np.ndarray:
+        """One observation array, read now."""
+        return self._obs_dataset(demo, key)[()]
+
+    def obs_at(self, demo: str, key: str, step: int) -> np.ndarray:
+        """One time step of an observation (one image frame), without reading the rest of the array."""
+        dataset = self._obs_dataset(demo, key)
+        if not 0 <= step < dataset.shape[0]:
+            raise DemoFileError(f"{demo} has no step {step} of obs/{key}; it has steps 0 to {dataset.shape[0] - 1}")
+        return dataset[step]
 
     def obs_dict(self, demo: str, keys: Sequence[str] | None = None) -> dict[str, np.ndarray]:
         """Several observation arrays (all keys when keys is None)."""

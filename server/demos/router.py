@@ -2,7 +2,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Path, Query, Response
 from fastapi.responses import JSONResponse
 
 from server.auth.deps import PrincipalDep
@@ -64,3 +64,22 @@ def get_trajectory(
     data = service.trajectory(blobs, get_dataset(session, dataset_id), row, wanted, stride,
                               settings.max_trajectory_values)
     return JSONResponse(data)  # already plain lists: skip re-validating up to millions of numbers
+
+
+@router.get("/{demo}/frames/{key}/{step}", response_class=Response,
+            responses={200: {"content": {"image/jpeg": {}}, "description": "The frame."},
+                       404: {"description": "No such demo, image obs or step."}})
+def get_frame(
+    dataset_id: int,
+    demo: str,
+    key: str,
+    session: SessionDep,
+    blobs: BlobsDep,
+    _: PrincipalDep,
+    step: Annotated[int, Path(ge=0, description="The time step, from 0.")],
+) -> Response:
+    """One image observation (an obs key such as `agentview_image`) at one time step, as JPEG; an `<img>` asks
+    for it with `?access_token=`. The file never changes, so browsers may keep it."""
+    row = service.get_demo(session, dataset_id, demo)
+    image = service.frame_jpeg(blobs, get_dataset(session, dataset_id), row, key, step)
+    return Response(image, media_type="image/jpeg", headers={"Cache-Control": "private, max-age=86400"})

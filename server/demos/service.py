@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import math
 from typing import Any
 
@@ -150,3 +151,28 @@ def trajectory(blobs: BlobStore, dataset: Dataset, demo: Demo, keys: list[str], 
             )
     return {"demo": demo.name, "length": demo.length, "stride": stride,
             "steps": list(range(0, demo.length, stride)), "arrays": arrays}
+
+
+def image_keys(demo: Demo) -> list[str]:
+    """The demo's obs keys that hold frames: (T, H, W, 3) colour or (T, H, W) / (T, H, W, 1) grey uint8."""
+    return [k for k, v in demo.obs.items() if v.get("dtype") == "uint8" and (
+        len(v["shape"]) == 2 or (len(v["shape"]) == 3 and v["shape"][-1] in (1, 3)))]
+
+
+def frame_jpeg(blobs: BlobStore, dataset: Dataset, demo: Demo, key: str, step: int, quality: int = 90) -> bytes:
+    """One image observation of one step, as JPEG, for the demo view (its own small request per frame, so a
+    long demo's video is never one huge JSON array)."""
+    from PIL import Image
+
+    images = image_keys(demo)
+    if key not in images:
+        raise NotFound(f"{demo.name} has no image obs {key!r}; its image obs: {', '.join(images) or 'none'}")
+    if not 0 <= step < demo.length:
+        raise NotFound(f"{demo.name} has no step {step}: it has steps 0 to {demo.length - 1}")
+    with DemoFile(blobs.local_path(dataset.blob_key)) as f:
+        pixels = np.asarray(f.obs_at(demo.name, key, step))
+    if pixels.ndim == 3 and pixels.shape[-1] == 1:
+        pixels = pixels[..., 0]
+    out = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(pixels)).save(out, format="JPEG", quality=quality, subsampling=0)
+    return out.getvalue()

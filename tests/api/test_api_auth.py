@@ -37,6 +37,7 @@ LABELER_JOB_READS = {
     ("GET", "/api/v1/jobs/{job_id}/demos/{demo}/segments"),
     ("GET", "/api/v1/exports/{export_id}"),
     ("GET", "/api/v1/exports/{export_id}/download"),
+    ("GET", "/api/v1/datasets/{dataset_id}/demos/{demo}/frames/{key}/{step}"),  # test_api_demos.py
     # Recordings only show a ranking that exists, so any role may make one or stop one
     # (tests/api/test_recordings.py does both with a labeler's token).
     ("POST", "/api/v1/recordings"),
@@ -59,6 +60,7 @@ def _routes(api: Api) -> list[tuple[str, str]]:
 def _call(api: Api, method: str, path: str, headers: dict[str, str]):  # type: ignore[no-untyped-def]
     url = path.replace("{dataset_id}", "1").replace("{demo}", "demo_0").replace("{token_id}", "1")
     url = url.replace("{job_id}", "1").replace("{export_id}", "1").replace("{recording_id}", "1")
+    url = url.replace("{key}", "agentview_image").replace("{step}", "0")
     body = {"label": "good"} if method == "PUT" else {"name": "someone", "role": "labeler"}
     kwargs = {"json": body} if method in ("PUT", "POST") else {}
     return api.client.request(method, url, headers=headers, **kwargs)

@@ -117,3 +117,33 @@ def test_trajectory_defaults_to_actions_and_low_dim_obs(api: Api, dataset) -> No
     states = api.client.get(url, params={"keys": "states,dones", "stride": 7}, headers=api.labeler).json()
     assert states["arrays"]["states"]["shape"] == [math.ceil(20 / 7), 5]
     assert states["arrays"]["dones"]["data"] == [0.0, 0.0, 0.0]
+
+
+def test_image_frames_as_jpeg(api: Api, dataset, demo_file) -> None:
+    import io
+
+    from PIL import Image
+
+    from worker.demofile import DemoFile
+
+    url = f"/api/v1/datasets/{dataset['id']}/demos/demo_2/frames/agentview_image"
+    response = api.client.get(f"{url}/5", headers=api.labeler)
+    assert response.status_code == 200 and response.headers["content-type"] == "image/jpeg"
+    shown = np.asarray(Image.open(io.BytesIO(response.content)).convert("RGB")).astype(int)
+    with DemoFile(demo_file) as f:
+        stored = f.obs("demo_2", "agentview_image").astype(int)
+    errors = np.abs(shown[None] - stored).mean(axis=(1, 2, 3))  # JPEG is lossy: closest to step 5 of all
+    assert shown.shape == stored.shape[1:] and int(np.argmin(errors)) == 5 and errors[5] < 20
+    token = api.labeler["Authorization"].removeprefix("Bearer ")
+    assert api.client.get(f"{url}/5", params={"access_token": token}).content == response.content  # an <img>
+    before = api.snapshot()
+    for path, code, phrase in (
+        (f"{url}/26", 404, "demo_2 has no step 26: it has steps 0 to 25"),
+        (f"{url}/-1", 422, "step"),
+        (f"/api/v1/datasets/{dataset['id']}/demos/demo_2/frames/robot0_eef_pos/0", 404,
+         "no image obs 'robot0_eef_pos'; its image obs: agentview_image"),
+        (f"/api/v1/datasets/{dataset['id']}/demos/demo_99/frames/agentview_image/0", 404, "demo_99"),
+    ):
+        response = api.client.get(path, headers=api.labeler)
+        assert response.status_code == code and phrase in str(response.json()["detail"]), (path, response.text)
+    assert api.snapshot() == before
