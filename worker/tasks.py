@@ -296,17 +296,22 @@ class JobRunner:
         add_masks(target, {SELECTED_KEY: demos})
         seconds = time.monotonic() - started
         size = target.stat().st_size
-        key = output_prefix(claim.job_id, claim.token) + params["filename"]
-        self.blobs.put_file(key, target)
-        metrics = {"mode": mode, "demos": len(demos), "bytes": size, "seconds": round(seconds, 3),
-                   "filter_key": SELECTED_KEY}
+        self._store_output(claim, target, params["filename"], {
+            "mode": mode, "demos": len(demos), "bytes": size, "seconds": round(seconds, 3),
+            "filter_key": SELECTED_KEY})
+
+    def _store_output(self, claim: Claim, path: Path, filename: str, metrics: dict[str, Any]) -> None:
+        """Put a job's one file into the blob store and mark the job succeeded; the blob goes again if the job
+        cannot be marked (cancelled meanwhile, claim lost)."""
+        key = output_prefix(claim.job_id, claim.token) + filename
+        size = path.stat().st_size
+        self.blobs.put_file(key, path)  # a move, where the blob store is a local directory
         try:
-            store.finish_output(self.database, claim, output_key=key, output_bytes=size, metrics=metrics,
-                                undo=lambda: self.blobs.delete(key))
+            store.finish_output(self.database, claim, output_key=key, output_bytes=size,
+                                metrics=metrics, undo=lambda: self.blobs.delete(key))
         except BaseException:
             self.blobs.delete(key)
             raise
-
 
     def _record(self, claim: Claim, beat: Heartbeat, work: Path) -> None:
         from server.recordings.service import FILENAME, load_records
@@ -332,18 +337,10 @@ class JobRunner:
         except RenderUnavailable as exc:  # asked to render on a file or machine that cannot: the user's to fix
             raise ValueError(str(exc)) from exc
         beat.check()
-        size = target.stat().st_size
-        key = output_prefix(claim.job_id, claim.token) + FILENAME
-        self.blobs.put_file(key, target)
-        metrics = {"demos": len(report.demos), "frames": sum(report.frames.values()),
-                   "frame_sources": dict(sorted(Counter(report.frame_source.values()).items())),
-                   "notes": report.notes, "bytes": size, "seconds": round(report.seconds, 3)}
-        try:
-            store.finish_output(self.database, claim, output_key=key, output_bytes=size, metrics=metrics,
-                                undo=lambda: self.blobs.delete(key))
-        except BaseException:
-            self.blobs.delete(key)
-            raise
+        self._store_output(claim, target, FILENAME, {
+            "demos": len(report.demos), "frames": sum(report.frames.values()),
+            "frame_sources": dict(sorted(Counter(report.frame_source.values()).items())),
+            "notes": report.notes, "bytes": target.stat().st_size, "seconds": round(report.seconds, 3)})
 
 
 def remove_claim_leftovers(blobs: BlobStore, settings: Settings, job_id: int, token: str) -> None:

@@ -20,22 +20,13 @@ from server.db import after_commit
 from server.errors import Conflict, Unprocessable
 from server.exports.schemas import ExportCreate
 from server.jobs import store
-from server.jobs.service import (
-    RANKING_KINDS,
-    a_kind,
-    get_job,
-    list_jobs,
-    ranked_dataset_id,
-)
+from server.jobs.service import RANKING_KINDS, a_kind, abbreviated, get_job, list_children, ranked_dataset_id
 from server.jobs.store import SELECTED_KEY
 from server.models import Dataset, Demo, Job, JobKind, JobStatus, RankedDemo
 from worker.queue import JobQueue
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
 
-
-def _abbreviated(names: list[str], limit: int = 10) -> str:
-    return ", ".join(names[:limit]) + (f", ... ({len(names)} in all)" if len(names) > limit else "")
 
 
 def _source_job(session: Session, job_id: int) -> Job:
@@ -66,11 +57,11 @@ def _select(session: Session, job: Job, dataset: Dataset, body: ExportCreate) ->
     assert body.demos is not None
     duplicates = sorted((d for d, n in Counter(body.demos).items() if n > 1), key=str)
     if duplicates:
-        raise Unprocessable(f"demos: listed more than once: {_abbreviated(duplicates)}")
+        raise Unprocessable(f"demos: listed more than once: {abbreviated(duplicates)}")
     known = set(session.scalars(select(Demo.name).where(Demo.dataset_id == dataset.id)))
     unknown = [d for d in body.demos if d not in known]
     if unknown:
-        raise Unprocessable(f"demos: dataset {dataset.id} ({dataset.name!r}) has no demos {_abbreviated(unknown)}")
+        raise Unprocessable(f"demos: dataset {dataset.id} ({dataset.name!r}) has no demos {abbreviated(unknown)}")
     return list(body.demos), {"demos": len(body.demos)}
 
 
@@ -98,11 +89,7 @@ def get_export(session: Session, export_id: int) -> Job:
 
 
 def list_exports(session: Session, *, offset: int, limit: int, job_id: int | None) -> tuple[list[Job], int]:
-    if job_id is None:
-        return list_jobs(session, offset=offset, limit=limit, dataset_id=None, kinds=[JobKind.export], statuses=[])
-    query = select(Job).where(Job.kind == JobKind.export, Job.parent_job_id == job_id)
-    total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
-    return list(session.scalars(query.order_by(Job.id.desc()).offset(offset).limit(limit))), total
+    return list_children(session, JobKind.export, offset=offset, limit=limit, job_id=job_id)
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,11 @@ def a_kind(word: str) -> str:
     return f"{'an' if word[0] in 'aeiou' else 'a'} {word}"
 
 
+def abbreviated(names: list[str], limit: int = 10) -> str:
+    """Names for an error message: the first few, and how many in all."""
+    return ", ".join(names[:limit]) + (f", ... ({len(names)} in all)" if len(names) > limit else "")
+
+
 def _referenced_dataset(session: Session, dataset_id: int, field: str) -> Dataset:
     dataset = session.get(Dataset, dataset_id)
     if dataset is None:
@@ -182,6 +187,16 @@ def list_jobs(session: Session, *, offset: int, limit: int, dataset_id: int | No
         query = query.where(Job.kind.in_(kinds))
     if statuses:
         query = query.where(Job.status.in_(statuses))
+    total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
+    return list(session.scalars(query.order_by(Job.id.desc()).offset(offset).limit(limit))), total
+
+
+def list_children(session: Session, kind: JobKind, *, offset: int, limit: int, job_id: int | None
+                  ) -> tuple[list[Job], int]:
+    """Jobs of one kind (exports, recordings), newest first; only those made from job `job_id` if given."""
+    if job_id is None:
+        return list_jobs(session, offset=offset, limit=limit, dataset_id=None, kinds=[kind], statuses=[])
+    query = select(Job).where(Job.kind == kind, Job.parent_job_id == job_id)
     total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
     return list(session.scalars(query.order_by(Job.id.desc()).offset(offset).limit(limit))), total
 

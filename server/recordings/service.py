@@ -10,20 +10,14 @@ from __future__ import annotations
 from collections import Counter
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.auth.service import Principal
 from server.db import Database, after_commit
 from server.errors import Conflict, NotFound, Unprocessable
 from server.jobs import store
-from server.jobs.service import (
-    RANKING_KINDS,
-    a_kind,
-    get_job,
-    list_jobs,
-    ranked_dataset_id,
-)
+from server.jobs.service import RANKING_KINDS, a_kind, abbreviated, get_job, list_children, ranked_dataset_id
 from server.models import Demo, Job, JobKind, JobStatus, RankedDemo, SegmentScore
 from server.recordings.schemas import RecordingCreate
 from worker.queue import JobQueue
@@ -31,9 +25,6 @@ from worker.queue import JobQueue
 KINDS = (JobKind.recording,)
 FILENAME = "recording.rrd"
 
-
-def _abbreviated(names: list[str], limit: int = 10) -> str:
-    return ", ".join(names[:limit]) + (f", ... ({len(names)} in all)" if len(names) > limit else "")
 
 
 def _ranking_job(session: Session, job_id: int, error: type[Exception] = Unprocessable, field: str = "job_id: "
@@ -57,12 +48,12 @@ def _check_demos(session: Session, job: Job, demos: list[str]) -> list[str]:
     """The asked-for demos in ranking order; 422 naming any that the ranking lacks or that repeat."""
     repeated = sorted(d for d, n in Counter(demos).items() if n > 1)
     if repeated:
-        raise Unprocessable(f"demos: listed more than once: {_abbreviated(repeated)}")
+        raise Unprocessable(f"demos: listed more than once: {abbreviated(repeated)}")
     ranked = dict(session.execute(select(Demo.name, RankedDemo.rank).join(RankedDemo, RankedDemo.demo_id == Demo.id)
                                   .where(RankedDemo.job_id == job.id, Demo.name.in_(demos))).all())
     unknown = [d for d in demos if d not in ranked]
     if unknown:
-        raise Unprocessable(f"demos: not in job {job.id}'s ranking: {_abbreviated(unknown)}")
+        raise Unprocessable(f"demos: not in job {job.id}'s ranking: {abbreviated(unknown)}")
     return sorted(demos, key=ranked.__getitem__)
 
 
@@ -99,11 +90,7 @@ def get_recording(session: Session, recording_id: int) -> Job:
 
 
 def list_recordings(session: Session, *, offset: int, limit: int, job_id: int | None) -> tuple[list[Job], int]:
-    if job_id is None:
-        return list_jobs(session, offset=offset, limit=limit, dataset_id=None, kinds=list(KINDS), statuses=[])
-    query = select(Job).where(Job.kind == JobKind.recording, Job.parent_job_id == job_id)
-    total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
-    return list(session.scalars(query.order_by(Job.id.desc()).offset(offset).limit(limit))), total
+    return list_children(session, JobKind.recording, offset=offset, limit=limit, job_id=job_id)
 
 
 def stored_file(recording: Job) -> tuple[str, int]:
@@ -151,7 +138,7 @@ def load_records(database: Database, job_id: int, demos: list[str] | None) -> li
         if demos is not None and len(rows) != len(demos):
             found = {r.name for r in rows}
             raise store.InputsGone(f"job {job_id}'s ranking no longer has demos "
-                                   f"{_abbreviated([d for d in demos if d not in found])}")
+                                   f"{abbreviated([d for d in demos if d not in found])}")
         if not rows:
             raise store.InputsGone(f"job {job_id}'s ranking is gone")
         segments: dict[int, list[SegmentScore]] = {r.id: [] for r in rows}
