@@ -1,0 +1,373 @@
+// The labeling page: a demo table (paging, sorting, filters) beside the chosen demo's plots and frames, with
+// buttons and keys to label it (1 good, 2 okay, 3 bad, 0 clear) and move on (j next, k previous, u next
+// unlabeled), the label progress per level, and who labeled the demo when.
+
+import { api } from './api.js';
+import { datasetHeader } from './datasetnav.js';
+import { DemoView } from './demoview.js';
+import { formatDate, h, labelChip, plural, setChildren } from './dom.js';
+import { importLabelsDialog } from './labelimport.js';
+import { labelBar } from './labelbar.js';
+import { replaceHash } from './router.js';
+import { isAdmin } from './session.js';
+import { notify, showError } from './toast.js';
+
+const PAGE_SIZE = 50;
+const ADVANCE_KEY = 'discern.advanceAfterLabel';
+const LABEL_KEYS = { 1: 'good', 2: 'okay', 3: 'bad', 0: null };
+const COLUMNS = [
+  { key: 'name', title: 'Demo' },
+  { key: 'length', title: 'Length', num: true },
+  { key: 'source', title: 'Source' },
+  { key: 'label', title: 'Label' },
+];
+
+/** True when a key press belongs to a form field (typing a number must not label a demo). */
+function typingInto(target) {
+  if (!(target instanceof HTMLElement)) return false;
+  if (target.isContentEditable || target.tagName === 'TEXTAREA' || target.tagName === 'SELECT') return true;
+  if (target.tagName !== 'INPUT') return false;
+  return !['checkbox', 'radio', 'range', 'button', 'submit'].includes(target.type);
+}
+
+class Labeler {
+  constructor(dataset, initialDemo) {
+    this.dataset = dataset;
+    this.sort = 'name';
+    this.offset = 0;
+    this.filters = { labels: new Set(), unlabeled: false, source: '', filterKey: '' };
+    this.items = [];
+    this.total = 0;
+    this.current = initialDemo || null;
+    this.countsRequest = 0;
+    this.countsShown = 0;
+    this.advance = localStorage.getItem(ADVANCE_KEY) !== 'false';
+    this.demoView = new DemoView(dataset, { onError: (err) => showError(err) });
+
+    this.countsBox = h('div', { class: 'counts-box', 'data-testid': 'label-counts' });
+    this.tableBody = h('tbody');
+    this.tableHead = h('thead');
+    this.pager = h('div', { class: 'pager' });
+    this.demoPanel = h('section', { class: 'card demo-panel', 'aria-labelledby': 'demo-title' });
+    this.element = h('section', { class: 'page page-wide' },
+      datasetHeader(dataset, 'label'),
+      h('div', { class: 'toolbar' }, this.countsBox,
+        isAdmin() ? h('button', { type: 'button', onclick: () => this.importLabels() }, 'Import labels from masks…') : null),
+      h('div', { class: 'split' },
+        h('section', { class: 'card demo-list', 'aria-labelledby': 'demos-title' },
+          h('h2', { id: 'demos-title' }, 'Demos'),
+          this.filterBar(),
+          h('div', { class: 'table-wrap scroll' },
+            h('table', { class: 'data-table compact', 'aria-label': 'Demos' }, this.tableHead, this.tableBody)),
+          this.pager),
+        this.demoPanel));
+    this.onKey = (event) => this.handleKey(event);
+    document.addEventListener('keydown', this.onKey);
+  }
+
+  destroy() {
+    document.removeEventListener('keydown', this.onKey);
+    this.demoView.destroy();
+  }
+
+  // ------------------------------------------------------------------ the list
+
+  filterBar() {
+    const labelBox = (value, text) => h('label', { class: 'check' },
+      h('input', {
+        type: 'checkbox', value,
+        onchange: (event) => {
+          if (value === 'unlabeled') this.filters.unlabeled = event.target.checked;
+          else if (event.target.checked) this.filters.labels.add(value);
+          else this.filters.labels.delete(value);
+          this.reload();
+        },
+      }), text);
+    const select = (label, options, onchange) => h('label', { class: 'inline' }, h('span', {}, label),
+      h('select', { onchange: (event) => onchange(event.target.value) },
+        h('option', { value: '' }, 'all'), options.map((o) => h('option', { value: o }, o))));
+    return h('div', { class: 'filters', role: 'group', 'aria-label': 'Filters' },
+      h('fieldset', { class: 'inline-fieldset' }, h('legend', {}, 'Label'),
+        labelBox('good', 'good'), labelBox('okay', 'okay'), labelBox('bad', 'bad'), labelBox('unlabeled', 'unlabeled')),
+      this.dataset.sources.length
+        ? select('Source', this.dataset.sources, (v) => { this.filters.source = v; this.reload(); }) : null,
+      this.dataset.filter_keys.length
+        ? select('Filter key', this.dataset.filter_keys.map((k) => k.name), (v) => { this.filters.filterKey = v; this.reload(); })
+        : null);
+  }
+
+  query(offset, limit = PAGE_SIZE) {
+    const { labels, unlabeled, source, filterKey } = this.filters;
+    return {
+      offset, limit, sort: this.sort, label: [...labels],
+      unlabeled: unlabeled ? 'true' : null, source: source || null, filter_key: filterKey || null,
+    };
+  }
+
+  async fetchPage(offset) {
+    return api(`/datasets/${this.dataset.id}/demos`, { query: this.query(offset) });
+  }
+
+  async load(offset = this.offset) {
+    try {
+      const page = await this.fetchPage(offset);
+      this.offset = offset;
+      this.items = page.items;
+      this.total = page.total;
+      this.renderTable();
+      return true;
+    } catch (err) {
+      setChildren(this.tableBody, h('tr', {}, h('td', { colspan: COLUMNS.length, class: 'error-text' }, err.message)));
+      showError(err, 'Could not list the demos');
+      return false;
+    }
+  }
+
+  reload() {
+    this.load(0);
+  }
+
+  renderTable() {
+    const [desc, key] = this.sort.startsWith('-') ? [true, this.sort.slice(1)] : [false, this.sort];
+    setChildren(this.tableHead, h('tr', {}, COLUMNS.map((c) => h('th', {
+      scope: 'col', class: c.num ? 'num' : null,
+      'aria-sort': c.key === key ? (desc ? 'descending' : 'ascending') : 'none',
+    }, h('button', {
+      type: 'button', class: 'sort',
+      onclick: () => {
+        this.sort = c.key === key && !desc ? `-${c.key}` : c.key;
+        this.reload();
+      },
+    }, c.title, c.key === key ? (desc ? ' ▼' : ' ▲') : '')))));
+    if (!this.items.length) {
+      setChildren(this.tableBody, h('tr', {}, h('td', { colspan: COLUMNS.length, class: 'empty' }, 'No demos match these filters.')));
+    } else {
+      setChildren(this.tableBody, this.items.map((demo) => h('tr', {
+        class: demo.name === this.current ? 'selected' : null,
+        'aria-selected': String(demo.name === this.current),
+        'data-demo': demo.name,
+        onclick: () => this.select(demo.name),
+      },
+      h('td', {}, h('button', { type: 'button', class: 'link', onclick: (e) => { e.stopPropagation(); this.select(demo.name); } }, demo.name)),
+      h('td', { class: 'num' }, demo.length),
+      h('td', {}, demo.source || '—'),
+      h('td', {}, labelChip(demo.label)))));
+    }
+    const last = Math.min(this.offset + this.items.length, this.total);
+    setChildren(this.pager,
+      h('button', { type: 'button', disabled: this.offset === 0, onclick: () => this.load(Math.max(0, this.offset - PAGE_SIZE)) }, '← Previous page'),
+      h('span', { role: 'status' }, this.total ? `${this.offset + 1}–${last} of ${this.total}` : '0 demos'),
+      h('button', { type: 'button', disabled: last >= this.total, onclick: () => this.load(this.offset + PAGE_SIZE) }, 'Next page →'));
+  }
+
+  async refreshCounts() {
+    const number = ++this.countsRequest;
+    try {
+      const counts = await api(`/datasets/${this.dataset.id}/label-counts`);
+      if (number < this.countsShown) return; // an older answer arriving late
+      this.countsShown = number;
+      setChildren(this.countsBox, labelBar(counts));
+    } catch (err) {
+      showError(err, 'Could not count the labels');
+    }
+  }
+
+  // ------------------------------------------------------------------ the chosen demo
+
+  async select(name) {
+    this.current = name;
+    replaceHash(`#/datasets/${this.dataset.id}/demos/${encodeURIComponent(name)}`);
+    for (const row of this.tableBody.querySelectorAll('tr[data-demo]')) {
+      const on = row.dataset.demo === name;
+      row.classList.toggle('selected', on);
+      row.setAttribute('aria-selected', String(on));
+      if (on) row.scrollIntoView({ block: 'nearest' });
+    }
+    let demo = this.items.find((d) => d.name === name);
+    try {
+      const detail = await api(`/datasets/${this.dataset.id}/demos/${encodeURIComponent(name)}`);
+      if (this.current !== name) return;
+      demo = detail;
+    } catch (err) {
+      if (this.current !== name) return;
+      if (!demo) {
+        setChildren(this.demoPanel, h('p', { class: 'error-text', role: 'alert' }, err.message));
+        showError(err);
+        return;
+      }
+    }
+    this.renderDemo(demo);
+    this.demoView.show(name, { length: demo.length });
+    this.loadHistory(name);
+  }
+
+  renderDemo(demo) {
+    const button = (label, text, key) => h('button', {
+      type: 'button', class: `label-button label-${label || 'clear'}`, 'data-label': label || '',
+      'aria-pressed': String((demo.label || null) === label),
+      'aria-keyshortcuts': key,
+      onclick: () => this.setLabel(label),
+    }, text, h('kbd', {}, key));
+    this.history = h('ul', { class: 'history', 'aria-label': 'Label history' });
+    setChildren(this.demoPanel,
+      h('div', { class: 'demo-head' },
+        h('div', {},
+          h('h2', { id: 'demo-title' }, demo.name),
+          h('p', { class: 'muted' }, [plural(demo.length, 'step'), demo.source, demo.filter_keys?.length ? `in ${demo.filter_keys.join(', ')}` : null]
+            .filter(Boolean).join(' · '))),
+        h('div', { class: 'current-label', 'data-testid': 'current-label' }, 'Label: ', labelChip(demo.label))),
+      h('div', { class: 'label-actions', role: 'group', 'aria-label': 'Label this demo' },
+        button('good', 'Good', '1'), button('okay', 'Okay', '2'), button('bad', 'Bad', '3'), button(null, 'Clear', '0')),
+      h('div', { class: 'nav-actions', role: 'group', 'aria-label': 'Move between demos' },
+        h('button', { type: 'button', onclick: () => this.step(-1), 'aria-keyshortcuts': 'k' }, '← Previous', h('kbd', {}, 'k')),
+        h('button', { type: 'button', onclick: () => this.step(1), 'aria-keyshortcuts': 'j' }, 'Next →', h('kbd', {}, 'j')),
+        h('button', { type: 'button', onclick: () => this.nextUnlabeled(), 'aria-keyshortcuts': 'u' }, 'Next unlabeled', h('kbd', {}, 'u')),
+        h('label', { class: 'check' }, h('input', {
+          type: 'checkbox', checked: this.advance,
+          onchange: (event) => {
+            this.advance = event.target.checked;
+            localStorage.setItem(ADVANCE_KEY, String(this.advance));
+          },
+        }), 'go to the next demo after labeling')),
+      this.demoView.element,
+      h('details', { class: 'history-box', open: true }, h('summary', {}, 'Who labeled it'), this.history));
+  }
+
+  async loadHistory(name) {
+    try {
+      const events = await api(`/datasets/${this.dataset.id}/demos/${encodeURIComponent(name)}/labels`);
+      if (this.current !== name || !this.history) return;
+      setChildren(this.history, events.length
+        ? events.slice().reverse().map((e) => h('li', {},
+          labelChip(e.label), ' by ', h('strong', {}, e.labeler), ` · ${formatDate(e.created_at)}`,
+          e.origin !== 'api' ? h('span', { class: 'muted' }, ` · ${e.origin}`) : null))
+        : h('li', { class: 'muted' }, 'Never labeled.'));
+    } catch (err) {
+      showError(err, 'Could not load the label history');
+    }
+  }
+
+  async setLabel(label) {
+    const name = this.current;
+    if (!name) return;
+    const path = `/datasets/${this.dataset.id}/demos/${encodeURIComponent(name)}/label`;
+    if (this.advance) this.step(1, { quiet: true });
+    try {
+      const result = await api(path, { method: 'PUT', body: { label } });
+      const row = this.items.find((d) => d.name === name);
+      if (row) row.label = result.label;
+      const cell = this.tableBody.querySelector(`tr[data-demo="${CSS.escape(name)}"] td:last-child`);
+      if (cell) setChildren(cell, labelChip(result.label));
+      if (this.current === name) {
+        this.demoPanel.querySelector('[data-testid="current-label"]')?.replaceChildren('Label: ', labelChip(result.label));
+        this.demoPanel.querySelectorAll('.label-button').forEach((b) => {
+          b.setAttribute('aria-pressed', String((b.dataset.label || null) === (result.label || null)));
+        });
+        this.loadHistory(name);
+      }
+      this.refreshCounts();
+    } catch (err) {
+      showError(err, `Could not label ${name}`);
+    }
+  }
+
+  /** The demo `delta` rows away in the table's order, across pages. */
+  async step(delta, { quiet = false } = {}) {
+    const index = this.items.findIndex((d) => d.name === this.current);
+    const target = index + delta;
+    if (index >= 0 && target >= 0 && target < this.items.length) {
+      this.select(this.items[target].name);
+      return;
+    }
+    const offset = delta > 0 ? this.offset + this.items.length : this.offset - PAGE_SIZE;
+    if (index < 0 || offset < 0 || offset >= this.total) {
+      if (!quiet) notify(delta > 0 ? 'That was the last demo in this list.' : 'That is the first demo in this list.');
+      return;
+    }
+    if (await this.load(offset)) this.select(delta > 0 ? this.items[0].name : this.items[this.items.length - 1].name);
+  }
+
+  /** The next unlabeled demo after the current one in the table's order, wrapping round once. */
+  async nextUnlabeled() {
+    const index = this.items.findIndex((d) => d.name === this.current);
+    const after = this.items.slice(index + 1).find((d) => !d.label);
+    if (after) {
+      this.select(after.name);
+      return;
+    }
+    const start = this.offset + this.items.length;
+    const offsets = [];
+    for (let o = start; o < this.total; o += PAGE_SIZE) offsets.push(o);
+    for (let o = 0; o < this.offset + Math.max(index, 0) + 1 && o < this.total; o += PAGE_SIZE) offsets.push(o);
+    for (const offset of offsets) {
+      let page;
+      try {
+        page = await this.fetchPage(offset);
+      } catch (err) {
+        showError(err, 'Could not look for unlabeled demos');
+        return;
+      }
+      const found = page.items.find((d) => !d.label && d.name !== this.current);
+      if (found) {
+        this.offset = offset;
+        this.items = page.items;
+        this.total = page.total;
+        this.renderTable();
+        this.select(found.name);
+        return;
+      }
+    }
+    notify('Every demo in this list is labeled.', 'success');
+  }
+
+  handleKey(event) {
+    if (event.ctrlKey || event.metaKey || event.altKey || typingInto(event.target)) return;
+    if (document.querySelector('dialog[open]')) return;
+    if (event.key in LABEL_KEYS) {
+      event.preventDefault();
+      this.setLabel(LABEL_KEYS[event.key]);
+    } else if (event.key === 'j') {
+      event.preventDefault();
+      this.step(1);
+    } else if (event.key === 'k') {
+      event.preventDefault();
+      this.step(-1);
+    } else if (event.key === 'u') {
+      event.preventDefault();
+      this.nextUnlabeled();
+    }
+  }
+
+  async importLabels() {
+    const result = await importLabelsDialog(this.dataset);
+    if (!result) return;
+    notify(`Imported labels: ${plural(result.labeled, 'demo')} labeled, ${result.unchanged} unchanged, ${result.cleared} cleared.`, 'success');
+    setChildren(this.countsBox, labelBar(result.counts));
+    await this.load();
+    if (this.current) this.select(this.current);
+  }
+
+  async start() {
+    await Promise.all([this.load(0), this.refreshCounts()]);
+    const first = this.current || this.items[0]?.name;
+    if (first) this.select(first);
+    else setChildren(this.demoPanel, h('p', { class: 'empty' }, 'This dataset has no demos.'));
+  }
+}
+
+export async function labelingView(outlet, { id, demo }) {
+  const wrapper = h('div', {}, h('p', { class: 'muted', role: 'status' }, 'Loading the dataset…'));
+  outlet.append(wrapper);
+  let dataset;
+  try {
+    dataset = await api(`/datasets/${id}`);
+  } catch (err) {
+    setChildren(wrapper, h('p', { class: 'error-text', role: 'alert' }, `Could not open dataset ${id}: ${err.message}`));
+    showError(err);
+    return undefined;
+  }
+  const labeler = new Labeler(dataset, demo);
+  setChildren(wrapper, labeler.element);
+  await labeler.start();
+  return () => labeler.destroy();
+}

@@ -1,0 +1,305 @@
+// A job's page: live progress while it runs (with cancel), then for a ranking: the ranked demos with paging,
+// a top-K or minimum-score selection (and how many demos it selects), the chosen demo's channels with its
+// segment score timeline underneath, Rerun recordings, and exports of the selection.
+
+import { api, fetchAll } from './api.js';
+import { DemoView } from './demoview.js';
+import { formatDate, formatScore, h, labelChip, percent, plural, setChildren } from './dom.js';
+import { FINISHED, watchJob } from './events.js';
+import { exportPanel } from './exports.js';
+import { ACTIVE, cancelJob, progressView, statusChip } from './jobs.js';
+import { demoRecording, rankingRecording } from './rerun.js';
+import { replaceHash } from './router.js';
+import { isAdmin } from './session.js';
+import { showError } from './toast.js';
+
+const PAGE_SIZE = 25;
+const COLUMNS = [
+  { key: 'rank', title: 'Rank', num: true },
+  { key: 'name', title: 'Demo' },
+  { key: 'score', title: 'Score', num: true },
+  { key: 'fraction_good', title: 'Frac. good', num: true, help: 'fraction of good segments' },
+  { key: null, title: 'Predicted', help: 'predicted label' },
+  { key: null, title: 'Human', help: 'human label' },
+  { key: null, title: 'Source' },
+];
+
+/** Which demos a rule picks, from every ranked demo's score (the count shown beside the control). */
+function selectedNames(all, rule) {
+  if (rule.top_k !== undefined) return new Set(all.slice(0, rule.top_k).map((d) => d.demo));
+  return new Set(all.filter((d) => d.score >= rule.min_score).map((d) => d.demo));
+}
+
+class Results {
+  constructor(job, ranking, all, dataset, initialDemo, rerunSlot) {
+    this.job = job;
+    this.dataset = dataset;
+    this.all = all; // every ranked demo, best first: for the selection count
+    this.total = ranking.total;
+    this.items = ranking.items;
+    this.offset = 0;
+    this.sort = 'rank';
+    this.current = initialDemo;
+    this.stops = [];
+    this.demoView = new DemoView(dataset, { onError: (err) => showError(err) });
+    this.tableHead = h('thead');
+    this.tableBody = h('tbody');
+    this.pager = h('div', { class: 'pager' });
+    this.detail = h('section', { class: 'card demo-panel', 'aria-labelledby': 'ranked-demo-title' },
+      h('p', { class: 'muted' }, 'Choose a demo to see its segment score timeline.'));
+
+    const best = all.length ? all[0].score : 0;
+    this.topK = h('input', { id: 'sel-topk', type: 'number', min: 1, step: 1, value: Math.min(50, Math.max(all.length, 1)), 'aria-label': 'Top K' });
+    this.minScore = h('input', { id: 'sel-min', type: 'number', step: 'any', value: formatScore(best / 2), 'aria-label': 'Minimum score' });
+    this.ruleTopK = h('input', { type: 'radio', name: 'rule', value: 'top_k', checked: true, 'aria-label': 'Select the top K' });
+    this.ruleMin = h('input', { type: 'radio', name: 'rule', value: 'min_score', 'aria-label': 'Select by minimum score' });
+    this.selectionText = h('span', { class: 'selection-count', role: 'status', 'data-testid': 'selection-count' });
+    for (const input of [this.topK, this.minScore, this.ruleTopK, this.ruleMin]) {
+      input.addEventListener('input', () => this.selectionChanged());
+    }
+    this.topK.addEventListener('focus', () => { this.ruleTopK.checked = true; this.selectionChanged(); });
+    this.minScore.addEventListener('focus', () => { this.ruleMin.checked = true; this.selectionChanged(); });
+
+    this.exports = exportPanel(job.id, () => this.selection());
+    this.rerun = rankingRecording(job.id);
+    rerunSlot.replaceChildren(this.rerun.element);
+    this.stops.push(() => this.exports.stop(), () => this.rerun.stop());
+
+    // {demo: reason}: demos whose observations hold NaN or infinite values are left out, not ranked.
+    const skipped = Object.entries(job.metrics?.skipped_demos || {});
+    this.element = h('div', { class: 'results' },
+      h('div', { class: 'split results-split' },
+        h('section', { class: 'card ranking', 'aria-labelledby': 'ranking-title' },
+          h('h2', { id: 'ranking-title' }, `Ranking of ${plural(this.total, 'demo')}`),
+          skipped.length
+            ? h('p', { class: 'muted small', 'data-testid': 'skipped' },
+              `Left out (not ranked): ${skipped.map(([d, why]) => `${d}, ${why}`).join('; ')}`)
+            : null,
+          h('fieldset', { class: 'selection' }, h('legend', {}, 'Select for export'),
+            h('label', { class: 'check' }, this.ruleTopK, 'top'), this.topK,
+            h('label', { class: 'check' }, this.ruleMin, 'score ≥'), this.minScore,
+            this.selectionText),
+          h('div', { class: 'table-wrap scroll' },
+            h('table', { class: 'data-table compact', 'aria-label': 'Ranking' }, this.tableHead, this.tableBody)),
+          this.pager),
+        h('div', { class: 'stack' }, this.detail, this.exports.element)));
+    this.selectionChanged();
+    this.renderTable();
+    if (this.current) this.select(this.current);
+  }
+
+  selection() {
+    if (this.ruleMin.checked) {
+      const value = Number(this.minScore.value);
+      return { rule: { min_score: Number.isFinite(value) ? value : 0 } };
+    }
+    const k = Math.max(1, Math.floor(Number(this.topK.value) || 1));
+    return { rule: { top_k: k } };
+  }
+
+  selectionChanged() {
+    const { rule } = this.selection();
+    this.selected = selectedNames(this.all, rule);
+    const n = this.selected.size;
+    this.selectionText.textContent = `selects ${plural(n, 'demo')} of ${this.all.length}`;
+    this.exports.refresh(n);
+    for (const row of this.tableBody.querySelectorAll('tr[data-demo]')) {
+      const on = this.selected.has(row.dataset.demo);
+      row.classList.toggle('in-selection', on);
+      row.querySelector('.sel-mark').textContent = on ? '✓' : '';
+    }
+  }
+
+  async load(offset) {
+    try {
+      const page = await api(`/jobs/${this.job.id}/ranking`, { query: { offset, limit: PAGE_SIZE, sort: this.sort } });
+      this.offset = offset;
+      this.items = page.items;
+      this.total = page.total;
+      this.renderTable();
+    } catch (err) {
+      showError(err, 'Could not load the ranking');
+    }
+  }
+
+  renderTable() {
+    const [desc, key] = this.sort.startsWith('-') ? [true, this.sort.slice(1)] : [false, this.sort];
+    setChildren(this.tableHead, h('tr', {},
+      h('th', { scope: 'col', class: 'sel-col' }, h('span', { class: 'visually-hidden' }, 'In selection')),
+      COLUMNS.map((c) => h('th', {
+        scope: 'col', class: c.num ? 'num' : null, title: c.help || null,
+        'aria-sort': c.key && c.key === key ? (desc ? 'descending' : 'ascending') : null,
+      }, c.key
+        ? h('button', {
+          type: 'button', class: 'sort',
+          onclick: () => {
+            this.sort = c.key === key && !desc ? `-${c.key}` : c.key;
+            this.load(0);
+          },
+        }, c.title, c.key === key ? (desc ? ' ▼' : ' ▲') : '')
+        : c.title))));
+    setChildren(this.tableBody, this.items.map((d) => {
+      const on = this.selected?.has(d.demo);
+      return h('tr', {
+        'data-demo': d.demo,
+        class: [on ? 'in-selection' : '', d.demo === this.current ? 'selected' : ''].join(' ').trim() || null,
+        'aria-selected': String(d.demo === this.current),
+        onclick: () => this.select(d.demo),
+      },
+      h('td', { class: 'sel-mark', 'aria-label': on ? 'in selection' : null }, on ? '✓' : ''),
+      h('td', { class: 'num' }, d.rank),
+      h('td', {}, h('button', { type: 'button', class: 'link', onclick: (e) => { e.stopPropagation(); this.select(d.demo); } }, d.demo)),
+      h('td', { class: 'num' }, formatScore(d.score)),
+      h('td', { class: 'num' }, d.fraction_good === null ? '—' : percent(d.fraction_good)),
+      h('td', {}, d.predicted_label ? labelChip(d.predicted_label) : '—'),
+      h('td', {}, d.label ? labelChip(d.label) : h('span', { class: 'muted', title: 'unlabeled' }, '—')),
+      h('td', { class: 'small' }, d.source || '—'));
+    }));
+    const last = Math.min(this.offset + this.items.length, this.total);
+    setChildren(this.pager,
+      h('button', { type: 'button', disabled: this.offset === 0, onclick: () => this.load(Math.max(0, this.offset - PAGE_SIZE)) }, '← Previous page'),
+      h('span', {}, this.total ? `${this.offset + 1}–${last} of ${this.total}` : 'nothing ranked'),
+      h('button', { type: 'button', disabled: last >= this.total, onclick: () => this.load(this.offset + PAGE_SIZE) }, 'Next page →'));
+  }
+
+  async select(demo) {
+    this.current = demo;
+    replaceHash(`#/jobs/${this.job.id}/demos/${encodeURIComponent(demo)}`);
+    for (const row of this.tableBody.querySelectorAll('tr[data-demo]')) {
+      row.classList.toggle('selected', row.dataset.demo === demo);
+      row.setAttribute('aria-selected', String(row.dataset.demo === demo));
+    }
+    this.demoRerun?.stop();
+    let timeline;
+    try {
+      timeline = await api(`/jobs/${this.job.id}/demos/${encodeURIComponent(demo)}/segments`);
+    } catch (err) {
+      if (this.current !== demo) return;
+      setChildren(this.detail, h('p', { class: 'error-text', role: 'alert' }, `Could not load the timeline of ${demo}: ${err.message}`));
+      showError(err);
+      return;
+    }
+    if (this.current !== demo) return;
+    const ranked = this.items.find((d) => d.demo === demo) || this.all.find((d) => d.demo === demo) || {};
+    this.demoRerun = demoRecording(this.job.id, demo);
+    setChildren(this.detail,
+      h('div', { class: 'demo-head' },
+        h('h2', { id: 'ranked-demo-title' }, `${demo} · rank ${timeline.rank}`),
+        this.demoRerun.element),
+      h('p', { class: 'muted verdict' }, `score ${formatScore(timeline.score)} · `,
+        timeline.fraction_good === null ? '' : `${percent(timeline.fraction_good)} of ${plural(timeline.segments.length, 'segment')} good · `,
+        'predicted ',
+        timeline.predicted_label ? labelChip(timeline.predicted_label) : '—', ' · human ', labelChip(ranked.label)),
+      this.demoView.element);
+    this.demoView.show(demo, { length: timeline.length, segments: timeline.segments });
+  }
+
+  destroy() {
+    for (const stop of this.stops) stop();
+    this.demoRerun?.stop();
+    this.demoView.destroy();
+  }
+}
+
+function jobFacts(job) {
+  const config = job.config || {};
+  const facts = [
+    ['Kind', job.kind], ['Method', job.method], ['Scope', job.scope],
+    ['Labels', job.label_counts ? Object.entries(job.label_counts).map(([l, n]) => `${n} ${l}`).join(', ') : null],
+    ['Demos to rank', job.demos_to_rank], ['Started by', job.created_by], ['Created', formatDate(job.created_at)],
+    ['Finished', job.finished_at ? formatDate(job.finished_at) : null],
+    ['Steps', job.kind === 'train' && config.critic_steps !== undefined
+      ? `${config.contrastive_steps} contrastive, ${config.critic_steps} critic, seed ${config.seed}` : null],
+  ].filter(([, v]) => v !== null && v !== undefined);
+  return h('dl', { class: 'facts' }, facts.map(([k, v]) => [h('dt', {}, k), h('dd', {}, String(v))]));
+}
+
+export async function jobView(outlet, { id, demo }) {
+  const wrapper = h('div', { class: 'page page-wide' }, h('p', { class: 'muted', role: 'status' }, 'Loading the job…'));
+  outlet.append(wrapper);
+  let job;
+  try {
+    job = await api(`/jobs/${id}`);
+  } catch (err) {
+    setChildren(wrapper, h('p', { class: 'error-text', role: 'alert' }, `Could not open job ${id}: ${err.message}`));
+    showError(err);
+    return undefined;
+  }
+  let dataset = null;
+  try {
+    dataset = await api(`/datasets/${job.target_dataset_id || job.dataset_id}`);
+  } catch (err) {
+    showError(err, 'Could not load the ranked dataset');
+  }
+  const stops = [];
+  const statusBox = h('span', { 'data-testid': 'job-status' }, statusChip(job.status));
+  const progressBox = h('div', { class: 'progress-box' });
+  const cancel = h('button', {
+    type: 'button', class: 'danger',
+    onclick: async () => { cancel.disabled = true; if (!(await cancelJob(job))) cancel.disabled = false; },
+  }, 'Cancel job');
+  const resultsBox = h('div');
+  const rerunSlot = h('div', { class: 'title-end' });
+  const title = `Job #${job.id}${job.method ? ` · ${job.method}` : ''} · ${job.kind}`;
+
+  const showState = (state) => {
+    job = { ...job, ...state };
+    setChildren(statusBox, statusChip(job.status));
+    setChildren(progressBox, FINISHED.has(job.status) && job.status === 'succeeded' ? null : progressView(job));
+    cancel.hidden = !(isAdmin() && ACTIVE.has(job.status));
+  };
+
+  const showResults = async () => {
+    if (!['train', 'score'].includes(job.kind)) {
+      if (job.kind === 'export') {
+        setChildren(resultsBox, h('p', {}, h('a', { href: `#/jobs/${job.parent_job_id}` }, `This export's ranking: job #${job.parent_job_id}`)));
+      }
+      return;
+    }
+    setChildren(resultsBox, h('p', { class: 'muted', role: 'status' }, 'Loading the ranking…'));
+    try {
+      const [ranking, all] = await Promise.all([
+        api(`/jobs/${job.id}/ranking`, { query: { limit: PAGE_SIZE } }),
+        fetchAll(`/jobs/${job.id}/ranking`, { sort: 'rank' }),
+      ]);
+      if (!dataset) throw new Error('the ranked dataset could not be loaded');
+      const results = new Results(job, ranking, all.items, dataset, demo, rerunSlot);
+      stops.push(() => results.destroy());
+      setChildren(resultsBox, results.element);
+    } catch (err) {
+      setChildren(resultsBox, h('p', { class: 'error-text', role: 'alert' }, `Could not load the ranking: ${err.message}`));
+      showError(err);
+    }
+  };
+
+  setChildren(wrapper,
+    h('header', { class: 'page-head' },
+      h('nav', { class: 'crumbs', 'aria-label': 'Breadcrumb' },
+        h('a', { href: '#/datasets' }, 'Datasets'), ' / ',
+        dataset ? h('a', { href: `#/datasets/${job.dataset_id}/train` }, dataset.id === job.dataset_id ? dataset.name : `dataset ${job.dataset_id}`) : `dataset ${job.dataset_id}`,
+        ' / '),
+      h('div', { class: 'title-line' }, h('h1', {}, title), statusBox, cancel, rerunSlot),
+      h('details', { class: 'facts-box' }, h('summary', {}, 'Details'), jobFacts(job))),
+    progressBox,
+    resultsBox);
+  showState(job);
+
+  if (ACTIVE.has(job.status)) {
+    stops.push(watchJob(job.id, {
+      onState: showState,
+      onEnd: async (state) => {
+        showState(state);
+        if (state.status === 'succeeded') {
+          job = await api(`/jobs/${job.id}`).catch(() => job);
+          showResults();
+        } else if (state.status === 'failed') {
+          showError(new Error(state.error || 'the job failed'), `Job ${job.id} failed`);
+        }
+      },
+      onError: (err) => showError(err),
+    }));
+  } else if (job.status === 'succeeded') {
+    await showResults();
+  }
+  return () => stops.forEach((stop) => stop());
+}
