@@ -6,6 +6,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from server.datasets.schemas import ArrayShape
 from server.models import Label
+from server.paging import Page
 
 
 class DemoOut(BaseModel):
@@ -24,11 +25,7 @@ class DemoDetail(DemoOut):
     filter_keys: list[str]
 
 
-class DemoPage(BaseModel):
-    items: list[DemoOut]
-    total: int = Field(description="Demos matching the filters, over all pages.")
-    offset: int
-    limit: int
+DemoPage = Page[DemoOut]
 
 
 class TrajectoryArray(BaseModel):

@@ -7,6 +7,7 @@ from typing import Any, Literal, Self
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from server.models import Job, JobStatus
+from server.paging import Page
 
 ExportMode = Literal["subset", "mask"]
 
@@ -73,8 +74,4 @@ class ExportOut(BaseModel):
         )
 
 
-class ExportPage(BaseModel):
-    items: list[ExportOut]
-    total: int
-    offset: int
-    limit: int
+ExportPage = Page[ExportOut]

@@ -7,6 +7,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.models import Job, JobKind, JobStatus, Label
+from server.paging import Page
 
 Scope = Literal["unlabeled", "all"]
 
@@ -79,11 +80,7 @@ class JobOut(BaseModel):
         )
 
 
-class JobPage(BaseModel):
-    items: list[JobOut]
-    total: int
-    offset: int
-    limit: int
+JobPage = Page[JobOut]
 
 
 class RankedDemoOut(BaseModel):

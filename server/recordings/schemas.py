@@ -6,6 +6,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.models import Job, JobStatus
+from server.paging import Page
 
 
 class RecordingCreate(BaseModel):
@@ -60,8 +61,4 @@ class RecordingOut(BaseModel):
         )
 
 
-class RecordingPage(BaseModel):
-    items: list[RecordingOut]
-    total: int
-    offset: int
-    limit: int
+RecordingPage = Page[RecordingOut]
