@@ -42,6 +42,8 @@ def sign_in(page, site: Site, token: str | None = None, name: str = "admin") -> 
 
 
 def shot(page, screenshots: Path, name: str) -> None:  # type: ignore[no-untyped-def]
+    """A screenshot of the page, without the passing confirmations that would cover parts of it."""
+    page.evaluate("document.querySelectorAll('.toast:not(.toast-error)').forEach((t) => t.remove())")
     page.screenshot(path=str(screenshots / f"{name}.png"))
 
 
@@ -224,6 +226,28 @@ def test_upload_label_train_rank_export_and_download(page, site: Site, small_fil
     assert {d["name"]: d["label"] for d in labeled} == {
         f"demo_{i}": label for i, label in enumerate(["good"] * 4 + ["okay"] * 3 + ["bad"] * 3)}
 
+    # Filters and sorting of the demo table, answered by the API.
+    demo_rows = page.locator("table[aria-label=Demos] tbody tr")
+    filters = page.get_by_role("group", name="Filters")
+    filters.get_by_label("unlabeled").check()
+    expect(demo_rows).to_have_count(10)
+    expect(page.locator(".demo-list .pager")).to_contain_text("1–10 of 10")
+    expect(demo_rows.first).to_have_attribute("data-demo", "demo_10")
+    filters.get_by_label("unlabeled").uncheck()
+    source = site.api.get(f"{base}/demos", params={"source": "worse_operator_1"}).json()["items"]
+    assert len(source) == 4
+    filters.get_by_label("Source").select_option("worse_operator_1")
+    expect(demo_rows).to_have_count(4)
+    assert [r.get_attribute("data-demo") for r in demo_rows.all()] == [d["name"] for d in source]
+    filters.get_by_label("Source").select_option("")
+    length = page.get_by_role("button", name="Length", exact=True)
+    length.click()
+    length.click()  # again: longest first
+    expect(page.locator("th", has=length)).to_have_attribute("aria-sort", "descending")
+    expect(demo_rows.first).to_have_attribute("data-demo", "demo_19")
+    page.get_by_role("button", name="Demo", exact=True).click()
+    expect(demo_rows.first).to_have_attribute("data-demo", "demo_0")
+
     # The demo view: who labeled it (newest first), channel plots, frames from the image obs.
     page.locator('tr[data-demo="demo_9"]').click()
     expect(title).to_have_text("demo_9")
@@ -280,6 +304,10 @@ def test_upload_label_train_rank_export_and_download(page, site: Site, small_fil
     expect(figures.last.locator(".plot-readout")).to_contain_text(
         f"frame 0: segment {first['index']} (frames {first['start']}–{first['end'] - 1})")
     shot(page, screenshots, "results")
+    page.get_by_role("button", name="Dark mode").click()  # the plots redraw in the dark theme's colours
+    expect(page.locator("html")).to_have_attribute("data-theme", "dark")
+    shot(page, screenshots, "results-dark")
+    page.get_by_role("button", name="Light mode").click()
 
     # Choose top-K or a minimum score; the page counts what each selects.
     count = page.get_by_test_id("selection-count")
@@ -366,8 +394,9 @@ def test_import_labels_from_masks_then_train_and_cancel(page, site: Site, tmp_pa
     expect(page.locator(f'tr[data-job-id="{job_id}"]')).to_contain_text("cancelled")
 
 
-def test_a_labeler_may_label_but_not_upload_train_or_delete(page, site: Site, other_file: Path) -> None:
-    dataset = upload(site, other_file)  # the same bytes again: the existing dataset
+def test_a_labeler_may_label_but_not_upload_train_or_delete(page, site: Site, tmp_path: Path) -> None:
+    """Also: the demo table's pages (60 demos, 50 a page), which j crosses."""
+    dataset = upload(site, write_demo_file(tmp_path / "many_mh.hdf5", n_demos=60, seed=11))
     created = site.api.post("/api/v1/tokens", json={"name": "lena", "role": "labeler"})
     assert created.status_code == 201, created.text
     sign_in(page, site, created.json()["token"], name="lena")
@@ -380,10 +409,40 @@ def test_a_labeler_may_label_but_not_upload_train_or_delete(page, site: Site, ot
     expect(page.get_by_role("button", name="Train", exact=True)).to_be_disabled()
     expect(page.locator(".note")).to_contain_text("Training needs the admin role")
 
-    page.goto(f"{site.url}/#/datasets/{dataset['id']}/demos/demo_3")
-    expect(page.locator("#demo-title")).to_have_text("demo_3")
+    page.goto(f"{site.url}/#/datasets/{dataset['id']}")
+    title = page.locator("#demo-title")
+    expect(title).to_have_text("demo_0")
     expect(page.get_by_role("button", name="Import labels from masks…")).to_have_count(0)
-    page.keyboard.press("2")
-    expect(page.locator("#demo-title")).to_have_text("demo_4")
-    history = site.api.get(f"/api/v1/datasets/{dataset['id']}/demos/demo_3/labels").json()
-    assert (history[-1]["label"], history[-1]["labeler"]) == ("okay", "lena")
+    pager = page.locator(".demo-list .pager")
+    expect(pager).to_contain_text("1–50 of 60")
+    page.locator('tr[data-demo="demo_49"]').click()
+    expect(title).to_have_text("demo_49")
+    page.keyboard.press("2")  # labels demo_49, then moves on, to the next page
+    expect(title).to_have_text("demo_50")
+    expect(pager).to_contain_text("51–60 of 60")
+    page.keyboard.press("k")
+    expect(title).to_have_text("demo_49")
+    expect(pager).to_contain_text("1–50 of 60")
+    expect(page.locator('tr[data-demo="demo_49"]')).to_contain_text("okay")
+    history = site.api.get(f"/api/v1/datasets/{dataset['id']}/demos/demo_49/labels").json()
+    assert [(e["label"], e["labeler"]) for e in history] == [("okay", "lena")]
+    page.get_by_role("button", name="Next page →").click()
+    expect(page.locator("table[aria-label=Demos] tbody tr")).to_have_count(10)
+
+
+def test_deleting_a_dataset_asks_first(page, site: Site, tmp_path: Path) -> None:
+    dataset = upload(site, write_demo_file(tmp_path / "delete_me.hdf5", n_demos=4, seed=13))
+    sign_in(page, site)
+    row = page.locator(f'tr[data-dataset-id="{dataset["id"]}"]')
+    row.get_by_role("button", name="Delete delete_me.hdf5").click()
+    dialog = page.get_by_role("dialog", name="Delete dataset delete_me.hdf5?")
+    expect(dialog).to_contain_text("every label, and the jobs, rankings and exports made from it")
+    dialog.get_by_role("button", name="Cancel").click()
+    expect(dialog).to_have_count(0)
+    assert site.api.get(f"/api/v1/datasets/{dataset['id']}").status_code == 200
+    row.get_by_role("button", name="Delete delete_me.hdf5").click()
+    page.get_by_role("dialog").get_by_role("button", name="Delete").click()
+    expect(page.locator(".toast-success")).to_contain_text("Deleted delete_me.hdf5.")
+    expect(row).to_have_count(0)
+    gone = site.api.get(f"/api/v1/datasets/{dataset['id']}")
+    assert gone.status_code == 404, gone.text

@@ -95,3 +95,17 @@ export function demoNumber(name) {
   const match = /(\d+)$/.exec(name);
   return match ? Number(match[1]) : Number.NaN;
 }
+
+/**
+ * Scroll a table row into view inside its scrolling box only (Element.scrollIntoView would scroll the page
+ * too), keeping it clear of the sticky header.
+ */
+export function scrollRowIntoView(row) {
+  const box = row.closest('.scroll');
+  if (!box) return;
+  const head = box.querySelector('thead')?.getBoundingClientRect().height || 0;
+  const r = row.getBoundingClientRect();
+  const b = box.getBoundingClientRect();
+  if (r.top < b.top + head) box.scrollTop -= b.top + head - r.top;
+  else if (r.bottom > b.bottom) box.scrollTop += r.bottom - b.bottom;
+}

@@ -5,7 +5,7 @@
 import { api } from './api.js';
 import { datasetHeader } from './datasetnav.js';
 import { DemoView } from './demoview.js';
-import { formatDate, h, labelChip, plural, setChildren } from './dom.js';
+import { formatDate, h, labelChip, plural, scrollRowIntoView, setChildren } from './dom.js';
 import { importLabelsDialog } from './labelimport.js';
 import { labelBar } from './labelbar.js';
 import { replaceHash } from './router.js';
@@ -138,7 +138,7 @@ class Labeler {
         this.sort = c.key === key && !desc ? `-${c.key}` : c.key;
         this.reload();
       },
-    }, c.title, c.key === key ? (desc ? ' ▼' : ' ▲') : '')))));
+    }, c.title, c.key === key ? h('span', { 'aria-hidden': 'true' }, desc ? ' ▼' : ' ▲') : null)))));
     if (!this.items.length) {
       setChildren(this.tableBody, h('tr', {}, h('td', { colspan: COLUMNS.length, class: 'empty' }, 'No demos match these filters.')));
     } else {
@@ -181,7 +181,7 @@ class Labeler {
       const on = row.dataset.demo === name;
       row.classList.toggle('selected', on);
       row.setAttribute('aria-selected', String(on));
-      if (on) row.scrollIntoView({ block: 'nearest' });
+      if (on) scrollRowIntoView(row);
     }
     let demo = this.items.find((d) => d.name === name);
     try {

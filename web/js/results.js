@@ -4,7 +4,7 @@
 
 import { api, fetchAll } from './api.js';
 import { DemoView } from './demoview.js';
-import { formatDate, formatScore, h, labelChip, percent, plural, setChildren } from './dom.js';
+import { formatDate, formatScore, h, labelChip, percent, plural, scrollRowIntoView, setChildren } from './dom.js';
 import { FINISHED, watchJob } from './events.js';
 import { exportPanel } from './exports.js';
 import { ACTIVE, cancelJob, progressView, statusChip } from './jobs.js';
@@ -136,7 +136,7 @@ class Results {
             this.sort = c.key === key && !desc ? `-${c.key}` : c.key;
             this.load(0);
           },
-        }, c.title, c.key === key ? (desc ? ' ▼' : ' ▲') : '')
+        }, c.title, c.key === key ? h('span', { 'aria-hidden': 'true' }, desc ? ' ▼' : ' ▲') : null)
         : c.title))));
     setChildren(this.tableBody, this.items.map((d) => {
       const on = this.selected?.has(d.demo);
@@ -166,8 +166,10 @@ class Results {
     this.current = demo;
     replaceHash(`#/jobs/${this.job.id}/demos/${encodeURIComponent(demo)}`);
     for (const row of this.tableBody.querySelectorAll('tr[data-demo]')) {
-      row.classList.toggle('selected', row.dataset.demo === demo);
-      row.setAttribute('aria-selected', String(row.dataset.demo === demo));
+      const on = row.dataset.demo === demo;
+      row.classList.toggle('selected', on);
+      row.setAttribute('aria-selected', String(on));
+      if (on) scrollRowIntoView(row);
     }
     this.demoRerun?.stop();
     let timeline;
@@ -239,6 +241,7 @@ export async function jobView(outlet, { id, demo }) {
     onclick: async () => { cancel.disabled = true; if (!(await cancelJob(job))) cancel.disabled = false; },
   }, 'Cancel job');
   const resultsBox = h('div');
+  const details = h('details', { class: 'facts-box', open: job.status !== 'succeeded' }, h('summary', {}, 'Details'), jobFacts(job));
   const rerunSlot = h('div', { class: 'title-end' });
   const title = `Job #${job.id}${job.method ? ` · ${job.method}` : ''} · ${job.kind}`;
 
@@ -279,7 +282,8 @@ export async function jobView(outlet, { id, demo }) {
         dataset ? h('a', { href: `#/datasets/${job.dataset_id}/train` }, dataset.id === job.dataset_id ? dataset.name : `dataset ${job.dataset_id}`) : `dataset ${job.dataset_id}`,
         ' / '),
       h('div', { class: 'title-line' }, h('h1', {}, title), statusBox, cancel, rerunSlot),
-      h('details', { class: 'facts-box' }, h('summary', {}, 'Details'), jobFacts(job))),
+      // Open while the job runs (what it trains on is all there is to see yet); folded over a ranking.
+      details),
     progressBox,
     resultsBox);
   showState(job);
@@ -291,6 +295,8 @@ export async function jobView(outlet, { id, demo }) {
         showState(state);
         if (state.status === 'succeeded') {
           job = await api(`/jobs/${job.id}`).catch(() => job);
+          details.open = false;
+          setChildren(details, h('summary', {}, 'Details'), jobFacts(job));
           showResults();
         } else if (state.status === 'failed') {
           showError(new Error(state.error || 'the job failed'), `Job ${job.id} failed`);
