@@ -17,7 +17,7 @@ function uploader(onUploaded) {
   const cancel = h('button', { type: 'button', onclick: () => abort?.() }, 'Cancel upload');
   const status = h('div', { class: 'upload-status', hidden: true, role: 'status' }, progress, progressText, cancel);
   const input = h('input', {
-    type: 'file', accept: '.hdf5,.h5,.hdf,application/x-hdf5', multiple: true, class: 'visually-hidden',
+    type: 'file', accept: '.hdf5,.h5,.hdf,application/x-hdf5', multiple: true, hidden: true,
     id: 'upload-input', 'aria-label': 'Choose HDF5 files to upload',
     onchange: () => {
       enqueue([...input.files]);
@@ -75,7 +75,7 @@ function uploader(onUploaded) {
     },
   },
   h('p', {}, h('strong', {}, 'Drop robomimic HDF5 files here'), ' or ',
-    h('label', { for: 'upload-input', class: 'button' }, 'choose files'), input),
+    h('button', { type: 'button', onclick: () => input.click() }, 'choose files'), input),
   h('p', { class: 'muted' }, 'Each file is checked (demos, observations, actions, masks) before it is stored.'));
   return h('section', { class: 'card', 'aria-labelledby': 'upload-title' },
     h('h2', { id: 'upload-title' }, 'Upload a dataset'), zone, status);
@@ -131,6 +131,12 @@ export async function datasetsView(outlet) {
       showError(err);
     }
   };
+  // A file dropped beside the zone would make the browser open it in place of the app.
+  const keepPage = (event) => {
+    if (event.dataTransfer?.types.includes('Files')) event.preventDefault();
+  };
+  window.addEventListener('dragover', keepPage);
+  window.addEventListener('drop', keepPage);
   const me = getMe();
   outlet.append(h('section', { class: 'page' },
     h('h1', {}, 'Datasets'),
@@ -139,4 +145,8 @@ export async function datasetsView(outlet) {
       : h('p', { class: 'note' }, `Uploading, training and exporting need the admin role; you are signed in as ${me.name} (${me.role}), who may read and label.`),
     h('section', { class: 'card', 'aria-labelledby': 'datasets-title' }, h('h2', { id: 'datasets-title' }, 'All datasets'), list)));
   await load();
+  return () => {
+    window.removeEventListener('dragover', keepPage);
+    window.removeEventListener('drop', keepPage);
+  };
 }

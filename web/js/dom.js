@@ -59,11 +59,6 @@ export function formatDate(iso) {
   return Number.isNaN(date.getTime()) ? iso : date.toLocaleString();
 }
 
-export function formatNumber(x, digits = 3) {
-  if (x === null || x === undefined || Number.isNaN(x)) return '—';
-  return Number(x).toFixed(digits);
-}
-
 /**
  * Four significant digits, since L2D's score is a share of good segments plus a small tie-breaking term
  * (demos with no good segment differ only in that term, e.g. 4.549e-5 against 4.546e-5).
@@ -84,16 +79,10 @@ export function plural(n, word, many = `${word}s`) {
   return `${n} ${n === 1 ? word : many}`;
 }
 
-/** A label chip: good/okay/bad, or a dash for none. */
+/** A label chip: good, okay, bad, or "unlabeled". */
 export function labelChip(label) {
   if (!label) return h('span', { class: 'chip chip-none' }, 'unlabeled');
   return h('span', { class: `chip chip-${label}` }, label);
-}
-
-/** Numeric demo order (demo_2 before demo_10), as the server sorts. */
-export function demoNumber(name) {
-  const match = /(\d+)$/.exec(name);
-  return match ? Number(match[1]) : Number.NaN;
 }
 
 /**

@@ -84,7 +84,12 @@ class Labeler {
         },
       }), text);
     const select = (label, options, onchange) => h('label', { class: 'inline' }, h('span', {}, label),
-      h('select', { onchange: (event) => onchange(event.target.value) },
+      h('select', {
+        onchange: (event) => {
+          onchange(event.target.value);
+          event.target.blur(); // hand the keys back to the shortcuts
+        },
+      },
         h('option', { value: '' }, 'all'), options.map((o) => h('option', { value: o }, o))));
     return h('div', { class: 'filters', role: 'group', 'aria-label': 'Filters' },
       h('fieldset', { class: 'inline-fieldset' }, h('legend', {}, 'Label'),

@@ -26,6 +26,7 @@ function parse(hash) {
 }
 
 let beforeRender = null;
+let renders = 0; // counts renders, so a view that finishes loading after the next one started is cleaned up
 
 async function render() {
   await beforeRender?.();
@@ -44,11 +45,10 @@ async function render() {
     const params = Object.fromEntries(names.map((name, i) => [name, decodeURIComponent(match[i + 1])]));
     outlet.replaceChildren();
     window.scrollTo(0, 0);
-    const token = {};
-    render.current = token;
+    const number = ++renders;
     const result = await view(outlet, params, query);
     // The user may have navigated on while the view was loading: clean that one up at once.
-    if (render.current !== token) result?.();
+    if (number !== renders) result?.();
     else cleanup = result || null;
     return;
   }
@@ -61,10 +61,6 @@ export function startRouter(element, defaultHash, before = null) {
   fallback = defaultHash;
   beforeRender = before;
   window.addEventListener('hashchange', render);
-  return render();
-}
-
-export function rerender() {
   return render();
 }
 
