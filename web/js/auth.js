@@ -31,6 +31,7 @@ export async function loadMe() {
 
 export function renderUser(container) {
   const me = getMe();
+  document.body.classList.toggle('signed-out', !me); // no page links until someone is signed in
   if (!me) {
     container.replaceChildren();
     return;
