@@ -3,6 +3,7 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, Response, status
+from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from server.auth.deps import AdminDep, PrincipalDep
@@ -11,6 +12,7 @@ from server.datasets.schemas import DatasetOut
 from server.datasets.upload import receive_upload
 from server.db import SessionDep
 from server.deps import BlobsDep, DeleteHooksDep, SettingsDep, UsageChecksDep
+from server.models import Dataset
 
 router = APIRouter(prefix="/datasets", tags=["datasets"])
 
@@ -62,7 +64,7 @@ async def upload_dataset(
 
     def store() -> tuple[DatasetOut, bool]:
         dataset, created = service.add_dataset(session, blobs, staged, principal)
-        return DatasetOut.build(dataset, service.sources_of(session, [dataset.id])[dataset.id]), created
+        return _described(session, [dataset])[0], created
 
     try:
         out, created = await run_in_threadpool(store)
@@ -73,17 +75,21 @@ async def upload_dataset(
     return out
 
 
+def _described(session: Session, datasets: list[Dataset]) -> list[DatasetOut]:
+    """Datasets with their sources and label counts, two grouped queries however many there are."""
+    ids = [d.id for d in datasets]
+    sources, counts = service.sources_of(session, ids), service.label_counts_of(session, ids)
+    return [DatasetOut.build(d, sources[d.id], counts[d.id]) for d in datasets]
+
+
 @router.get("", response_model=list[DatasetOut])
 def list_datasets(session: SessionDep, _: PrincipalDep) -> list[DatasetOut]:
-    datasets = service.list_datasets(session)
-    sources = service.sources_of(session, [d.id for d in datasets])
-    return [DatasetOut.build(d, sources[d.id]) for d in datasets]
+    return _described(session, service.list_datasets(session))
 
 
 @router.get("/{dataset_id}", response_model=DatasetOut)
 def get_dataset(dataset_id: int, session: SessionDep, _: PrincipalDep) -> DatasetOut:
-    dataset = service.get_dataset(session, dataset_id)
-    return DatasetOut.build(dataset, service.sources_of(session, [dataset_id])[dataset_id])
+    return _described(session, [service.get_dataset(session, dataset_id)])[0]
 
 
 @router.delete("/{dataset_id}", status_code=status.HTTP_204_NO_CONTENT,

@@ -28,11 +28,12 @@ class DatasetOut(BaseModel):
     obs_keys: dict[str, ArrayShape]
     filter_keys: list[FilterKeyOut]
     sources: list[str] = Field(description="Demo sources found in the file's `*_operator_N` filter keys.")
+    label_counts: dict[str, int] = Field(description="Demos per label now, `unlabeled` and `total`.")
     created_at: datetime
     created_by: str
 
     @classmethod
-    def build(cls, dataset: Dataset, sources: list[str]) -> DatasetOut:
+    def build(cls, dataset: Dataset, sources: list[str], label_counts: dict[str, int]) -> DatasetOut:
         return cls(
             id=dataset.id,
             name=dataset.name,
@@ -44,6 +45,7 @@ class DatasetOut(BaseModel):
             obs_keys=dataset.obs_keys,
             filter_keys=[FilterKeyOut(name=k.name, size=k.size) for k in dataset.filter_keys],
             sources=sources,
+            label_counts=label_counts,
             created_at=dataset.created_at,
             created_by=dataset.created_by,
         )

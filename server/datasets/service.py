@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import insert, select
+from sqlalchemy import func, insert, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, selectinload
 
@@ -18,7 +18,7 @@ from server.blobstore import BlobStore
 from server.datasets.upload import StagedUpload
 from server.db import after_commit, after_rollback
 from server.errors import Conflict, NotFound, Unprocessable
-from server.models import Dataset, Demo, FilterKey, FilterKeyDemo
+from server.models import Dataset, Demo, FilterKey, FilterKeyDemo, Label
 from worker.demofile import DemoFile, DemoFileError, DemoInfo, demo_sort_key, validate
 
 OPERATOR_KEY = re.compile(r".+_operator_\d+")
@@ -167,6 +167,17 @@ def sources_of(session: Session, dataset_ids: list[int]) -> dict[int, list[str]]
     for dataset_id, source in rows:
         found[dataset_id].append(source)
     return {i: sorted(s) for i, s in found.items()}
+
+
+def label_counts_of(session: Session, dataset_ids: list[int]) -> dict[int, dict[str, int]]:
+    """Per dataset: demos per label, `unlabeled` and `total`, in one grouped query for a whole list."""
+    found: dict[int, dict[str, int]] = {i: {label.value: 0 for label in Label} | {"unlabeled": 0}
+                                        for i in dataset_ids}
+    rows = session.execute(select(Demo.dataset_id, Demo.label, func.count()).where(Demo.dataset_id.in_(dataset_ids))
+                           .group_by(Demo.dataset_id, Demo.label))
+    for dataset_id, label, count in rows:
+        found[dataset_id][label.value if label is not None else "unlabeled"] = int(count)
+    return {i: counts | {"total": sum(counts.values())} for i, counts in found.items()}
 
 
 def delete_dataset(session: Session, blobs: BlobStore, dataset_id: int, checks: list[UsageCheck],

@@ -16,6 +16,7 @@ from server.deps import QueueDep
 from server.errors import NotFound
 from server.jobs import service
 from server.jobs.schemas import (
+    HyperparameterDefaults,
     JobCreate,
     JobOut,
     JobPage,
@@ -25,6 +26,8 @@ from server.jobs.schemas import (
     SegmentTimeline,
 )
 from server.models import JobKind, JobStatus
+from worker.l2d.config import L2DConfig
+from worker.methods import SAVABLE
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 
@@ -41,6 +44,13 @@ def create_job(body: JobCreate, session: SessionDep, queue: QueueDep, principal:
     rank a dataset with an earlier job's model (`kind: score`). The labels are read now: later label edits do
     not change the job."""
     return JobOut.build(service.submit(session, queue, body, principal))
+
+
+@router.get("/hyperparameters", response_model=HyperparameterDefaults)
+def hyperparameter_defaults(_: PrincipalDep) -> HyperparameterDefaults:
+    """What a train job uses for every hyperparameter it is not given, and the methods it can train; a form
+    shows these rather than a copy that could go stale."""
+    return HyperparameterDefaults(defaults=L2DConfig().to_json(), methods=list(SAVABLE))
 
 
 @router.get("", response_model=JobPage)

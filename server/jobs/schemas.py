@@ -34,6 +34,11 @@ class JobCreate(BaseModel):
                                   "its own dataset) or `all` (default otherwise). Fixed at submit time.")
 
 
+class HyperparameterDefaults(BaseModel):
+    defaults: dict[str, Any] = Field(description="Every L2DConfig field with its default value.")
+    methods: list[str] = Field(description="The methods a train job can train, the first one the default.")
+
+
 class JobOut(BaseModel):
     id: int
     kind: JobKind

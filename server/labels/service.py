@@ -9,11 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sqlalchemy import func, insert, select
+from sqlalchemy import insert, select
 from sqlalchemy.orm import Session
 
 from server.auth.service import Principal
-from server.datasets.service import get_dataset
+from server.datasets.service import get_dataset, label_counts_of
 from server.demos.service import filter_key_id, get_demo
 from server.errors import Unprocessable
 from server.models import Demo, FilterKeyDemo, Label, LabelEvent, utcnow
@@ -46,13 +46,7 @@ def history(session: Session, dataset_id: int, demo_name: str) -> list[LabelEven
 
 def counts(session: Session, dataset_id: int) -> dict[str, int]:
     get_dataset(session, dataset_id)
-    found = dict(session.execute(
-        select(Demo.label, func.count()).where(Demo.dataset_id == dataset_id).group_by(Demo.label)
-    ).all())
-    result = {label.value: int(found.get(label, 0)) for label in Label}
-    result["unlabeled"] = int(found.get(None, 0))
-    result["total"] = sum(result.values())
-    return result
+    return label_counts_of(session, [dataset_id])[dataset_id]
 
 
 @dataclass

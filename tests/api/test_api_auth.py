@@ -25,6 +25,7 @@ LABELER_ROUTES = {
     ("PUT", "/api/v1/datasets/{dataset_id}/demos/{demo}/label"),
     ("DELETE", "/api/v1/datasets/{dataset_id}/demos/{demo}/label"),
     ("GET", "/api/v1/jobs"),
+    ("GET", "/api/v1/jobs/hyperparameters"),
     ("GET", "/api/v1/exports"),
     ("GET", "/api/v1/recordings"),
 }

@@ -85,6 +85,25 @@ def test_list_and_get(api: Api, demo_file, other_demo_file) -> None:
     got = api.client.get(f"/api/v1/datasets/{b['id']}", headers=api.labeler)
     assert got.status_code == 200
     assert got.json() == b
+    assert b["label_counts"] == {"good": 0, "okay": 0, "bad": 0, "unlabeled": 6, "total": 6}
+
+    # The list carries each dataset's label counts, as GET .../label-counts has them.
+    for demo, label in (("demo_0", "good"), ("demo_1", "bad"), ("demo_2", "bad")):
+        api.client.put(f"/api/v1/datasets/{b['id']}/demos/{demo}/label", json={"label": label},
+                       headers=api.labeler)
+    listed = {d["id"]: d for d in api.client.get("/api/v1/datasets", headers=api.labeler).json()}
+    assert listed[b["id"]]["label_counts"] == {"good": 1, "okay": 0, "bad": 2, "unlabeled": 3, "total": 6}
+    assert listed[b["id"]]["label_counts"] == api.client.get(f"/api/v1/datasets/{b['id']}/label-counts",
+                                                             headers=api.labeler).json()
+    assert listed[a["id"]]["label_counts"]["unlabeled"] == 12
+
+
+def test_hyperparameter_defaults_are_l2d_configs(api: Api) -> None:
+    from worker.l2d.config import L2DConfig
+
+    found = api.client.get("/api/v1/jobs/hyperparameters", headers=api.labeler).json()
+    assert found["methods"] == ["l2d", "preference"]
+    assert L2DConfig.from_json(found["defaults"]) == L2DConfig()
 
 
 def test_delete_removes_rows_and_blob(api: Api, demo_file, other_demo_file) -> None:

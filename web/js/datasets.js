@@ -115,7 +115,6 @@ export async function datasetsView(outlet) {
   const load = async () => {
     try {
       const datasets = await api('/datasets');
-      const counts = await Promise.all(datasets.map((d) => api(`/datasets/${d.id}/label-counts`).catch(() => null)));
       if (!datasets.length) {
         setChildren(list, h('p', { class: 'empty' }, isAdmin()
           ? 'No datasets yet: upload a robomimic HDF5 file above.'
@@ -125,7 +124,7 @@ export async function datasetsView(outlet) {
       setChildren(list, h('table', { class: 'data-table', 'aria-label': 'Datasets' },
         h('thead', {}, h('tr', {},
           ['Name', 'Demos', 'Steps', 'Labels', 'Sources', 'Size', 'Uploaded', ''].map((t) => h('th', { scope: 'col' }, t)))),
-        h('tbody', {}, datasets.map((d, i) => datasetRow(d, counts[i], load)))));
+        h('tbody', {}, datasets.map((d) => datasetRow(d, d.label_counts, load)))));
     } catch (err) {
       setChildren(list, h('p', { class: 'error-text', role: 'alert' }, `Could not load the datasets: ${err.message}`));
       showError(err);

@@ -6,7 +6,7 @@ import { api } from './api.js';
 import { datasetHeader } from './datasetnav.js';
 import { h, plural, setChildren } from './dom.js';
 import { jobList } from './jobs.js';
-import { BOOLEAN_FIELDS, DEFAULT_OBS_KEYS, DEVICES, METHODS, NUMBER_FIELDS } from './l2dconfig.js';
+import { BOOLEAN_FIELDS, DEVICES, METHOD_NAMES, NUMBER_FIELDS } from './l2dconfig.js';
 import { labelBar } from './labelbar.js';
 import { navigate } from './router.js';
 import { getMe, isAdmin } from './session.js';
@@ -17,13 +17,14 @@ function learnableKeys(dataset) {
   return Object.entries(dataset.obs_keys).filter(([, info]) => info.shape.length <= 1).map(([key]) => key);
 }
 
-function trainForm(dataset, datasets, onSubmitted) {
+function trainForm(dataset, datasets, { defaults, methods }, onSubmitted) {
   const learnable = learnableKeys(dataset);
   // L2D's default keys where the file has them; without any, every low-dimensional key.
-  const preferred = DEFAULT_OBS_KEYS.filter((k) => learnable.includes(k));
+  const defaultKeys = defaults.obs_keys;
+  const preferred = defaultKeys.filter((k) => learnable.includes(k));
   const initialKeys = preferred.length ? preferred : learnable;
 
-  const method = h('select', { id: 'train-method', name: 'method' }, METHODS.map((m) => h('option', { value: m.value }, m.label)));
+  const method = h('select', { id: 'train-method', name: 'method' }, methods.map((m) => h('option', { value: m }, METHOD_NAMES[m] || m)));
   const scopeRadio = (value, text, checked) => h('label', { class: 'check' },
     h('input', { type: 'radio', name: 'scope', value, checked }), text);
   const others = datasets.filter((d) => d.id !== dataset.id);
@@ -34,13 +35,13 @@ function trainForm(dataset, datasets, onSubmitted) {
     field,
     input: h('input', {
       id: `hp-${field.name}`, name: field.name, type: 'number', step: field.step, min: field.min,
-      placeholder: String(field.default), inputmode: 'decimal',
+      placeholder: String(defaults[field.name]), inputmode: 'decimal',
     }),
   }));
   const booleans = BOOLEAN_FIELDS.map((field) => ({
-    field, input: h('input', { id: `hp-${field.name}`, type: 'checkbox', checked: field.default }),
+    field, input: h('input', { id: `hp-${field.name}`, type: 'checkbox', checked: defaults[field.name] }),
   }));
-  const device = h('select', { id: 'hp-device' }, DEVICES.map((d) => h('option', { value: d }, d)));
+  const device = h('select', { id: 'hp-device' }, DEVICES.map((d) => h('option', { value: d, selected: d === defaults.device }, d)));
   const obsBoxes = learnable.map((key) => h('input', { type: 'checkbox', value: key, checked: initialKeys.includes(key) }));
   const error = h('div', { class: 'error-text', role: 'alert', 'data-testid': 'train-error' });
   const submit = h('button', { type: 'submit', class: 'primary' }, 'Train');
@@ -51,10 +52,10 @@ function trainForm(dataset, datasets, onSubmitted) {
       if (input.value === '') continue;
       values[field.name] = Number(input.value); // the server says which value is out of range, and why
     }
-    for (const { field, input } of booleans) if (input.checked !== field.default) values[field.name] = input.checked;
-    if (device.value !== DEVICES[0]) values.device = device.value;
+    for (const { field, input } of booleans) if (input.checked !== defaults[field.name]) values[field.name] = input.checked;
+    if (device.value !== defaults.device) values.device = device.value;
     const keys = obsBoxes.filter((b) => b.checked).map((b) => b.value);
-    const isDefault = keys.length === DEFAULT_OBS_KEYS.length && DEFAULT_OBS_KEYS.every((k) => keys.includes(k));
+    const isDefault = keys.length === defaultKeys.length && defaultKeys.every((k) => keys.includes(k));
     if (!isDefault) values.obs_keys = keys;
     return values;
   }
@@ -113,10 +114,10 @@ export async function trainingView(outlet, { id }) {
   outlet.append(wrapper);
   let dataset;
   let datasets;
-  let counts;
+  let hyperparameters;
   try {
-    [dataset, datasets, counts] = await Promise.all([
-      api(`/datasets/${id}`), api('/datasets'), api(`/datasets/${id}/label-counts`)]);
+    [dataset, datasets, hyperparameters] = await Promise.all([
+      api(`/datasets/${id}`), api('/datasets'), api('/jobs/hyperparameters')]);
   } catch (err) {
     setChildren(wrapper, h('p', { class: 'error-text', role: 'alert' }, `Could not open dataset ${id}: ${err.message}`));
     showError(err);
@@ -126,10 +127,10 @@ export async function trainingView(outlet, { id }) {
   const me = getMe();
   setChildren(wrapper, h('section', { class: 'page' },
     datasetHeader(dataset, 'train'),
-    h('section', { class: 'card' }, h('h2', {}, 'Labels'), labelBar(counts),
+    h('section', { class: 'card' }, h('h2', {}, 'Labels'), labelBar(dataset.label_counts),
       h('p', {}, h('a', { href: `#/datasets/${dataset.id}` }, 'Label more demos'))),
     h('section', { class: 'card' }, isAdmin()
-      ? trainForm(dataset, datasets, (job) => navigate(`#/jobs/${job.id}`))
+      ? trainForm(dataset, datasets, hyperparameters, (job) => navigate(`#/jobs/${job.id}`))
       : [h('h2', {}, 'Train and rank'),
         h('p', { class: 'note' }, `Training needs the admin role; you are signed in as ${me.name} (${me.role}). Ask an admin to train once the demos are labeled.`),
         h('button', { type: 'button', class: 'primary', disabled: true }, 'Train')]),
