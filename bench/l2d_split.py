@@ -47,13 +47,13 @@ def evaluate(path: str, method_name: str, split: str, config: L2DConfig, top_k: 
     if history.get("critic"):
         result["final_critic_loss"] = round(float(np.mean(history["critic"][-50:])), 4)
     if scores and scores[0].fraction_good is not None:
-        by_mean = [dataclasses.replace(s, score=s.tiebreak) for s in scores]
+        by_mean = [dataclasses.replace(s, score=s.mean_critic) for s in scores]
         result["mean_critic"] = {"roc_auc": round(roc_auc_good_vs_rest(by_mean, truth), 3),
                                  f"top_{top_k}": composition(
                                      Ranking.from_scores(method_name, by_mean, top_k=top_k).selected, truth)}
         per_operator = defaultdict(list)
         for s in scores:
-            per_operator[operator.get(s.demo, "?")].append((s.fraction_good, s.tiebreak))
+            per_operator[operator.get(s.demo, "?")].append((s.fraction_good, s.mean_critic))
         result["per_operator_fraction_good_and_mean_critic"] = {
             name: [round(float(x), 3) for x in np.mean(v, axis=0)] for name, v in sorted(per_operator.items())}
     return result

@@ -191,6 +191,56 @@ def test_gmm_components_map_to_labels_by_their_means():
     assert restored.assign(values) == gmm.assign(values)
 
 
+def test_monotone_assignment_never_gives_a_higher_score_a_worse_label():
+    # A wide okay component between two narrow ones: the most probable component is okay again far above the
+    # good mean (and far below the bad one), which would call an outstanding segment okay.
+    rng = np.random.default_rng(1)
+    values = {"good": rng.normal(2, 0.1, 400), "okay": rng.normal(0, 1.0, 400), "bad": rng.normal(-2, 0.1, 400)}
+    paper = QualityGMM.fit(values, seed=0)
+    assert paper.assign(np.array([2.0, 3.5, -3.5])) == ["good", "okay", "okay"]
+    gmm = QualityGMM.fit(values, seed=0, monotone=True)
+    grid = np.linspace(-6, 6, 1201)
+    rank = {"bad": 0, "okay": 1, "good": 2}
+    labels = gmm.assign(grid)
+    assert all(rank[a] <= rank[b] for a, b in zip(labels, labels[1:]))
+    assert gmm.assign(np.array([2.0, 3.5, -3.5, 0.0])) == ["good", "good", "bad", "okay"]
+    # Between neighbouring means the boundaries are the GMM's own: where the most probable component changes.
+    order, edges = gmm.boundaries()
+    assert [gmm.component_labels[c] for c in order] == ["bad", "okay", "good"]
+    for edge, (below, above) in zip(edges, (("bad", "okay"), ("okay", "good"))):
+        assert paper.assign(np.array([edge - 1e-3, edge + 1e-3])) == [below, above]
+    # Saved and loaded alike; a model saved before the option existed keeps the most probable component.
+    assert QualityGMM.from_arrays(gmm.to_arrays()).assign(grid) == labels
+    old = {k: v for k, v in gmm.to_arrays().items() if k != "monotone"}
+    assert QualityGMM.from_arrays(old).assign(grid) == paper.assign(grid)
+
+
+def test_demos_rank_by_mean_critic_score_or_by_the_share_of_good_segments():
+    from worker.l2d.scoring import SegmentScores, fraction_good_scores, mean_critic_scores
+
+    rng = np.random.default_rng(0)
+    gmm = QualityGMM.fit({"good": rng.normal(3, 0.3, 300), "bad": rng.normal(-3, 0.3, 300)}, seed=0,
+                         monotone=True)
+
+    def line(name, critic):
+        critic = np.asarray(critic, dtype=float)
+        n = len(critic)
+        return SegmentScores(name, np.arange(n), np.arange(n) + 4, critic, gmm.assign(critic))
+
+    # a: one outstanding segment among poor ones; b: steadily fair; c: fair, and one segment just good.
+    lines = [line("a", [5.0, -2.0, -2.0, -2.0]), line("b", [-0.2, -0.2, -0.2, -0.2]), line("c", [-0.2, -0.2, -0.2, 0.5])]
+    by_mean = mean_critic_scores(lines, gmm)
+    assert [s.score for s in by_mean] == pytest.approx([-0.25, -0.2, -0.025])
+    assert [s.fraction_good for s in by_mean] == [0.25, 0.0, 0.25] and [s.label for s in by_mean] == ["bad"] * 3
+    assert [s.mean_critic for s in by_mean] == [s.score for s in by_mean]
+    assert Ranking.from_scores("l2d", by_mean).scores[0].demo == "c"
+    by_share = fraction_good_scores(lines, gmm)
+    assert [s.demo for s in Ranking.from_scores("l2d", by_share).scores] == ["c", "a", "b"]
+    # equal means: the share of good segments decides
+    tied = mean_critic_scores([line("e", [-1.0, -1.0, 2.0]), line("d", [2.0, 2.0, -4.0])], gmm)
+    assert [s.demo for s in Ranking.from_scores("l2d", tied).scores] == ["d", "e"]
+
+
 def test_scoring_covers_a_demo_with_ceil_T_over_L_times_k_segments():
     starts = scoring_starts(100, 48, 4.0)
     assert len(starts) == math.ceil(100 / 48 * 4) and starts[0] == 0 and starts[-1] == 52

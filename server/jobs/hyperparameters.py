@@ -22,7 +22,8 @@ _POSITIVE = {"num_segments", "segment_length", "initial_segment_length", "final_
              "embedding_size", "hidden_size", "attention_heads", "critic_steps", "batch_size",
              "min_demos_per_level", "cpu_threads"}
 _STRICTLY_POSITIVE_FLOAT = {"learning_rate", "contrastive_learning_rate", "gmm_segments_factor"}
-_CHOICES = {"scoring": ("fraction_good", "rank_gmm"), "device": ("auto", "cpu", "cuda")}
+_CHOICES = {"scoring": ("mean_critic", "fraction_good", "rank_gmm"),
+            "gmm_assignment": ("monotone", "most_probable"), "device": ("auto", "cpu", "cuda")}
 _UNIT_INTERVAL = {"label_noise": (0.0, 0.5), "time_warp": (0.0, 1.0)}
 
 

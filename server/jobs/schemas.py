@@ -91,8 +91,8 @@ JobPage = Page[JobOut]
 class RankedDemoOut(BaseModel):
     rank: int = Field(description="1 is the best.")
     demo: str
-    score: float = Field(description="Higher is better (L2D: the share of good segments, ties broken by the "
-                                     "mean critic score).")
+    score: float = Field(description="Higher is better (L2D: the mean critic score of the demo's segments; with "
+                                     "`scoring: fraction_good`, the share of good segments).")
     fraction_good: float | None
     predicted_label: Label | None
     label: Label | None = Field(description="The demo's current human label, if any.")

@@ -50,7 +50,14 @@ class L2DConfig:
     train_encoder_with_critic: bool = False  # the preference-only baseline trains both end to end
     # -- GMM and scoring (section 4, last two paragraphs)
     gmm_segments_factor: float = 4.0  # k in ceil(L / L1 * k)
-    scoring: str = "fraction_good"  # or "rank_gmm", the figure-2 variant over mean/variance of segment ranks
+    # Departure: "monotone" labels each segment by the GMM's boundaries between neighbouring components, so a
+    # higher critic score never gets a worse label; the paper's "most_probable" component is not monotone in
+    # the score and misreads unseen demonstrators (see worker/l2d/gmm.py).
+    gmm_assignment: str = "monotone"
+    # Departure: "mean_critic" ranks demos by their segments' mean critic score; the paper's "fraction_good"
+    # (share of segments in the good component) and "rank_gmm" (figure 2: a GMM over each demo's mean and
+    # variance of segment ranks) are options. See worker/l2d/scoring.py.
+    scoring: str = "mean_critic"
     min_demos_per_level: int = 2
     # -- reproducibility
     seed: int = 0

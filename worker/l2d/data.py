@@ -43,7 +43,8 @@ class DemoScore:
     score: float
     fraction_good: float | None = None  # share of segments the GMM assigns to `good` (L2D)
     label: str | None = None  # predicted label, where the method predicts one
-    tiebreak: float = 0.0  # orders demos of equal score (L2D: the mean critic score)
+    tiebreak: float = 0.0  # orders demos of equal score (L2D: the mean critic score, or the share of good)
+    mean_critic: float | None = None  # mean critic score of the demo's segments (L2D)
 
 
 @dataclass

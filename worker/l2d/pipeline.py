@@ -23,7 +23,14 @@ from worker.l2d.data import RANK, Demo, DemoScore, NotEnoughLabels, ProgressFn, 
 from worker.l2d.encoder import SegmentEncoder
 from worker.l2d.features import FeatureSpec, Normalizer
 from worker.l2d.gmm import QualityGMM
-from worker.l2d.scoring import SegmentScores, fraction_good_scores, rank_features, rank_gmm_scores, timelines
+from worker.l2d.scoring import (
+    SegmentScores,
+    fraction_good_scores,
+    mean_critic_scores,
+    rank_features,
+    rank_gmm_scores,
+    timelines,
+)
 from worker.l2d.segments import SegmentBank
 
 FORMAT_VERSION = 1
@@ -115,7 +122,7 @@ class L2D:
         lines = self._timelines([d.name for d in labeled], features)  # the features built above, not again
         by_label = {label: np.concatenate([line.critic for line, d in zip(lines, labeled) if d.label == label])
                     for label in self.labels_seen}
-        self.gmm = QualityGMM.fit(by_label, cfg.seed)
+        self.gmm = QualityGMM.fit(by_label, cfg.seed, monotone=cfg.gmm_assignment == "monotone")
         if cfg.scoring == "rank_gmm":
             self.reference_scores = np.concatenate([line.critic for line in lines])
             ranks = rank_features(lines, self.reference_scores)
@@ -189,7 +196,9 @@ class L2D:
         lines = self.timelines(demos)
         if self.config.scoring == "rank_gmm":
             return rank_gmm_scores(lines, self.gmm, self.demo_gmm, self.reference_scores)
-        return fraction_good_scores(lines, self.gmm)
+        if self.config.scoring == "fraction_good":
+            return fraction_good_scores(lines, self.gmm)
+        return mean_critic_scores(lines, self.gmm)
 
     # -- persistence
     def save(self, directory: str | Path) -> Path:
@@ -242,7 +251,8 @@ class L2D:
         if meta.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"{directory}: model format {meta.get('format_version')} is not {FORMAT_VERSION}")
         # models saved before the derivative channels existed were trained without them
-        config = L2DConfig.from_json({"use_velocities": False, "use_accelerations": False, **meta["config"]})
+        config = L2DConfig.from_json({"use_velocities": False, "use_accelerations": False,
+                                      "gmm_assignment": "most_probable", **meta["config"]})
         if device is not None:
             config = config.replace(device=device)
         model = cls(config)

@@ -1,9 +1,15 @@
 """Scoring demos with a trained encoder, critic and GMM (section 4, "Estimating Quality of Unseen ...").
 
 Each demo is cut into ceil(T / L1 * k) evenly spaced segments; each segment gets a critic score and the label
-of its most probable GMM component. The demo's score is the share of its segments labelled `good` (the best
-label known), with the mean critic score breaking ties. The figure-2 variant instead fits a second GMM over
-each demo's mean and variance of segment ranks.
+of its GMM component. The paper's demo score (`fraction_good`) is the share of its segments labelled `good` (the
+best label known), with the mean critic score breaking ties. The figure-2 variant (`rank_gmm`) instead fits a
+second GMM over each demo's mean and variance of segment ranks.
+
+Discern ranks by the mean critic score (`mean_critic`, the default), still reporting the share of good segments
+and the majority label. The share counts segments above a boundary the GMM drew on the known demonstrators'
+scores; people the model has not seen score a little lower or higher as a whole, and then nearly all or none
+of their segments cross it. On generated Lift's unseen split no unseen demo had a single good segment, so the
+ranking was the tie-break alone; the mean orders demos whatever such a shift (bench/results/paper_*.md).
 """
 
 from __future__ import annotations
@@ -70,21 +76,28 @@ def best_label(gmm: QualityGMM) -> str:
 TIE_WEIGHT = 1e-4
 
 
+def _verdicts(lines: Sequence[SegmentScores], gmm: QualityGMM) -> list[tuple[float, float, str]]:
+    """Per demo: share of segments labelled good, mean critic score, majority label."""
+    good = best_label(gmm)
+    return [(float(np.mean([label == good for label in line.labels])), float(np.mean(line.critic)),
+             Counter(line.labels).most_common(1)[0][0]) for line in lines]
+
+
 def fraction_good_scores(lines: Sequence[SegmentScores], gmm: QualityGMM) -> list[DemoScore]:
     """Score = share of segments labelled good, plus the mean critic score squashed to (0, TIE_WEIGHT).
 
     One number then orders demos exactly as "fraction good, ties broken by mean critic score" does, which is
     what a caller sorting on `score` (or an ROC-AUC over it) needs.
     """
-    good = best_label(gmm)
-    out = []
-    for line in lines:
-        fraction = float(np.mean([label == good for label in line.labels]))
-        mean = float(np.mean(line.critic))
-        majority = Counter(line.labels).most_common(1)[0][0]
-        tie = TIE_WEIGHT / (1.0 + np.exp(-mean))
-        out.append(DemoScore(line.demo, fraction + tie, fraction, majority, tiebreak=mean))
-    return out
+    return [DemoScore(line.demo, fraction + TIE_WEIGHT / (1.0 + np.exp(-mean)), fraction, majority,
+                      tiebreak=mean, mean_critic=mean)
+            for line, (fraction, mean, majority) in zip(lines, _verdicts(lines, gmm))]
+
+
+def mean_critic_scores(lines: Sequence[SegmentScores], gmm: QualityGMM) -> list[DemoScore]:
+    """Score = mean critic score of the demo's segments; the share of good segments breaks ties."""
+    return [DemoScore(line.demo, mean, fraction, majority, tiebreak=fraction, mean_critic=mean)
+            for line, (fraction, mean, majority) in zip(lines, _verdicts(lines, gmm))]
 
 
 def rank_features(lines: Sequence[SegmentScores], reference: np.ndarray) -> np.ndarray:
