@@ -52,7 +52,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
         server.stop()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")  # closed after these tests: a live sync Playwright blocks any later one
 def browser() -> Iterator[object]:
     from playwright.sync_api import sync_playwright  # the test modules skip before this without it
 
