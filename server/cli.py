@@ -250,6 +250,8 @@ def quickstart(
         "                                                  # train L2D on half the demos, rank the other half\n"
         f"  h5ls -r {target} | head                          # robomimic layout: data/demo_N, mask/<filter key>\n"
         "  discern sim generate --task square --per-operator 50 --out square_mh.hdf5   # a full 300-demo dataset\n"
+        "  discern serve                                   # the web UI: open the sign-in URL it prints, drop\n"
+        f"                                                  # {target.name} on the page, label demos, train\n"
         "Filter keys in the file: better/okay/worse, <quality>_operator_<n>, train/valid, and the paper's splits\n"
         "familiar_known/familiar_unknown and unseen_known/unseen_unknown."
     )
