@@ -48,9 +48,10 @@ class Results {
     this.detail = h('section', { class: 'card demo-panel', 'aria-labelledby': 'ranked-demo-title' },
       h('p', { class: 'muted' }, 'Choose a demo to see its segment score timeline.'));
 
-    const best = all.length ? all[0].score : 0;
+    // The median score to start from: about half the ranking, whatever the scale or sign of the scores.
+    const median = all.length ? all[Math.floor((all.length - 1) / 2)].score : 0;
     this.topK = h('input', { id: 'sel-topk', type: 'number', min: 1, step: 1, value: Math.min(50, Math.max(all.length, 1)), 'aria-label': 'Top K' });
-    this.minScore = h('input', { id: 'sel-min', type: 'number', step: 'any', value: formatScore(best / 2), 'aria-label': 'Minimum score' });
+    this.minScore = h('input', { id: 'sel-min', type: 'number', step: 'any', value: formatScore(median), 'aria-label': 'Minimum score' });
     this.ruleTopK = h('input', { type: 'radio', name: 'rule', value: 'top_k', checked: true, 'aria-label': 'Select the top K' });
     this.ruleMin = h('input', { type: 'radio', name: 'rule', value: 'min_score', 'aria-label': 'Select by minimum score' });
     this.selectionText = h('span', { class: 'selection-count', role: 'status', 'data-testid': 'selection-count' });
