@@ -20,7 +20,15 @@ from server.db import after_commit
 from server.errors import Conflict, Unprocessable
 from server.exports.schemas import ExportCreate
 from server.jobs import store
-from server.jobs.service import RANKING_KINDS, a_kind, abbreviated, get_job, list_children, ranked_dataset_id
+from server.jobs.service import (
+    RANKING_KINDS,
+    a_kind,
+    abbreviated,
+    get_job,
+    list_children,
+    ranked_dataset_id,
+    stored_output,
+)
 from server.jobs.store import SELECTED_KEY
 from server.models import Dataset, Demo, Job, JobKind, JobStatus, RankedDemo
 from worker.queue import JobQueue
@@ -101,9 +109,5 @@ class Download:
 
 def download(session: Session, export_id: int) -> Download:
     job = get_export(session, export_id)
-    if job.status == JobStatus.failed:
-        raise Conflict(f"export {export_id} failed and has no file: {job.error}")
-    if job.status != JobStatus.succeeded or not job.output_key or job.output_bytes is None:
-        done = f" ({job.progress:.0%})" if job.status == JobStatus.running else ""
-        raise Conflict(f"export {export_id} is {job.status.value}{done}: download it once it has succeeded")
-    return Download(job.output_key, job.output_bytes, job.parameters["filename"])
+    key, size = stored_output(job, "export", "download it")
+    return Download(key, size, job.parameters["filename"])

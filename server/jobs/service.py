@@ -218,6 +218,16 @@ def cancel(session: Session, job_id: int, principal: Principal, kinds: tuple[Job
     return job
 
 
+def stored_output(job: Job, what: str, then: str) -> tuple[str, int]:
+    """The blob key and size of a succeeded job's file (export, recording); 409 saying why there is none."""
+    if job.status == JobStatus.failed:
+        raise Conflict(f"{what} {job.id} failed and has no file: {job.error}")
+    if job.status != JobStatus.succeeded or not job.output_key or job.output_bytes is None:
+        done = f" ({job.progress:.0%})" if job.status == JobStatus.running else ""
+        raise Conflict(f"{what} {job.id} is {job.status.value}{done}: {then} once it has succeeded")
+    return job.output_key, job.output_bytes
+
+
 def _ranking_job(session: Session, job_id: int) -> Job:
     job = get_job(session, job_id)
     if job.kind not in RANKING_KINDS:

@@ -17,7 +17,15 @@ from server.auth.service import Principal
 from server.db import Database, after_commit
 from server.errors import Conflict, NotFound, Unprocessable
 from server.jobs import store
-from server.jobs.service import RANKING_KINDS, a_kind, abbreviated, get_job, list_children, ranked_dataset_id
+from server.jobs.service import (
+    RANKING_KINDS,
+    a_kind,
+    abbreviated,
+    get_job,
+    list_children,
+    ranked_dataset_id,
+    stored_output,
+)
 from server.models import Demo, Job, JobKind, JobStatus, RankedDemo, SegmentScore
 from server.recordings.schemas import RecordingCreate
 from worker.queue import JobQueue
@@ -94,14 +102,7 @@ def list_recordings(session: Session, *, offset: int, limit: int, job_id: int | 
 
 
 def stored_file(recording: Job) -> tuple[str, int]:
-    """The blob key and size of a succeeded recording; 409 saying why there is none yet."""
-    if recording.status == JobStatus.failed:
-        raise Conflict(f"recording {recording.id} failed and has no file: {recording.error}")
-    if recording.status != JobStatus.succeeded or not recording.output_key or recording.output_bytes is None:
-        done = f" ({recording.progress:.0%})" if recording.status == JobStatus.running else ""
-        raise Conflict(f"recording {recording.id} is {recording.status.value}{done}: its file is there once it "
-                       "has succeeded")
-    return recording.output_key, recording.output_bytes
+    return stored_output(recording, "recording", "its file is there")
 
 
 def latest_for(session: Session, job_id: int, demo: str | None) -> Job:
@@ -142,10 +143,10 @@ def load_records(database: Database, job_id: int, demos: list[str] | None) -> li
         if not rows:
             raise store.InputsGone(f"job {job_id}'s ranking is gone")
         segments: dict[int, list[SegmentScore]] = {r.id: [] for r in rows}
-        for segment in session.scalars(select(SegmentScore).where(SegmentScore.job_id == job_id)
+        for segment in session.scalars(select(SegmentScore)
+                                       .where(SegmentScore.job_id == job_id, SegmentScore.demo_id.in_(list(segments)))
                                        .order_by(SegmentScore.demo_id, SegmentScore.index)):
-            if segment.demo_id in segments:
-                segments[segment.demo_id].append(segment)
+            segments[segment.demo_id].append(segment)
         return [
             {"name": r.name, "rank": r.rank, "score": r.score, "fraction_good": r.fraction_good,
              "label": r.label.value if r.label else None,
