@@ -3,9 +3,10 @@
     python bench/l2d_split.py DATA.hdf5 [--method l2d] [--split unseen|familiar] [--config '{"use_actions": true}']
 
 Prints one JSON line: fit seconds, ROC-AUC good vs rest, composition of the top K, and for L2D the same two
-figures when demos are ordered by mean critic score alone, and each unknown operator's mean fraction-good and
-mean critic score (operators from the file's `*_operator_N` filter keys). This is the quick experiment behind
-the paper tables (`bench/paper.py` runs the full grid over seeds; `bench/l2d_budget.py` the step budgets).
+figures when demos are ordered by mean critic score alone, each unknown operator's mean fraction-good and
+mean critic score, and each known operator's mean critic score (operators from the file's `*_operator_N`
+filter keys). This is the quick experiment behind the paper tables (`bench/paper.py` runs the full grid over
+seeds; `bench/l2d_budget.py` the step budgets).
 """
 
 from __future__ import annotations
@@ -56,6 +57,12 @@ def evaluate(path: str, method_name: str, split: str, config: L2DConfig, top_k: 
             per_operator[operator.get(s.demo, "?")].append((s.fraction_good, s.mean_critic))
         result["per_operator_fraction_good_and_mean_critic"] = {
             name: [round(float(x), 3) for x in np.mean(v, axis=0)] for name, v in sorted(per_operator.items())}
+        # the same for the operators it was trained on: where the unseen ones land between them
+        known_means = defaultdict(list)
+        for s in method.score(known):
+            known_means[operator.get(s.demo, "?")].append(s.mean_critic)
+        result["known_operator_mean_critic"] = {name: round(float(np.mean(v)), 3)
+                                                for name, v in sorted(known_means.items())}
     return result
 
 

@@ -139,6 +139,7 @@ def markdown(title: str, result: dict, seeds: list[int], base: L2DConfig) -> str
              f"critic {base.critic_steps}; features: {', '.join(base.obs_keys)}"
              f"{' + velocities' if base.use_velocities else ''}{' + accelerations' if base.use_accelerations else ''}"
              f"{' + actions' if base.use_actions else ''}; "
+             f"encoder {'fine-tuned with' if base.train_encoder_with_critic else 'frozen for'} the critic; "
              "mean ± standard deviation over seeds. Paper's figures (robomimic Square MH) in brackets.", "",
              "## Table 1: ablation, unseen demonstrators (Wasserstein distances, standardised scores)", "",
              "| method | good vs okay | good vs bad | okay vs bad | total | fit seconds |",

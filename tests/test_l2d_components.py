@@ -322,3 +322,23 @@ def test_a_model_saved_before_the_derivative_channels_loads_without_them(tmp_pat
     loaded = L2D.load(tmp_path)
     assert not loaded.config.use_velocities and not loaded.config.use_accelerations
     assert [s.score for s in loaded.score(demos)] == [s.score for s in model.score(demos)]
+
+
+def test_the_critic_stage_fine_tunes_the_encoder_unless_told_to_freeze_it():
+    from worker.l2d.pipeline import L2D
+
+    rng = np.random.default_rng(0)
+    demos = [Demo(f"demo_{i}", {"x": rng.normal(size=(30, 2)) * (1 + (i % 2))}, np.zeros((30, 2)),
+                  "good" if i % 2 else "bad") for i in range(6)]
+    no_contrastive = L2DConfig(obs_keys=("x",), contrastive_steps=0, critic_steps=5, num_segments=50,
+                               segment_length=8, device="cpu")
+
+    def encoder_moved(config: L2DConfig) -> bool:
+        model = L2D(config).fit(demos)
+        untouched = L2D(config)
+        untouched._build(model.spec.width(model.normalizer))  # the same seed: the weights fit() started from
+        return any(not torch.equal(a, b) for a, b in zip(model.encoder.state_dict().values(),
+                                                          untouched.encoder.state_dict().values()))
+
+    assert encoder_moved(no_contrastive)  # the default: the critic's gradients reach the encoder
+    assert not encoder_moved(no_contrastive.replace(train_encoder_with_critic=False))

@@ -14,7 +14,7 @@ from worker.l2d.metrics import roc_auc_good_vs_rest
 from worker.l2d.pipeline import L2D
 
 pytestmark = pytest.mark.slow
-SMALL = L2DConfig(contrastive_steps=300, critic_steps=800, num_segments=4000, seed=0, device="cpu")
+SMALL = L2DConfig(contrastive_steps=200, critic_steps=300, num_segments=4000, seed=0, device="cpu")
 BOUND = 0.75  # 18 unknown demos, 6 good: a model that learned nothing lands near 0.5
 
 

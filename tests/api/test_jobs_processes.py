@@ -34,10 +34,9 @@ from worker.demofile import DemoFile
 
 REDIS_URL = "redis://127.0.0.1:6379/0"
 FAST_BEATS = {"DISCERN_JOB_HEARTBEAT_SECONDS": "0.2"}
-# Long enough to watch it train (and to kill it half way): several seconds on the 36-demo Lift file, a few of
-# them in the critic stage (on the frozen encoder's embeddings a critic step takes about a millisecond, so 200
-# steps could pass between two progress events).
-SECONDS = {**TINY, "contrastive_steps": 15, "critic_steps": 3000, "num_segments": 1000}
+# Long enough to watch it train (and to kill it half way): several seconds on the 36-demo Lift file, most of
+# them in the critic stage (which fine-tunes the encoder, tens of milliseconds a step).
+SECONDS = {**TINY, "contrastive_steps": 15, "critic_steps": 300, "num_segments": 1000}
 
 
 def _import_unseen_known(client: httpx.Client | object, dataset_id: int, headers: dict[str, str]) -> None:

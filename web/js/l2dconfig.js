@@ -17,6 +17,7 @@ export const BOOLEAN_FIELDS = [
   { name: 'use_velocities', label: 'velocity channels' },
   { name: 'use_accelerations', label: 'acceleration channels' },
   { name: 'use_actions', label: 'actions as features' },
+  { name: 'train_encoder_with_critic', label: 'fine-tune the encoder with the critic' },
 ];
 
 export const DEVICES = ['auto', 'cpu', 'cuda'];

@@ -2,9 +2,10 @@
 
 The paper trains for 500k steps on a GPU; on two CPU cores that would take days. The CPU budget below (500
 contrastive + 1000 critic steps) was measured with `bench/l2d_budget.py` on generated Lift, unseen
-demonstrators, seed 0: budgets 250 / 500 / 1000 reached ROC-AUC 0.904 / 0.905 / 0.956 (35 / 37 / 42 good demos
-in the top 50), the critic's loss flattening at 0.357 from 500 on; a fit on 150 demos took 2 to 7 minutes on
-2 cores, depending on what else ran. Besides the budget and the derivative channels, everything is as published.
+demonstrators, seeds 0-2, encoder fine-tuned: budgets 250 / 500 / 1000 / 2000 critic steps reached ROC-AUC
+0.880 / 0.947 / 0.961 / 0.973 (34.0 / 40.3 / 41.7 / 43.7 good demos in the top 50) in 37 / 71 / 124 / 233 s
+per fit of 150 demos on one thread; 1000 keeps a fit near two minutes. Besides the budget, the derivative
+channels, the fine-tuned encoder and the scoring, everything is as published.
 """
 
 from __future__ import annotations
@@ -47,7 +48,10 @@ class L2DConfig:
     learning_rate: float = 1e-4  # discriminator_learning_rate
     batch_size: int = 128  # discriminator_batch_size
     label_noise: float = 0.1  # label_noise_for_Q, after T-REX
-    train_encoder_with_critic: bool = False  # the preference-only baseline trains both end to end
+    # Departure: the critic stage fine-tunes the contrastively trained encoder (at the critic's learning rate)
+    # rather than freezing it. On generated Lift and Square, unseen demonstrators, seeds 0-2, it chose more good
+    # demos on 5 of 6 seeds (bench/results/paper_*.md). The preference baseline trains both end to end anyway.
+    train_encoder_with_critic: bool = True
     # -- GMM and scoring (section 4, last two paragraphs)
     gmm_segments_factor: float = 4.0  # k in ceil(L / L1 * k)
     # Departure: "monotone" labels each segment by the GMM's boundaries between neighbouring components, so a
