@@ -49,8 +49,9 @@ class L2DConfig:
     batch_size: int = 128  # discriminator_batch_size
     label_noise: float = 0.1  # label_noise_for_Q, after T-REX
     # Departure: the critic stage fine-tunes the contrastively trained encoder (at the critic's learning rate)
-    # rather than freezing it. On generated Lift and Square, unseen demonstrators, seeds 0-2, it chose more good
-    # demos on 5 of 6 seeds (bench/results/paper_*.md). The preference baseline trains both end to end anyway.
+    # rather than freezing it. On generated Lift and Square, unseen demonstrators, seeds 0-2 (bench/l2d_split.py
+    # with and without it), good demos in the top 50 went from 38.3 to 41.7 on Lift and 41.0 to 43.0 on Square:
+    # more on 4 of the 6 seeds, one fewer on the other two. The preference baseline trains both end to end anyway.
     train_encoder_with_critic: bool = True
     # -- GMM and scoring (section 4, last two paragraphs)
     gmm_segments_factor: float = 4.0  # k in ceil(L / L1 * k)
