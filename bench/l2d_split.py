@@ -1,12 +1,14 @@
 """One method on one of the paper's splits: fit on `<split>_known`, rank `<split>_unknown`.
 
-    python bench/l2d_split.py DATA.hdf5 [--method l2d] [--split unseen|familiar] [--config '{"use_actions": true}']
+    python bench/l2d_split.py DATA.hdf5 [--method l2d] [--split unseen|familiar] [--swap]
+                              [--config '{"use_actions": true}']
 
 Prints one JSON line: fit seconds, ROC-AUC good vs rest, composition of the top K, and for L2D the same two
 figures when demos are ordered by mean critic score alone, each unknown operator's mean fraction-good and
 mean critic score, and each known operator's mean critic score (operators from the file's `*_operator_N`
 filter keys). This is the quick experiment behind the paper tables (`bench/paper.py` runs the full grid over
-seeds; `bench/l2d_budget.py` the step budgets).
+seeds; `bench/l2d_budget.py` the step budgets). `--swap` trains on `<split>_unknown` and ranks `<split>_known`:
+on the unseen split, the `_2` operators become the known ones, so each unseen level has the other style.
 """
 
 from __future__ import annotations
@@ -26,14 +28,17 @@ from worker.l2d.metrics import composition, roc_auc_good_vs_rest
 from worker.methods import METHODS, make_method
 
 
-def evaluate(path: str, method_name: str, split: str, config: L2DConfig, top_k: int = 50) -> dict:
-    """Fit `method_name` on `<split>_known` of `path`, rank `<split>_unknown`, and measure the ranking."""
+def evaluate(path: str, method_name: str, split: str, config: L2DConfig, top_k: int = 50,
+             swap: bool = False) -> dict:
+    """Fit `method_name` on `<split>_known` of `path`, rank `<split>_unknown` (the other way round with
+    `swap`), and measure the ranking."""
+    train_key, rank_key = (f"{split}_unknown", f"{split}_known") if swap else (f"{split}_known", f"{split}_unknown")
     with DemoFile(path) as f:
         truth = labels_from_masks(f.masks)
         operator = {d: key for key, demos in f.masks.items()
                     if "_operator_" in key and not key.endswith(("_train", "_valid")) for d in demos}
-    known = load_demos(path, filter_key=f"{split}_known", obs_keys=config.obs_keys, labels=truth)
-    unknown = load_demos(path, filter_key=f"{split}_unknown", obs_keys=config.obs_keys,
+    known = load_demos(path, filter_key=train_key, obs_keys=config.obs_keys, labels=truth)
+    unknown = load_demos(path, filter_key=rank_key, obs_keys=config.obs_keys,
                          labels=truth if method_name == "oracle" else None)
     started = time.monotonic()
     method = make_method(method_name, config)
@@ -41,7 +46,7 @@ def evaluate(path: str, method_name: str, split: str, config: L2DConfig, top_k: 
     seconds = time.monotonic() - started
     scores = method.score(unknown)
     ranking = Ranking.from_scores(method_name, scores, top_k=top_k)
-    result = {"method": method_name, "split": split, "fit_seconds": round(seconds, 1),
+    result = {"method": method_name, "split": split + (" swapped" if swap else ""), "fit_seconds": round(seconds, 1),
               "roc_auc": round(roc_auc_good_vs_rest(scores, truth), 3),
               f"top_{top_k}": composition(ranking.selected, truth)}
     history = getattr(method, "history", {})
@@ -73,9 +78,10 @@ def main() -> None:
     parser.add_argument("--split", default="unseen", choices=["unseen", "familiar"])
     parser.add_argument("--config", default="{}", help="L2DConfig fields as JSON, e.g. '{\"seed\": 1}'")
     parser.add_argument("--top-k", type=int, default=50)
+    parser.add_argument("--swap", action="store_true", help="train on <split>_unknown, rank <split>_known")
     args = parser.parse_args()
     overrides = json.loads(args.config)
-    result = evaluate(args.data, args.method, args.split, L2DConfig.from_json(overrides), args.top_k)
+    result = evaluate(args.data, args.method, args.split, L2DConfig.from_json(overrides), args.top_k, args.swap)
     print(json.dumps({"config": overrides, **result}))
 
 

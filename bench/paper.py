@@ -4,9 +4,13 @@
                           [--config '{"use_velocities": false}']
 
 - Table 1, ablation (unseen demonstrators): Wasserstein distances between the critic's segment-score
-  distributions of the unknown demos' true labels, for Preference, +S1, +position encoding, +S2 (= L2D).
+  distributions of the unknown demos' true labels, and the good demos among the 50 chosen, for Preference, +S1,
+  +position encoding, +S2 (= L2D as published), + synthetic tremor pairs (= Discern's L2D, its default), and
+  the preference baseline with tremor pairs.
 - Familiar demonstrators: composition of the 50 demos chosen from `familiar_unknown`.
-- Unseen demonstrators: composition of the 50 chosen from `unseen_unknown`, for every method.
+- Unseen demonstrators: composition of the 50 chosen from `unseen_unknown`, for every method, and for L2D as
+  published and the preference baseline with tremor pairs, so the tremor pairs' share of the lead shows.
+`--config '{"tremor_pairs": 0}'` leaves the tremor rows out; L2D is then the paper's.
 Means and spreads (standard deviation) over the seeds, beside the paper's figures. Datasets are generated into
 bench/data/ when missing (`bench/sim_separability.py` makes the same files). Writes bench/results/paper_*.md.
 """
@@ -33,22 +37,34 @@ TOP_K = 50
 PAPER_ABLATION = {"Preference": (0.130, 0.143, 0.147, 0.420), "+ S1 contrastive": (0.337, 0.213, 0.414, 0.964),
                   "+ position encoding": (0.535, 0.649, 0.589, 1.773), "+ S2 contrastive (L2D)": (0.604, 0.848, 0.417, 1.869)}
 PAPER_UNSEEN = {"naive": (18, 16, 16), "contrastive": (23, 20, 7), "preference": (27, 20, 3), "l2d": (39, 8, 3),
-                "oracle": (50, 0, 0)}
+                "l2d as published (no tremor pairs)": (39, 8, 3), "oracle": (50, 0, 0)}
+TREMOR_ROW = "+ tremor pairs (Discern's L2D)"
+PUBLISHED = "l2d as published (no tremor pairs)"
+# unseen-table rows taken from the ablation's models rather than fitted again
+FROM_ABLATION = {"Preference": "preference", "+ S2 contrastive (L2D)": PUBLISHED, TREMOR_ROW: "l2d",
+                 "Preference + tremor pairs": "preference + tremor pairs"}
 PAPER_FAMILIAR = {"naive": (68, 16, 16), "l2d": (93, 4, 3), "oracle": (100, 0, 0)}  # percent of the chosen
 FAMILIAR_METHODS = ("l2d", "naive", "length", "action_variance", "oracle")
 
 
 def ablation_configs(base: L2DConfig) -> dict[str, Callable[[int], L2D]]:
-    """Table 1's rows, each adding one part of L2D to the one above."""
-    from worker.baselines.neural import PreferenceRanker
+    """Table 1's rows, each adding one part of L2D to the one above; with tremor pairs in `base`, a row adds
+    them last, and one more gives them to the preference baseline."""
+    from worker.baselines.neural import PreferenceRanker, preference_config
 
-    s1 = base.replace(use_s1=True, use_s2=False, position_encoding=False)
-    return {
+    published = base.replace(tremor_pairs=0.0)
+    s1 = published.replace(use_s1=True, use_s2=False, position_encoding=False)
+    rows = {
         "Preference": lambda seed: PreferenceRanker(base.replace(seed=seed)),
         "+ S1 contrastive": lambda seed: L2D(s1.replace(seed=seed)),
         "+ position encoding": lambda seed: L2D(s1.replace(position_encoding=True, seed=seed)),
-        "+ S2 contrastive (L2D)": lambda seed: L2D(base.replace(seed=seed)),
+        "+ S2 contrastive (L2D)": lambda seed: L2D(published.replace(seed=seed)),
     }
+    if base.tremor_pairs > 0:
+        rows[TREMOR_ROW] = lambda seed: L2D(base.replace(seed=seed))
+        shaky_preference = preference_config(base).replace(tremor_pairs=base.tremor_pairs)
+        rows["Preference + tremor pairs"] = lambda seed: L2D(shaky_preference.replace(seed=seed))
+    return rows
 
 
 def segment_scores_by_label(model: L2D, demos: list[Demo], truth: dict[str, str]) -> dict[str, np.ndarray]:
@@ -105,12 +121,15 @@ def run(path: Path, seeds: list[int], base: L2DConfig, log) -> dict:
             distances = wasserstein_distances(segment_scores_by_label(model, blind["unseen_unknown"], truth))
             result["ablation"].setdefault(row, []).append(distances)
             result["seconds"].setdefault(row, []).append(time.monotonic() - started)
-            log(f"seed {seed} {row}: total {distances['total']:.3f} ({time.monotonic() - started:.0f} s)")
-            if row == "+ S2 contrastive (L2D)":
-                result["unseen"].setdefault("l2d", []).append(_selection(model, blind["unseen_unknown"], truth))
-            if row == "Preference":
-                result["unseen"].setdefault("preference", []).append(
-                    _selection(model, blind["unseen_unknown"], truth))
+            chosen = _selection(model, blind["unseen_unknown"], truth)
+            result.setdefault("ablation_selection", {}).setdefault(row, []).append(chosen)
+            name = FROM_ABLATION.get(row)
+            if name == PUBLISHED and TREMOR_ROW not in rows:  # no tremor pairs: this row is L2D itself
+                name = "l2d"
+            if name:
+                result["unseen"].setdefault(name, []).append(chosen)
+            log(f"seed {seed} {row}: total {distances['total']:.3f}, {chosen['composition']} "
+                f"({time.monotonic() - started:.0f} s)")
         for method in METHODS:
             if method in ("l2d", "preference"):
                 continue
@@ -140,14 +159,17 @@ def markdown(title: str, result: dict, seeds: list[int], base: L2DConfig) -> str
              f"{' + velocities' if base.use_velocities else ''}{' + accelerations' if base.use_accelerations else ''}"
              f"{' + actions' if base.use_actions else ''}; "
              f"encoder {'fine-tuned with' if base.train_encoder_with_critic else 'frozen for'} the critic; "
+             f"synthetic tremor pairs: {f'{base.tremor_pairs:g} per labelled pair' if base.tremor_pairs else 'none'}; "
              "mean ± standard deviation over seeds. Paper's figures (robomimic Square MH) in brackets.", "",
              "## Table 1: ablation, unseen demonstrators (Wasserstein distances, standardised scores)", "",
-             "| method | good vs okay | good vs bad | okay vs bad | total | fit seconds |",
-             "| --- | --- | --- | --- | --- | ---: |"]
+             "| method | good vs okay | good vs bad | okay vs bad | total | good of 50 | fit seconds |",
+             "| --- | --- | --- | --- | --- | --- | ---: |"]
     for row, runs in result["ablation"].items():
-        paper = PAPER_ABLATION[row]
-        cells = [f"{mean_spread([r[k] for r in runs])} [{p}]"
+        paper = PAPER_ABLATION.get(row, (None,) * 4)
+        cells = [mean_spread([r[k] for r in runs]) + (f" [{p}]" if p is not None else "")
                  for k, p in zip(("good/okay", "good/bad", "okay/bad", "total"), paper)]
+        chosen = result.get("ablation_selection", {}).get(row)
+        cells.append(counts([r["composition"]["good"] for r in chosen]) if chosen else "-")
         lines.append(f"| {row} | " + " | ".join(cells) + f" | {np.mean(result['seconds'][row]):.0f} |")
     for name, key, paper in (("Unseen demonstrators", "unseen", PAPER_UNSEEN),
                              ("Familiar demonstrators", "familiar", PAPER_FAMILIAR)):
@@ -155,7 +177,10 @@ def markdown(title: str, result: dict, seeds: list[int], base: L2DConfig) -> str
         lines += ["", f"## {name}: composition of the top {TOP_K} chosen from {key}_unknown ({unit})", "",
                   "| method | good | okay | bad | ROC-AUC good vs rest | paper good / okay / bad |",
                   "| --- | --- | --- | --- | --- | --- |"]
-        for method, runs in result[key].items():
+        first = [m for m in ("l2d", PUBLISHED, "preference", "preference + tremor pairs")
+                 if m in result[key]]
+        for method in first + [m for m in result[key] if m not in first]:
+            runs = result[key][method]
             cells = [counts([r["composition"][label] for r in runs]) for label in LABELS]
             ref = "/".join(str(x) for x in paper[method]) if method in paper else "-"
             lines.append(f"| {method} | " + " | ".join(cells) + f" | {mean_spread([r['auc'] for r in runs])} | {ref} |")

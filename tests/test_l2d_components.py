@@ -283,8 +283,8 @@ def demo(i, label, shake):
     x = np.hstack([t, t ** 2, np.sin(3 * t)]) + shake * rng.normal(size=(60, 3))
     return Demo(f"demo_{i}", {"x": x}, rng.normal(size=(60, 2)), label)
 known = [demo(i, label, s) for i, (label, s) in enumerate([("good", 0.01), ("okay", 0.1), ("bad", 0.3)] * 3)]
-config = L2DConfig(obs_keys=("x",), segment_length=16, contrastive_steps=5, critic_steps=10, num_segments=500,
-                   hidden_size=16, device="cpu")
+config = L2DConfig(obs_keys=("x",), tremor_key="x", tremor_pairs=0.5, segment_length=16, contrastive_steps=5,
+                   critic_steps=10, num_segments=500, hidden_size=16, device="cpu")
 print([round(s.score, 10) for s in L2D(config).fit(known).score(known)])
 """
 
@@ -330,8 +330,9 @@ def test_the_critic_stage_fine_tunes_the_encoder_unless_told_to_freeze_it():
     rng = np.random.default_rng(0)
     demos = [Demo(f"demo_{i}", {"x": rng.normal(size=(30, 2)) * (1 + (i % 2))}, np.zeros((30, 2)),
                   "good" if i % 2 else "bad") for i in range(6)]
-    no_contrastive = L2DConfig(obs_keys=("x",), contrastive_steps=0, critic_steps=5, num_segments=50,
-                               segment_length=8, device="cpu")
+    # tremor pairs on, so both the fine-tuned and the frozen path train with them too
+    no_contrastive = L2DConfig(obs_keys=("x",), tremor_key="x", tremor_pairs=0.5, contrastive_steps=0,
+                               critic_steps=5, num_segments=50, segment_length=8, device="cpu")
 
     def encoder_moved(config: L2DConfig) -> bool:
         model = L2D(config).fit(demos)

@@ -1,6 +1,8 @@
-"""L2D end to end on a small generated dataset: it must separate good from bad demos, a model saved and
-loaded must score the same, and the same seed must give the same ranking. Labels shuffled or reversed must
-not produce the same separation, which shows the result comes from the labels and not from the data alone."""
+"""L2D end to end on a small generated dataset: trained on three operators, it must separate the good demos of
+three operators it has never seen from the rest; a model saved and loaded must score the same, and the same
+seed must give the same ranking. Labels shuffled or reversed must not produce the same separation, which shows
+the result comes from the labels and not from the data alone (nor from the synthetic tremor pairs alone, which
+are label-free and on by default)."""
 
 from __future__ import annotations
 
@@ -15,15 +17,17 @@ from worker.l2d.pipeline import L2D
 
 pytestmark = pytest.mark.slow
 SMALL = L2DConfig(contrastive_steps=200, critic_steps=300, num_segments=4000, seed=0, device="cpu")
-BOUND = 0.75  # 18 unknown demos, 6 good: a model that learned nothing lands near 0.5
+# 18 unseen demos, 6 good: a model that learned nothing lands near 0.5. Measured (one-off script): 0.875; with
+# shuffled labels 0.444, reversed 0.403; without tremor pairs 0.694 (seed 0) and 0.528 (seed 1).
+BOUND = 0.75
 
 
 @pytest.fixture(scope="module")
 def split(lift_file):
     with DemoFile(lift_file) as f:
         labels = labels_from_masks(f.masks)
-    known = load_demos(lift_file, filter_key="familiar_known", labels=labels)
-    unknown = load_demos(lift_file, filter_key="familiar_unknown")
+    known = load_demos(lift_file, filter_key="unseen_known", labels=labels)  # operators _1
+    unknown = load_demos(lift_file, filter_key="unseen_unknown")  # operators _2
     truth = {d.name: labels[d.name] for d in unknown}
     return known, unknown, truth
 

@@ -24,7 +24,7 @@ _POSITIVE = {"num_segments", "segment_length", "initial_segment_length", "final_
 _STRICTLY_POSITIVE_FLOAT = {"learning_rate", "contrastive_learning_rate", "gmm_segments_factor"}
 _CHOICES = {"scoring": ("mean_critic", "fraction_good", "rank_gmm"),
             "gmm_assignment": ("monotone", "most_probable"), "device": ("auto", "cpu", "cuda")}
-_UNIT_INTERVAL = {"label_noise": (0.0, 0.5), "time_warp": (0.0, 1.0)}
+_UNIT_INTERVAL = {"label_noise": (0.0, 0.5), "time_warp": (0.0, 1.0), "tremor_correlation": (0.0, 0.99)}
 
 
 def _describe(hint: Any) -> str:
@@ -68,6 +68,8 @@ def _check_range(name: str, value: Any) -> str | None:
         return f"must be one of {', '.join(map(repr, _CHOICES[name]))}"
     if name == "obs_keys" and not value:
         return "must name at least one observation key"
+    if name == "tremor_scale" and not 0 < value[0] <= value[1]:
+        return "must be two numbers, low and high, with 0 < low <= high"
     return None
 
 
@@ -98,6 +100,10 @@ def build_config(hyperparameters: dict[str, Any], base: L2DConfig | None = None)
     if problems:
         raise Unprocessable("bad hyperparameters: " + "; ".join(problems))
     config = (base or L2DConfig()).replace(**values)
+    if config.tremor_pairs > 0 and config.tremor_key not in config.obs_keys:
+        raise Unprocessable(f"bad hyperparameters: tremor_key {config.tremor_key!r} must be one of obs_keys "
+                            f"({', '.join(config.obs_keys)}) while tremor_pairs is above 0; add it or set "
+                            "tremor_pairs to 0")
     if config.hidden_size % config.attention_heads:
         raise Unprocessable(f"bad hyperparameters: hidden_size ({config.hidden_size}) must be a multiple of "
                             f"attention_heads ({config.attention_heads})")

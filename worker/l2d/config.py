@@ -5,7 +5,7 @@ contrastive + 1000 critic steps) was measured with `bench/l2d_budget.py` on gene
 demonstrators, seeds 0-2, encoder fine-tuned: budgets 250 / 500 / 1000 / 2000 critic steps reached ROC-AUC
 0.880 / 0.947 / 0.961 / 0.973 (34.0 / 40.3 / 41.7 / 43.7 good demos in the top 50) in 37 / 71 / 124 / 233 s
 per fit of 150 demos on one thread; 1000 keeps a fit near two minutes. Besides the budget, the derivative
-channels, the fine-tuned encoder and the scoring, everything is as published.
+channels, the fine-tuned encoder, the synthetic tremor pairs and the scoring, everything is as published.
 """
 
 from __future__ import annotations
@@ -53,6 +53,16 @@ class L2DConfig:
     # with and without it), good demos in the top 50 went from 38.3 to 41.7 on Lift and 41.0 to 43.0 on Square:
     # more on 4 of the 6 seeds, one fewer on the other two. The preference baseline trains both end to end anyway.
     train_encoder_with_critic: bool = True
+    # Departure: synthetic tremor pairs (worker/l2d/tremor.py). Each critic batch also ranks `tremor_pairs` x
+    # batch_size pooled segments above copies of themselves with an AR(1) tremor added to `tremor_key`, sized
+    # `tremor_scale` times the labelled demos' own frame-to-frame acceleration. 0 gives the paper's critic.
+    # bench/l2d_split.py with and without them on generated Lift and Square, unseen operators and the same
+    # split swapped (`--swap`: the other style at every level), 8 runs over seeds 0-2: 45.4 good demos in the
+    # top 50 against 41.6, more in 6 runs; see the README for each.
+    tremor_pairs: float = 0.5
+    tremor_key: str = "robot0_eef_pos"
+    tremor_scale: tuple[float, float] = (0.3, 1.5)
+    tremor_correlation: float = 0.8
     # -- GMM and scoring (section 4, last two paragraphs)
     gmm_segments_factor: float = 4.0  # k in ceil(L / L1 * k)
     # Departure: "monotone" labels each segment by the GMM's boundaries between neighbouring components, so a
@@ -79,8 +89,9 @@ class L2DConfig:
     def from_json(cls, data: dict) -> L2DConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         values = {k: v for k, v in data.items() if k in known}
-        if "obs_keys" in values:
-            values["obs_keys"] = tuple(values["obs_keys"])
+        for name in ("obs_keys", "tremor_scale"):  # JSON has lists, the config tuples
+            if name in values:
+                values[name] = tuple(values[name])
         return cls(**values)
 
 

@@ -32,6 +32,7 @@ from worker.l2d.scoring import (
     timelines,
 )
 from worker.l2d.segments import SegmentBank
+from worker.l2d.tremor import with_tremor
 
 FORMAT_VERSION = 1
 __all__ = ["L2D", "NotEnoughLabels", "check_labels", "resolve_device", "with_cpu_threads"]
@@ -98,6 +99,9 @@ class L2D:
     def fit(self, labeled: Sequence[Demo], *, progress: ProgressFn | None = None) -> L2D:
         cfg = self.config
         self.labels_seen = check_labels(labeled, cfg.min_demos_per_level)
+        if cfg.tremor_pairs > 0 and cfg.tremor_key not in cfg.obs_keys:
+            raise ValueError(f"tremor_key {cfg.tremor_key!r} is not one of the obs keys learned from "
+                             f"({', '.join(cfg.obs_keys)}): add it, name another, or set tremor_pairs to 0")
         rng = np.random.default_rng(cfg.seed)
         total = cfg.contrastive_steps * (cfg.use_s1 or cfg.use_s2) + cfg.critic_steps + 1
 
@@ -115,9 +119,14 @@ class L2D:
         sampler = TripletSampler(bank, labels, cfg, rng)
         self.history["contrastive"] = train_encoder(self.encoder, sampler, cfg, self.device, progress=report)
         done = len(self.history["contrastive"])
-        # 3. the quality critic, Bradley-Terry on segment pairs from sets A > B
+        # 3. the quality critic, Bradley-Terry on segment pairs from sets A > B (and clean > trembling copy)
         pool = SegmentPool(bank, labels, cfg.num_segments, rng)
-        self.history["critic"] = self._train_critic(bank, pool, rng, lambda n, m: report(done + n, m))
+        trembling = None
+        if cfg.tremor_pairs > 0:
+            shaky = with_tremor(labeled, cfg.tremor_key, cfg.tremor_scale, cfg.tremor_correlation,
+                                np.random.default_rng([cfg.seed, 1]))  # its own stream: other draws stay put
+            trembling = SegmentBank([self.spec.build(d, self.normalizer) for d in shaky], cfg.segment_length)
+        self.history["critic"] = self._train_critic(bank, pool, trembling, rng, lambda n, m: report(done + n, m))
         # 4. the GMM over the known demos' segment scores
         lines = self._timelines([d.name for d in labeled], features)  # the features built above, not again
         by_label = {label: np.concatenate([line.critic for line, d in zip(lines, labeled) if d.label == label])
@@ -131,18 +140,19 @@ class L2D:
         report(total, "fitted the GMM")
         return self
 
-    def _train_critic(self, bank: SegmentBank, pool: SegmentPool, rng: np.random.Generator, report) -> list[float]:
+    def _train_critic(self, bank: SegmentBank, pool: SegmentPool, trembling: SegmentBank | None,
+                      rng: np.random.Generator, report) -> list[float]:
+        """Bradley-Terry on pooled segment pairs from sets A > B; with `trembling` (the labelled demos with
+        tremor added, frame for frame), each batch also ranks pooled segments above their trembling copies."""
         cfg = self.config
         pairs = [(a, b) for a in pool.by_label for b in pool.by_label if RANK[a] < RANK[b]]
+        tremor_rows = round(cfg.tremor_pairs * cfg.batch_size) if trembling is not None else 0
         end_to_end = cfg.train_encoder_with_critic
         parameters = list(self.critic.parameters()) + (list(self.encoder.parameters()) if end_to_end else [])
         optimizer = torch.optim.Adam(parameters, lr=cfg.learning_rate)
-        if not end_to_end:  # the encoder is frozen: embed the pool once
-            with torch.no_grad():
-                self.encoder.eval()
-                segments = bank.cut(pool.demos, pool.starts)
-                embedded = torch.cat([self.encoder(torch.from_numpy(segments[i:i + 2048]).to(self.device))
-                                      for i in range(0, len(segments), 2048)])
+        if not end_to_end:  # the encoder is frozen: embed the pool (and its trembling copy) once
+            embedded = self._embed_all(bank, pool)
+            embedded_trembling = self._embed_all(trembling, pool) if tremor_rows else None
             index_of = {label: torch.from_numpy(idx) for label, idx in pool.by_label.items()}
         losses = []
         for step in range(cfg.critic_steps):
@@ -164,6 +174,15 @@ class L2D:
                                    for b, n in worse_rows])
             self.critic.train()
             loss = bradley_terry_loss(self.critic(better), self.critic(worse), cfg.label_noise)
+            if tremor_rows:
+                picks = rng.integers(len(pool.demos), size=tremor_rows)
+                if end_to_end:
+                    demos, starts = pool.demos[picks], pool.starts[picks]
+                    clean = self.encoder(torch.from_numpy(bank.cut(demos, starts)).to(self.device))
+                    shaky = self.encoder(torch.from_numpy(trembling.cut(demos, starts)).to(self.device))
+                else:
+                    clean, shaky = embedded[picks], embedded_trembling[picks]
+                loss = loss + bradley_terry_loss(self.critic(clean), self.critic(shaky), cfg.label_noise)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -171,6 +190,14 @@ class L2D:
             if step % 50 == 0 or step == cfg.critic_steps - 1:
                 report(step + 1, f"critic step {step + 1}/{cfg.critic_steps}, loss {losses[-1]:.3f}")
         return losses
+
+    @torch.no_grad()
+    def _embed_all(self, bank: SegmentBank, pool: SegmentPool) -> torch.Tensor:
+        """Embeddings of every pooled segment, cut from `bank`, in pool order (for a frozen encoder)."""
+        self.encoder.eval()
+        segments = bank.cut(pool.demos, pool.starts)
+        return torch.cat([self.encoder(torch.from_numpy(segments[i:i + 2048]).to(self.device))
+                          for i in range(0, len(segments), 2048)])
 
     def _embed_pool(self, bank: SegmentBank, pool: SegmentPool, label: str, n: int, rng) -> torch.Tensor:
         demos, starts = pool.draw(label, n, rng)
