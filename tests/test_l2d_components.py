@@ -311,8 +311,8 @@ def test_a_model_saved_before_the_derivative_channels_loads_without_them(tmp_pat
     rng = np.random.default_rng(0)
     demos = [Demo(f"demo_{i}", {"x": rng.normal(size=(30, 2)) * (1 + (i % 2))}, np.zeros((30, 2)),
                   "good" if i % 2 else "bad") for i in range(6)]
-    tiny = L2DConfig(obs_keys=("x",), use_velocities=False, use_accelerations=False, contrastive_steps=2,
-                     critic_steps=2, num_segments=50, segment_length=8, device="cpu")
+    tiny = L2DConfig(obs_keys=("x",), tremor_key="x", use_velocities=False, use_accelerations=False,
+                     contrastive_steps=2, critic_steps=2, num_segments=50, segment_length=8, device="cpu")
     model = L2D(tiny).fit(demos)
     model.save(tmp_path)
     meta = json.loads((tmp_path / "model.json").read_text())

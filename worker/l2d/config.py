@@ -57,8 +57,8 @@ class L2DConfig:
     # batch_size pooled segments above copies of themselves with an AR(1) tremor added to `tremor_key`, sized
     # `tremor_scale` times the labelled demos' own frame-to-frame acceleration. 0 gives the paper's critic.
     # bench/l2d_split.py with and without them on generated Lift and Square, unseen operators and the same
-    # split swapped (`--swap`: the other style at every level), 8 runs over seeds 0-2: 45.4 good demos in the
-    # top 50 against 41.6, more in 6 runs; see the README for each.
+    # split swapped (`--swap`: the other style at every level), 9 runs over seeds 0-2: 45.3 good demos in the
+    # top 50 against 42.0, more in 6 runs, fewer in 2; see the README for each.
     tremor_pairs: float = 0.5
     tremor_key: str = "robot0_eef_pos"
     tremor_scale: tuple[float, float] = (0.3, 1.5)
