@@ -72,3 +72,11 @@ def test_fit_refuses_methods_that_keep_no_model(lift_file, tmp_path):
     assert result.exit_code == 2 and "keeps no trained model" in result.stderr
     assert not (tmp_path / "m").exists()
 
+
+
+def test_obs_keys_without_the_tremor_key_train_without_tremor_pairs_and_say_so(lift_file):
+    result = run("rank", lift_file, "--train-filter", "familiar_known", "--filter", "familiar_unknown",
+                 "--top-k", 5, "--json", "--obs-key", "object", *QUICK)
+    assert result.exit_code == 0, result.output
+    assert "no synthetic tremor pairs: robot0_eef_pos is not among the obs keys" in result.stderr
+    assert len(json.loads(result.stdout)["selected"]) == 5

@@ -36,6 +36,9 @@ def _config(steps: int | None, seed: int, device: str, obs_keys: list[str] | Non
     config = L2DConfig(seed=seed, device=device)
     if obs_keys:
         config = config.replace(obs_keys=tuple(obs_keys))
+        if config.tremor_key not in config.obs_keys:  # the CLI has no flag for it: say so, and train without
+            err.print(f"no synthetic tremor pairs: {config.tremor_key} is not among the obs keys")
+            config = config.replace(tremor_pairs=0.0)
     if steps is not None:
         config = config.replace(critic_steps=steps, contrastive_steps=max(1, steps // 2))
     return config
