@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from worker.l2d.config import L2DConfig
 from worker.l2d.data import Demo
@@ -66,7 +65,6 @@ def test_the_critic_learns_that_a_trembling_copy_is_worse():
         shaky = np.array([s.mean_critic for s in model.score(shaken)])
         return float(np.mean(clean - shaky) / (np.std(clean) + 1e-9))
 
-    torch.manual_seed(0)
     with_pairs, without = tremor_penalty(base), tremor_penalty(base.replace(tremor_pairs=0.0))
     assert with_pairs > 1.0 and with_pairs > without + 1.0, (with_pairs, without)
 
