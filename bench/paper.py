@@ -5,12 +5,13 @@
 
 - Table 1, ablation (unseen demonstrators): Wasserstein distances between the critic's segment-score
   distributions of the unknown demos' true labels, and the good demos among the 50 chosen, for Preference, +S1,
-  +position encoding, +S2 (= L2D as published), + synthetic tremor pairs (= Discern's L2D, its default), and
-  the preference baseline with tremor pairs.
+  +position encoding, +S2 (= L2D as published), + synthetic tremor pairs, + the ensemble (= Discern's L2D, its
+  default), and the preference baseline with tremor pairs.
 - Familiar demonstrators: composition of the 50 demos chosen from `familiar_unknown`.
 - Unseen demonstrators: composition of the 50 chosen from `unseen_unknown`, for every method, and for L2D as
-  published and the preference baseline with tremor pairs, so the tremor pairs' share of the lead shows.
-`--config '{"tremor_pairs": 0}'` leaves the tremor rows out; L2D is then the paper's.
+  published, L2D as one model and the preference baseline with tremor pairs, so each departure's share of the
+  lead shows.
+`--config '{"tremor_pairs": 0, "ensemble_size": 1}'` leaves Discern's rows out; L2D is then the paper's.
 Means and spreads (standard deviation) over the seeds, beside the paper's figures. Datasets are generated into
 bench/data/ when missing (`bench/sim_separability.py` makes the same files). Writes bench/results/paper_*.md.
 """
@@ -20,7 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -38,33 +39,47 @@ PAPER_ABLATION = {"Preference": (0.130, 0.143, 0.147, 0.420), "+ S1 contrastive"
                   "+ position encoding": (0.535, 0.649, 0.589, 1.773), "+ S2 contrastive (L2D)": (0.604, 0.848, 0.417, 1.869)}
 PAPER_UNSEEN = {"naive": (18, 16, 16), "contrastive": (23, 20, 7), "preference": (27, 20, 3), "l2d": (39, 8, 3),
                 "l2d as published (no tremor pairs)": (39, 8, 3), "oracle": (50, 0, 0)}
-TREMOR_ROW = "+ tremor pairs (Discern's L2D)"
-PUBLISHED = "l2d as published (no tremor pairs)"
-# unseen-table rows taken from the ablation's models rather than fitted again
-FROM_ABLATION = {"Preference": "preference", "+ S2 contrastive (L2D)": PUBLISHED, TREMOR_ROW: "l2d",
-                 "Preference + tremor pairs": "preference + tremor pairs"}
+PUBLISHED_ROW, TREMOR_ROW = "+ S2 contrastive (L2D)", "+ tremor pairs"
+PUBLISHED, ONE_MODEL = "l2d as published (no tremor pairs)", "l2d, one model (no ensemble)"
 PAPER_FAMILIAR = {"naive": (68, 16, 16), "l2d": (93, 4, 3), "oracle": (100, 0, 0)}  # percent of the chosen
 FAMILIAR_METHODS = ("l2d", "naive", "length", "action_variance", "oracle")
 
 
+def ensemble_row(base: L2DConfig) -> str:
+    return f"+ ensemble of {base.ensemble_size}"
+
+
 def ablation_configs(base: L2DConfig) -> dict[str, Callable[[int], L2D]]:
-    """Table 1's rows, each adding one part of L2D to the one above; with tremor pairs in `base`, a row adds
-    them last, and one more gives them to the preference baseline."""
+    """Table 1's rows, each adding one part of L2D to the one above: the paper's four, then Discern's tremor
+    pairs and ensemble where `base` has them (and the preference baseline with tremor pairs)."""
     from worker.baselines.neural import PreferenceRanker, preference_config
 
-    published = base.replace(tremor_pairs=0.0)
+    single = base.replace(ensemble_size=1)
+    published = single.replace(tremor_pairs=0.0)
     s1 = published.replace(use_s1=True, use_s2=False, position_encoding=False)
     rows = {
         "Preference": lambda seed: PreferenceRanker(base.replace(seed=seed)),
         "+ S1 contrastive": lambda seed: L2D(s1.replace(seed=seed)),
         "+ position encoding": lambda seed: L2D(s1.replace(position_encoding=True, seed=seed)),
-        "+ S2 contrastive (L2D)": lambda seed: L2D(published.replace(seed=seed)),
+        PUBLISHED_ROW: lambda seed: L2D(published.replace(seed=seed)),
     }
     if base.tremor_pairs > 0:
-        rows[TREMOR_ROW] = lambda seed: L2D(base.replace(seed=seed))
+        rows[TREMOR_ROW] = lambda seed: L2D(single.replace(seed=seed))
+    if base.ensemble_size > 1:
+        rows[ensemble_row(base)] = lambda seed: L2D(base.replace(seed=seed))
+    if base.tremor_pairs > 0:
         shaky_preference = preference_config(base).replace(tremor_pairs=base.tremor_pairs)
         rows["Preference + tremor pairs"] = lambda seed: L2D(shaky_preference.replace(seed=seed))
     return rows
+
+
+def unseen_names(rows: Sequence[str], base: L2DConfig) -> dict[str, str]:
+    """The unseen table's name of each ablation row it takes its models from: the last L2D row is `l2d`
+    (Discern's default), the ones before it keep what they leave out."""
+    last = ensemble_row(base) if base.ensemble_size > 1 else TREMOR_ROW if base.tremor_pairs > 0 else PUBLISHED_ROW
+    names = {"Preference": "preference", PUBLISHED_ROW: PUBLISHED, TREMOR_ROW: ONE_MODEL,
+             "Preference + tremor pairs": "preference + tremor pairs"}
+    return {row: "l2d" if row == last else names[row] for row in rows if row == last or row in names}
 
 
 def segment_scores_by_label(model: L2D, demos: list[Demo], truth: dict[str, str]) -> dict[str, np.ndarray]:
@@ -114,6 +129,7 @@ def run(path: Path, seeds: list[int], base: L2DConfig, log) -> dict:
     blind = {name: [Demo(d.name, d.obs, d.actions) for d in demos] for name, demos in split.items()}
     result = {"ablation": {}, "unseen": {}, "familiar": {}, "seconds": {}}
     rows = ablation_configs(base)
+    names = unseen_names(list(rows), base)
     for seed in seeds:
         for row, build in rows.items():
             started = time.monotonic()
@@ -123,9 +139,7 @@ def run(path: Path, seeds: list[int], base: L2DConfig, log) -> dict:
             result["seconds"].setdefault(row, []).append(time.monotonic() - started)
             chosen = _selection(model, blind["unseen_unknown"], truth)
             result.setdefault("ablation_selection", {}).setdefault(row, []).append(chosen)
-            name = FROM_ABLATION.get(row)
-            if name == PUBLISHED and TREMOR_ROW not in rows:  # no tremor pairs: this row is L2D itself
-                name = "l2d"
+            name = names.get(row)
             if name:
                 result["unseen"].setdefault(name, []).append(chosen)
             log(f"seed {seed} {row}: total {distances['total']:.3f}, {chosen['composition']} "
@@ -160,6 +174,7 @@ def markdown(title: str, result: dict, seeds: list[int], base: L2DConfig) -> str
              f"{' + actions' if base.use_actions else ''}; "
              f"encoder {'fine-tuned with' if base.train_encoder_with_critic else 'frozen for'} the critic; "
              f"synthetic tremor pairs: {f'{base.tremor_pairs:g} per labelled pair' if base.tremor_pairs else 'none'}; "
+             f"ensemble of {base.ensemble_size}; "
              "mean ± standard deviation over seeds. Paper's figures (robomimic Square MH) in brackets.", "",
              "## Table 1: ablation, unseen demonstrators (Wasserstein distances, standardised scores)", "",
              "| method | good vs okay | good vs bad | okay vs bad | total | good of 50 | fit seconds |",
@@ -177,7 +192,7 @@ def markdown(title: str, result: dict, seeds: list[int], base: L2DConfig) -> str
         lines += ["", f"## {name}: composition of the top {TOP_K} chosen from {key}_unknown ({unit})", "",
                   "| method | good | okay | bad | ROC-AUC good vs rest | paper good / okay / bad |",
                   "| --- | --- | --- | --- | --- | --- |"]
-        first = [m for m in ("l2d", PUBLISHED, "preference", "preference + tremor pairs")
+        first = [m for m in ("l2d", ONE_MODEL, PUBLISHED, "preference", "preference + tremor pairs")
                  if m in result[key]]
         for method in first + [m for m in result[key] if m not in first]:
             runs = result[key][method]

@@ -332,14 +332,16 @@ def test_the_critic_stage_fine_tunes_the_encoder_unless_told_to_freeze_it():
                   "good" if i % 2 else "bad") for i in range(6)]
     # tremor pairs on, so both the fine-tuned and the frozen path train with them too
     no_contrastive = L2DConfig(obs_keys=("x",), tremor_key="x", tremor_pairs=0.5, contrastive_steps=0,
-                               critic_steps=5, num_segments=50, segment_length=8, device="cpu")
+                               critic_steps=5, num_segments=50, segment_length=8, device="cpu", ensemble_size=1)
 
     def encoder_moved(config: L2DConfig) -> bool:
+        from worker.l2d.member import build_networks
+
         model = L2D(config).fit(demos)
-        untouched = L2D(config)
-        untouched._build(model.spec.width(model.normalizer))  # the same seed: the weights fit() started from
-        return any(not torch.equal(a, b) for a, b in zip(model.encoder.state_dict().values(),
-                                                          untouched.encoder.state_dict().values()))
+        # the same seed: the weights fit() started from
+        untouched, _ = build_networks(config, model.spec.width(model.normalizer), torch.device("cpu"))
+        return any(not torch.equal(a, b) for a, b in zip(model.members[0].encoder.state_dict().values(),
+                                                          untouched.state_dict().values()))
 
     assert encoder_moved(no_contrastive)  # the default: the critic's gradients reach the encoder
     assert not encoder_moved(no_contrastive.replace(train_encoder_with_critic=False))

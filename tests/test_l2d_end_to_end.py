@@ -17,8 +17,9 @@ from worker.l2d.pipeline import L2D
 
 pytestmark = pytest.mark.slow
 SMALL = L2DConfig(contrastive_steps=200, critic_steps=300, num_segments=4000, seed=0, device="cpu")
-# 18 unseen demos, 6 good: a model that learned nothing lands near 0.5. Measured (one-off script): 0.875; with
-# shuffled labels 0.444, reversed 0.403; without tremor pairs 0.694 (seed 0) and 0.528 (seed 1).
+# 18 unseen demos, 6 good: a model that learned nothing lands near 0.5. Measured (one-off script), with the
+# default ensemble of 3: 0.792; with shuffled labels 0.528, reversed 0.472. One model (seed 0): 0.875, shuffled
+# 0.444, reversed 0.403; one model without tremor pairs: 0.694 (seed 0) and 0.528 (seed 1).
 BOUND = 0.75
 
 

@@ -73,10 +73,20 @@ def test_fit_refuses_methods_that_keep_no_model(lift_file, tmp_path):
     assert not (tmp_path / "m").exists()
 
 
-
 def test_obs_keys_without_the_tremor_key_train_without_tremor_pairs_and_say_so(lift_file):
     result = run("rank", lift_file, "--train-filter", "familiar_known", "--filter", "familiar_unknown",
                  "--top-k", 5, "--json", "--obs-key", "object", *QUICK)
     assert result.exit_code == 0, result.output
     assert "no synthetic tremor pairs: robot0_eef_pos is not among the obs keys" in result.stderr
     assert len(json.loads(result.stdout)["selected"]) == 5
+
+
+def test_ensemble_size_sets_how_many_models_fit_trains(lift_file, tmp_path):
+    fitted = run("fit", lift_file, "--filter", "familiar_known", "--out", tmp_path / "m", "--ensemble-size", 2, *QUICK)
+    assert fitted.exit_code == 0, fitted.output
+    assert json.loads((tmp_path / "m" / "model.json").read_text())["config"]["ensemble_size"] == 2
+    ranked = run("rank", lift_file, "--model", tmp_path / "m", "--filter", "familiar_unknown", "--top-k", 5, "--json")
+    assert ranked.exit_code == 0 and len(json.loads(ranked.stdout)["selected"]) == 5
+    refused = run("fit", lift_file, "--filter", "familiar_known", "--out", tmp_path / "n", "--ensemble-size", 0)
+    assert refused.exit_code == 2 and "--ensemble-size" in refused.stderr
+    assert not (tmp_path / "n").exists()

@@ -38,7 +38,7 @@ from worker.recording import (
 )
 
 RERUN = shutil.which("rerun") or str(Path(__file__).resolve().parents[1] / ".venv" / "bin" / "rerun")
-TINY = L2DConfig(contrastive_steps=20, critic_steps=40, num_segments=1000, device="cpu")
+TINY = L2DConfig(contrastive_steps=20, critic_steps=40, num_segments=1000, device="cpu", ensemble_size=1)
 
 
 # --------------------------------------------------------------------------- reading a recording back

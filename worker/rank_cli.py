@@ -32,8 +32,15 @@ ObsKeys = Annotated[list[str] | None, typer.Option(
     "--obs-key", help="An obs/ key to learn from (repeat it); default: eef pos and quat, gripper, object.")]
 
 
-def _config(steps: int | None, seed: int, device: str, obs_keys: list[str] | None = None) -> L2DConfig:
+EnsembleSize = Annotated[int | None, typer.Option(
+    min=1, help="Models trained from different seeds, their scores averaged (default 3; 1 is fastest).")]
+
+
+def _config(steps: int | None, seed: int, device: str, obs_keys: list[str] | None = None,
+            ensemble_size: int | None = None) -> L2DConfig:
     config = L2DConfig(seed=seed, device=device)
+    if ensemble_size is not None:
+        config = config.replace(ensemble_size=ensemble_size)
     if obs_keys:
         config = config.replace(obs_keys=tuple(obs_keys))
         if config.tremor_key not in config.obs_keys:  # the CLI has no flag for it: say so, and train without
@@ -83,6 +90,7 @@ def fit(
     seed: Annotated[int, typer.Option(help="Seed: the same seed gives the same model.")] = 0,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
     obs_key: ObsKeys = None,
+    ensemble_size: EnsembleSize = None,
 ) -> None:
     """Train a quality model on the labeled demos of a filter key and save it."""
     from worker.l2d.pipeline import NotEnoughLabels  # torch: imported only when a command runs
@@ -91,7 +99,7 @@ def fit(
         _fail(f"method {method!r} keeps no trained model; use one of {', '.join(SAVABLE)}, or rank in one go "
               f"with `discern rank DATA --train-filter KEY --filter KEY2 --method {method}`")
     try:
-        model = make_method(method, _config(steps, seed, device, obs_key))
+        model = make_method(method, _config(steps, seed, device, obs_key, ensemble_size))
         _train(model, _labeled(data, filter_key, model.config.obs_keys))
     except (DemoFileError, NotEnoughLabels, ValueError) as e:
         _fail(str(e))
@@ -111,6 +119,7 @@ def rank(
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")] = False,
     obs_key: ObsKeys = None,
+    ensemble_size: EnsembleSize = None,
 ) -> None:
     """Rank the demos of a filter key, best first, and select the top K."""
     from worker.l2d.pipeline import L2D, NotEnoughLabels  # torch: imported only when a command runs
@@ -123,7 +132,7 @@ def rank(
         if model_dir is not None:
             model = L2D.load_any(model_dir, device=device)
         else:
-            config = _config(steps, seed, device, obs_key)
+            config = _config(steps, seed, device, obs_key, ensemble_size)
             model = make_method(method, config)
             _train(model, _labeled(data, train_filter, config.obs_keys))
         obs_keys = model.config.obs_keys if hasattr(model, "config") else _config(steps, seed, device, obs_key).obs_keys

@@ -20,7 +20,7 @@ from worker.l2d.config import L2DConfig
 # Fields that must be at least 1 (counts and sizes); every other int must be >= 0 (numpy refuses negative seeds).
 _POSITIVE = {"num_segments", "segment_length", "initial_segment_length", "final_segment_length",
              "embedding_size", "hidden_size", "attention_heads", "critic_steps", "batch_size",
-             "min_demos_per_level", "cpu_threads"}
+             "min_demos_per_level", "cpu_threads", "ensemble_size", "ensemble_processes"}
 _STRICTLY_POSITIVE_FLOAT = {"learning_rate", "contrastive_learning_rate", "gmm_segments_factor"}
 _CHOICES = {"scoring": ("mean_critic", "fraction_good", "rank_gmm"),
             "gmm_assignment": ("monotone", "most_probable"), "device": ("auto", "cpu", "cuda")}

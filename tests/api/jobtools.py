@@ -18,7 +18,9 @@ import numpy as np
 from worker.demofile import DemoFile, validate
 
 # A few seconds of training on the 36-demo Lift file; far too little to rank well, enough to run every stage.
-TINY = {"contrastive_steps": 10, "critic_steps": 20, "num_segments": 400, "device": "cpu"}
+# One model rather than the default ensemble: tests/test_l2d_ensemble.py covers that, and the jobs tests' LONG
+# trains two members in processes, so a cancel or a shutdown is seen to stop them.
+TINY = {"contrastive_steps": 10, "critic_steps": 20, "num_segments": 400, "device": "cpu", "ensemble_size": 1}
 # The synthetic test files hold only these two of the default obs keys.
 SMALL_FILE_KEYS = ["robot0_eef_pos", "object"]
 

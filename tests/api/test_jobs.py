@@ -4,6 +4,7 @@ the test process (queue.run_pending), and the job row's life: atomic claims, sta
 from __future__ import annotations
 
 import json
+import multiprocessing
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -30,7 +31,7 @@ from worker.tasks import JobRunner, output_prefix
 
 SMALL = {**TINY, "obs_keys": SMALL_FILE_KEYS}
 # Long enough to be caught running; small batches make each step quick, so it stops soon after a cancel.
-LONG = {**SMALL, "contrastive_steps": 5000, "batch_size": 8}
+LONG = {**SMALL, "contrastive_steps": 5000, "batch_size": 8, "ensemble_size": 2, "ensemble_processes": 2}
 
 
 @dataclass
@@ -291,6 +292,7 @@ def test_bad_job_requests_change_nothing(jobs: Jobs, demo_file: Path) -> None:
          "tremor_scale: must be two numbers, low and high, with 0 < low <= high"),
         ({"dataset_id": ds, "hyperparameters": {**SMALL, "tremor_correlation": 1}}, 422,
          "tremor_correlation: must be between 0 and 0.99"),
+        ({"dataset_id": ds, "hyperparameters": {**SMALL, "ensemble_size": 0}}, 422, "ensemble_size: must be at least 1"),
         ({"dataset_id": ds, "hyperparameters": TINY}, 422, "lacks the obs keys to train on: robot0_eef_quat"),
         ({"dataset_id": ds, "method": "oracle", "hyperparameters": SMALL}, 422, "method: unknown or unsupported"),
         ({"dataset_id": ds, "hyperparameters": {**SMALL, "min_demos_per_level": 3}}, 422,
@@ -386,6 +388,7 @@ def test_cancel_queued_and_running_jobs(jobs: Jobs, demo_file: Path) -> None:
     _running(jobs, running["id"])
     assert jobs.post(f"/jobs/{running['id']}/cancel").json()["status"] == "cancelled"
     worker.join(timeout=60)  # training stopped at its next step, long before its 5000 steps
+    assert not multiprocessing.active_children()  # the ensemble members' processes with it
     final = jobs.job(running["id"])
     assert (final["status"], final["attempts"], final["metrics"]) == ("cancelled", 1, None)
     with jobs.api.database.engine.connect() as connection:
@@ -401,6 +404,7 @@ def test_a_stopping_worker_gives_its_job_back(jobs: Jobs, demo_file: Path) -> No
     _running(jobs, job["id"])
     jobs.runner.shutting_down.set()  # what SIGTERM / SIGINT do in `discern worker`
     worker.join(timeout=60)
+    assert not multiprocessing.active_children()
     back = jobs.job(job["id"])
     assert (back["status"], back["attempts"], back["worker"]) == ("queued", 0, None)
     assert "shut down" in back["message"]

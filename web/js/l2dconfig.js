@@ -11,6 +11,7 @@ export const NUMBER_FIELDS = [
   { name: 'batch_size', label: 'Batch size', step: 1, min: 1 },
   { name: 'learning_rate', label: 'Critic learning rate', step: 'any', min: 0 },
   { name: 'tremor_pairs', label: 'Tremor pairs', step: 'any', min: 0, help: 'per labelled pair in a critic batch, a segment ranked above its copy with a hand tremor added; 0 turns them off' },
+  { name: 'ensemble_size', label: 'Ensemble size', step: 1, min: 1, help: 'models trained from different seeds, their scores averaged for a steadier ranking; they train side by side, one per CPU core' },
   { name: 'min_demos_per_level', label: 'Minimum demos per level', step: 1, min: 1, help: 'fewer labels in a level refuse the job' },
 ];
 

@@ -1,8 +1,8 @@
 """The two learned baselines of the paper, built from L2D's own parts so they differ only where stated.
 
 - Preference (a T-REX-style adaptation): the Bradley-Terry critic trained end to end on raw segments; no
-  contrastive stage, no position encoding, no synthetic tremor pairs. This is also the first row of the ablation
-  (Table 1).
+  contrastive stage, no position encoding, no synthetic tremor pairs, one model rather than an ensemble. This is
+  also the first row of the ablation (Table 1).
 - Contrastive (after Du et al.): the triplet encoder trained on quality sets (S1), demos scored by the cosine
   similarity of their segment embeddings to the good set's mean embedding; no critic, no GMM.
 """
@@ -25,7 +25,8 @@ from worker.l2d.segments import SegmentBank, scoring_starts
 
 def preference_config(config: L2DConfig | None = None) -> L2DConfig:
     return (config or L2DConfig()).replace(use_s1=False, use_s2=False, position_encoding=False,
-                                           train_encoder_with_critic=True, tremor_pairs=0.0)
+                                           train_encoder_with_critic=True, tremor_pairs=0.0,
+                                           ensemble_size=1)
 
 
 class PreferenceRanker(L2D):

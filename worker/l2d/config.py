@@ -63,6 +63,11 @@ class L2DConfig:
     tremor_key: str = "robot0_eef_pos"
     tremor_scale: tuple[float, float] = (0.3, 1.5)
     tremor_correlation: float = 0.8
+    # Departure: an ensemble of `ensemble_size` encoder-critic pairs, each trained from its own seed (member 0
+    # from `seed`), scoring a segment by their mean standardised critic score. On CPU, `ensemble_processes`
+    # members train at once, each in a process of its own (None: as many as there are usable cores).
+    ensemble_size: int = 3
+    ensemble_processes: int | None = None
     # -- GMM and scoring (section 4, last two paragraphs)
     gmm_segments_factor: float = 4.0  # k in ceil(L / L1 * k)
     # Departure: "monotone" labels each segment by the GMM's boundaries between neighbouring components, so a

@@ -23,6 +23,7 @@ import torch
 
 from worker.l2d.data import RANK, DemoScore
 from worker.l2d.gmm import QualityGMM
+from worker.l2d.member import Member
 from worker.l2d.segments import SegmentBank, scoring_starts
 
 
@@ -47,17 +48,26 @@ def critic_scores(encoder, critic, segments: np.ndarray, device: torch.device, c
     return np.concatenate(out) if out else np.zeros(0, dtype=np.float32)
 
 
-def timelines(names: Sequence[str], features: Sequence[np.ndarray], encoder, critic, gmm: QualityGMM,
+def ensemble_scores(members: Sequence[Member], segments: np.ndarray, device: torch.device) -> np.ndarray:
+    """The members' mean standardised critic score of each segment."""
+    return np.mean([(critic_scores(m.encoder, m.critic, segments, device) - m.offset) / m.scale
+                    for m in members], axis=0).astype(np.float32)
+
+
+def scoring_segments(features: Sequence[np.ndarray], segment_length: int,
+                     factor: float) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Every scoring segment of every demo, (N, L, D), and each demo's segment starts."""
+    bank = SegmentBank(features, segment_length)
+    starts = [scoring_starts(len(f), segment_length, factor) for f in features]
+    demo_index = np.concatenate([np.full(len(s), i) for i, s in enumerate(starts)])
+    return bank.cut(demo_index, np.concatenate(starts)), starts
+
+
+def timelines(names: Sequence[str], features: Sequence[np.ndarray], members: Sequence[Member], gmm: QualityGMM,
               segment_length: int, factor: float, device: torch.device) -> list[SegmentScores]:
     """Score every scoring segment of every demo."""
-    bank = SegmentBank(features, segment_length)
-    demo_index, starts = [], []
-    for i, f in enumerate(features):
-        s = scoring_starts(len(f), segment_length, factor)
-        demo_index.append(np.full(len(s), i))
-        starts.append(s)
-    demo_index, starts_all = np.concatenate(demo_index), np.concatenate(starts)
-    scores = critic_scores(encoder, critic, bank.cut(demo_index, starts_all), device)
+    segments, starts = scoring_segments(features, segment_length, factor)
+    scores = ensemble_scores(members, segments, device)
     labels = gmm.assign(scores) if len(scores) else []
     out, at = [], 0
     for name, f, s in zip(names, features, starts):
