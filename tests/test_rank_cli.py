@@ -87,6 +87,9 @@ def test_ensemble_size_sets_how_many_models_fit_trains(lift_file, tmp_path):
     assert json.loads((tmp_path / "m" / "model.json").read_text())["config"]["ensemble_size"] == 2
     ranked = run("rank", lift_file, "--model", tmp_path / "m", "--filter", "familiar_unknown", "--top-k", 5, "--json")
     assert ranked.exit_code == 0 and len(json.loads(ranked.stdout)["selected"]) == 5
+    baseline = run("fit", lift_file, "--filter", "familiar_known", "--out", tmp_path / "p", "--method", "preference",
+                   "--ensemble-size", 2, *QUICK)
+    assert baseline.exit_code == 0 and "--ensemble-size applies to l2d only: preference trains one model" in baseline.stderr
     refused = run("fit", lift_file, "--filter", "familiar_known", "--out", tmp_path / "n", "--ensemble-size", 0)
     assert refused.exit_code == 2 and "--ensemble-size" in refused.stderr
     assert not (tmp_path / "n").exists()

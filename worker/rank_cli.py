@@ -37,9 +37,11 @@ EnsembleSize = Annotated[int | None, typer.Option(
 
 
 def _config(steps: int | None, seed: int, device: str, obs_keys: list[str] | None = None,
-            ensemble_size: int | None = None) -> L2DConfig:
+            ensemble_size: int | None = None, method: str = "l2d") -> L2DConfig:
     config = L2DConfig(seed=seed, device=device)
     if ensemble_size is not None:
+        if method != "l2d" and ensemble_size > 1:
+            err.print(f"--ensemble-size applies to l2d only: {method} trains one model")
         config = config.replace(ensemble_size=ensemble_size)
     if obs_keys:
         config = config.replace(obs_keys=tuple(obs_keys))
@@ -99,7 +101,7 @@ def fit(
         _fail(f"method {method!r} keeps no trained model; use one of {', '.join(SAVABLE)}, or rank in one go "
               f"with `discern rank DATA --train-filter KEY --filter KEY2 --method {method}`")
     try:
-        model = make_method(method, _config(steps, seed, device, obs_key, ensemble_size))
+        model = make_method(method, _config(steps, seed, device, obs_key, ensemble_size, method))
         _train(model, _labeled(data, filter_key, model.config.obs_keys))
     except (DemoFileError, NotEnoughLabels, ValueError) as e:
         _fail(str(e))
@@ -132,7 +134,7 @@ def rank(
         if model_dir is not None:
             model = L2D.load_any(model_dir, device=device)
         else:
-            config = _config(steps, seed, device, obs_key, ensemble_size)
+            config = _config(steps, seed, device, obs_key, ensemble_size, method)
             model = make_method(method, config)
             _train(model, _labeled(data, train_filter, config.obs_keys))
         obs_keys = model.config.obs_keys if hasattr(model, "config") else _config(steps, seed, device, obs_key).obs_keys

@@ -5,7 +5,8 @@ contrastive + 1000 critic steps) was measured with `bench/l2d_budget.py` on gene
 demonstrators, seeds 0-2, encoder fine-tuned: budgets 250 / 500 / 1000 / 2000 critic steps reached ROC-AUC
 0.880 / 0.947 / 0.961 / 0.973 (34.0 / 40.3 / 41.7 / 43.7 good demos in the top 50) in 37 / 71 / 124 / 233 s
 per fit of 150 demos on one thread; 1000 keeps a fit near two minutes. Besides the budget, the derivative
-channels, the fine-tuned encoder, the synthetic tremor pairs and the scoring, everything is as published.
+channels, the fine-tuned encoder, the synthetic tremor pairs, the ensemble and the scoring, everything is as
+published.
 """
 
 from __future__ import annotations
@@ -64,8 +65,11 @@ class L2DConfig:
     tremor_scale: tuple[float, float] = (0.3, 1.5)
     tremor_correlation: float = 0.8
     # Departure: an ensemble of `ensemble_size` encoder-critic pairs, each trained from its own seed (member 0
-    # from `seed`), scoring a segment by their mean standardised critic score. On CPU, `ensemble_processes`
-    # members train at once, each in a process of its own (None: as many as there are usable cores).
+    # from `seed`), scoring a segment by their mean standardised critic score. bench/l2d_ensemble.py, seed 0,
+    # mean good demos in the top 50 over every subset of its 4 members, one model against three: generated Lift
+    # unseen 45.75 against 48.25, the same split swapped 40.75 against 43.75, familiar 44.25 against 46.5; see
+    # the README for Square and the rest. On CPU, `ensemble_processes` members train at once, each in a process
+    # of its own (None: as many as there are usable cores).
     ensemble_size: int = 3
     ensemble_processes: int | None = None
     # -- GMM and scoring (section 4, last two paragraphs)

@@ -1,8 +1,8 @@
 """Training L2D's ensemble members, one after another or side by side in processes of their own.
 
-Not in the paper. A single L2D model's selection moves with its seed: on generated Lift's unseen split, seeds
-0-3 chose 45, 46, 46 and 49 good demos of 50; the mean standardised score of several independently seeded
-members is steadier and better than its members (see L2DConfig.ensemble_size). Members share nothing while they
+Not in the paper. A single L2D model's selection moves with its seed: on generated Lift's unseen split, the
+four members of seed 0 chose 44 to 48 good demos of 50 on their own, any three of them together 47 to 50
+(`bench/l2d_ensemble.py`; see L2DConfig.ensemble_size). Members share nothing while they
 train, so on a CPU they run in parallel processes (spawned, one torch thread each) and the ensemble costs about
 one model's time per `ensemble_processes` members. Each member is seeded on its own, so the result does not
 depend on how many processes trained it.
