@@ -1,7 +1,7 @@
 """The paper's tables on generated Lift and Square (and, unchanged, on a real robomimic MH file).
 
     python bench/paper.py [--seeds 0 1 2] [--tasks lift square] [--mh PATH/TO/square_mh.hdf5] [--steps N]
-                          [--config '{"use_velocities": false}']
+                          [--config '{"use_velocities": false}'] [--rows "Preference" "+ ensemble of 3"]
 
 - Table 1, ablation (unseen demonstrators): Wasserstein distances between the critic's segment-score
   distributions of the unknown demos' true labels, and the good demos among the 50 chosen, for Preference, +S1,
@@ -12,6 +12,9 @@
   published, L2D as one model and the preference baseline with tremor pairs, so each departure's share of the
   lead shows.
 `--config '{"tremor_pairs": 0, "ensemble_size": 1}'` leaves Discern's rows out; L2D is then the paper's.
+`--rows` reruns only the named Table 1 rows (the baselines and the familiar table always run) and keeps the
+other rows from the saved bench/results/paper_<task>.json, which must hold the same seeds and config: every
+row is seeded and deterministic on CPU, so a row that did not change need not be paid for again.
 Means and spreads (standard deviation) over the seeds, beside the paper's figures. Datasets are generated into
 bench/data/ when missing (`bench/sim_separability.py` makes the same files). Writes bench/results/paper_*.md.
 """
@@ -120,7 +123,7 @@ def paper_splits(masks: dict[str, list[str]]) -> dict[str, list[str]]:
             "familiar_unknown": [d for d in everything if d not in known]}
 
 
-def run(path: Path, seeds: list[int], base: L2DConfig, log) -> dict:
+def run(path: Path, seeds: list[int], base: L2DConfig, log, only: Sequence[str] | None = None) -> dict:
     with DemoFile(path) as f:
         truth = labels_from_masks(f.masks)
         names = paper_splits(f.masks)
@@ -128,7 +131,7 @@ def run(path: Path, seeds: list[int], base: L2DConfig, log) -> dict:
     # The methods see the unknown demos without labels; only the oracle is handed them.
     blind = {name: [Demo(d.name, d.obs, d.actions) for d in demos] for name, demos in split.items()}
     result = {"ablation": {}, "unseen": {}, "familiar": {}, "seconds": {}}
-    rows = ablation_configs(base)
+    rows = {row: build for row, build in ablation_configs(base).items() if only is None or row in only}
     names = unseen_names(list(rows), base)
     for seed in seeds:
         for row, build in rows.items():
@@ -159,6 +162,34 @@ def run(path: Path, seeds: list[int], base: L2DConfig, log) -> dict:
             result["familiar"].setdefault(method, []).append(_selection(model, demos, truth))
             log(f"seed {seed} familiar {method}: {result['familiar'][method][-1]['composition']}")
     return result
+
+
+def check_mergeable(saved: dict, seeds: list[int], config: dict) -> None:
+    """Refuse, before any training, to mix rows of other seeds or another config into one table."""
+    if saved.get("seeds") != seeds:
+        raise SystemExit(f"--rows: the saved results are for seeds {saved.get('seeds')}, not {seeds}; "
+                         "pass those seeds or run every row")
+    if "config" in saved and saved["config"] != config:
+        changed = sorted(k for k in config if saved["config"].get(k) != config[k])
+        raise SystemExit(f"--rows: the saved results were made with another config ({', '.join(changed)} "
+                         "differ); run every row")
+
+
+def merge(saved: dict, fresh: dict, base: L2DConfig) -> dict:
+    """`saved` with the rows and methods that `fresh` reran replaced, in Table 1's order; the unseen table's
+    L2D-row entries are derived again from the rows, since which row is called `l2d` depends on `base`."""
+    order = list(ablation_configs(base))
+    merged = {"seeds": fresh["seeds"], "config": fresh["config"]}
+    for table in ("ablation", "ablation_selection", "seconds"):
+        both = {**saved.get(table, {}), **fresh[table]}
+        merged[table] = {row: both[row] for row in order if row in both}
+    row_names = set(unseen_names(order, base).values()) | {"l2d", PUBLISHED, ONE_MODEL}
+    for table in ("unseen", "familiar"):
+        merged[table] = {**saved.get(table, {}), **fresh[table]}
+    merged["unseen"] = {m: runs for m, runs in merged["unseen"].items() if m not in row_names}
+    for row, name in unseen_names(list(merged["ablation_selection"]), base).items():
+        merged["unseen"][name] = merged["ablation_selection"][row]
+    return merged
 
 
 def _selection(model, demos: list[Demo], truth: dict[str, str]) -> dict:
@@ -211,12 +242,26 @@ def main() -> None:
     parser.add_argument("--data-dir", type=Path, default=HERE / "data")
     parser.add_argument("--render", action="store_true",
                         help="rewrite bench/results/paper_<task>.md from its .json instead of running")
+    parser.add_argument("--rows", nargs="+", metavar="ROW",
+                        help="rerun only these Table 1 rows and keep the others from the saved results")
     parser.add_argument("--config", default="{}", help="L2DConfig fields as JSON, for every method, e.g. "
                         "'{\"use_velocities\": false}'")
     args = parser.parse_args()
     base = L2DConfig.from_json({"device": "auto", **json.loads(args.config)})
     if args.steps:
         base = base.replace(critic_steps=args.steps, contrastive_steps=max(1, args.steps // 2))
+    unknown_rows = sorted(set(args.rows or ()) - set(ablation_configs(base)))
+    if unknown_rows:
+        parser.error(f"--rows: no such row {', '.join(map(repr, unknown_rows))}; "
+                     f"rows: {', '.join(map(repr, ablation_configs(base)))}")
+    config = json.loads(json.dumps(base.to_json()))  # as the saved file holds it: lists, not tuples
+    earlier: dict[str, dict] = {}  # with --rows, each dataset's saved results, checked before any work
+    for name in [args.mh.stem] if args.mh else args.tasks if args.rows else []:
+        saved = HERE / "results" / f"paper_{name}.json"
+        if not saved.exists():
+            raise SystemExit(f"--rows: no saved results in {saved} to keep the other rows from")
+        earlier[name] = json.loads(saved.read_text())
+        check_mergeable(earlier[name], args.seeds, config)
     datasets = [(args.mh.stem, args.mh)] if args.mh else []
     for task in [] if args.mh else args.tasks:
         path = args.data_dir / f"{task}_mh_50x6_seed0.hdf5"
@@ -237,14 +282,17 @@ def main() -> None:
             continue
         result: dict = {}
         for done, seed in enumerate(args.seeds, 1):  # the tables are rewritten after every seed
-            one = run(path, [seed], base, log=lambda m, n=name: print(f"[{n}] {m}", flush=True))
+            one = run(path, [seed], base, log=lambda m, n=name: print(f"[{n}] {m}", flush=True), only=args.rows)
             for table, rows in one.items():
                 for row, runs in rows.items():
                     result.setdefault(table, {}).setdefault(row, []).extend(runs)
-            result["seeds"] = args.seeds[:done]
-            text = markdown(f"Paper tables on {name} ({path.name})", result, result["seeds"], base)
+            result["seeds"], result["config"] = args.seeds[:done], config
+            if name in earlier and done < len(args.seeds):
+                continue  # rows of some seeds cannot sit beside the saved rows of all of them
+            whole = merge(earlier[name], result, base) if name in earlier else result
+            text = markdown(f"Paper tables on {name} ({path.name})", whole, whole["seeds"], base)
             (HERE / "results" / f"paper_{name}.md").write_text(text)
-            saved.write_text(json.dumps(result, indent=1))
+            saved.write_text(json.dumps(whole, indent=1))
         print(text)
 
 

@@ -16,10 +16,12 @@ from worker.l2d.metrics import roc_auc_good_vs_rest
 from worker.l2d.pipeline import L2D
 
 pytestmark = pytest.mark.slow
-SMALL = L2DConfig(contrastive_steps=200, critic_steps=300, num_segments=4000, seed=0, device="cpu")
-# 18 unseen demos, 6 good: a model that learned nothing lands near 0.5. Measured (one-off script), with the
-# default ensemble of 3: 0.792; with shuffled labels 0.528, reversed 0.472. One model (seed 0): 0.875, shuffled
-# 0.444, reversed 0.403; one model without tremor pairs: 0.694 (seed 0) and 0.528 (seed 1).
+# An ensemble of two, so each fit is one round of member processes on CI's 2 cores (the default 3 takes two).
+SMALL = L2DConfig(contrastive_steps=200, critic_steps=300, num_segments=4000, seed=0, device="cpu", ensemble_size=2)
+# 18 unseen demos, 6 good: a model that learned nothing lands near 0.5. Measured (one-off script), with this
+# ensemble of 2: 0.806; with shuffled labels 0.472, reversed 0.444. The default ensemble of 3: 0.792, 0.528,
+# 0.472. One model (seed 0): 0.875, shuffled 0.444, reversed 0.403; one model without tremor pairs: 0.694 (seed 0)
+# and 0.528 (seed 1).
 BOUND = 0.75
 
 

@@ -11,7 +11,8 @@ from server.cli import app
 
 pytestmark = pytest.mark.slow
 runner = CliRunner()
-QUICK = ["--steps", "20", "--seed", "1"]
+# One model keeps these contract tests fast; the ensemble test below asks for two (a later flag wins).
+QUICK = ["--steps", "20", "--seed", "1", "--ensemble-size", "1"]
 
 
 def run(*args):
@@ -82,13 +83,13 @@ def test_obs_keys_without_the_tremor_key_train_without_tremor_pairs_and_say_so(l
 
 
 def test_ensemble_size_sets_how_many_models_fit_trains(lift_file, tmp_path):
-    fitted = run("fit", lift_file, "--filter", "familiar_known", "--out", tmp_path / "m", "--ensemble-size", 2, *QUICK)
+    fitted = run("fit", lift_file, "--filter", "familiar_known", "--out", tmp_path / "m", *QUICK, "--ensemble-size", 2)
     assert fitted.exit_code == 0, fitted.output
     assert json.loads((tmp_path / "m" / "model.json").read_text())["config"]["ensemble_size"] == 2
     ranked = run("rank", lift_file, "--model", tmp_path / "m", "--filter", "familiar_unknown", "--top-k", 5, "--json")
     assert ranked.exit_code == 0 and len(json.loads(ranked.stdout)["selected"]) == 5
     baseline = run("fit", lift_file, "--filter", "familiar_known", "--out", tmp_path / "p", "--method", "preference",
-                   "--ensemble-size", 2, *QUICK)
+                   *QUICK, "--ensemble-size", 2)
     assert baseline.exit_code == 0 and "--ensemble-size applies to l2d only: preference trains one model" in baseline.stderr
     refused = run("fit", lift_file, "--filter", "familiar_known", "--out", tmp_path / "n", "--ensemble-size", 0)
     assert refused.exit_code == 2 and "--ensemble-size" in refused.stderr
