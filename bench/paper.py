@@ -164,8 +164,9 @@ def run(path: Path, seeds: list[int], base: L2DConfig, log, only: Sequence[str] 
     return result
 
 
-def check_mergeable(saved: dict, seeds: list[int], config: dict) -> None:
-    """Refuse, before any training, to mix rows of other seeds or another config into one table."""
+def check_mergeable(saved: dict, seeds: list[int], config: dict, rows: Sequence[str]) -> None:
+    """Refuse, before any training, to mix rows of other seeds or another config into one table, or to drop
+    saved rows this version of the table does not have (a renamed row, say)."""
     if saved.get("seeds") != seeds:
         raise SystemExit(f"--rows: the saved results are for seeds {saved.get('seeds')}, not {seeds}; "
                          "pass those seeds or run every row")
@@ -173,6 +174,10 @@ def check_mergeable(saved: dict, seeds: list[int], config: dict) -> None:
         changed = sorted(k for k in config if saved["config"].get(k) != config[k])
         raise SystemExit(f"--rows: the saved results were made with another config ({', '.join(changed)} "
                          "differ); run every row")
+    unknown = [row for row in saved.get("ablation", {}) if row not in rows]
+    if unknown:
+        raise SystemExit(f"--rows: the saved results hold rows this table does not have: "
+                         f"{', '.join(map(repr, unknown))}; run every row")
 
 
 def merge(saved: dict, fresh: dict, base: L2DConfig) -> dict:
@@ -261,7 +266,7 @@ def main() -> None:
         if not saved.exists():
             raise SystemExit(f"--rows: no saved results in {saved} to keep the other rows from")
         earlier[name] = json.loads(saved.read_text())
-        check_mergeable(earlier[name], args.seeds, config)
+        check_mergeable(earlier[name], args.seeds, config, list(ablation_configs(base)))
     datasets = [(args.mh.stem, args.mh)] if args.mh else []
     for task in [] if args.mh else args.tasks:
         path = args.data_dir / f"{task}_mh_50x6_seed0.hdf5"

@@ -40,10 +40,14 @@ def test_rerun_rows_replace_theirs_and_the_rest_are_kept_in_table_order():
     assert merged["familiar"] == {"l2d": [chosen(47)], "naive": [chosen(30)]}
 
 
-def test_saved_results_of_other_seeds_or_another_config_are_refused():
+def test_saved_results_of_other_seeds_another_config_or_unknown_rows_are_refused():
     saved = results({"Preference": 44}, {}, {})
-    check_mergeable(saved, [0], {"seed": 0})
+    rows = ["Preference", ENSEMBLE]
+    check_mergeable(saved, [0], {"seed": 0}, rows)
     with pytest.raises(SystemExit, match=r"saved results are for seeds \[0\], not \[0, 1, 2\]"):
-        check_mergeable(saved, [0, 1, 2], {"seed": 0})
+        check_mergeable(saved, [0, 1, 2], {"seed": 0}, rows)
     with pytest.raises(SystemExit, match=r"another config \(seed differ\)"):
-        check_mergeable(saved, [0], {"seed": 1})
+        check_mergeable(saved, [0], {"seed": 1}, rows)
+    renamed = results({"Preference": 44, "+ tremor pairs (an older name)": 46}, {}, {})
+    with pytest.raises(SystemExit, match=r"rows this table does not have: '\+ tremor pairs \(an older name\)'"):
+        check_mergeable(renamed, [0], {"seed": 0}, rows)  # merging would silently drop it
