@@ -13,7 +13,7 @@
   lead shows.
 `--config '{"tremor_pairs": 0, "ensemble_size": 1}'` leaves Discern's rows out; L2D is then the paper's.
 `--rows` reruns only the named Table 1 rows (the baselines and the familiar table always run) and keeps the
-other rows from the saved bench/results/paper_<task>.json, which must hold the same seeds and config: every
+other rows from the saved bench/results/paper_<task>.json, which must hold the same seeds, config and rows: every
 row is seeded and deterministic on CPU, so a row that did not change need not be paid for again.
 Means and spreads (standard deviation) over the seeds, beside the paper's figures. Datasets are generated into
 bench/data/ when missing (`bench/sim_separability.py` makes the same files). Writes bench/results/paper_*.md.
@@ -261,7 +261,7 @@ def main() -> None:
                      f"rows: {', '.join(map(repr, ablation_configs(base)))}")
     config = json.loads(json.dumps(base.to_json()))  # as the saved file holds it: lists, not tuples
     earlier: dict[str, dict] = {}  # with --rows, each dataset's saved results, checked before any work
-    for name in [args.mh.stem] if args.mh else args.tasks if args.rows else []:
+    for name in ([args.mh.stem] if args.mh else args.tasks) if args.rows else []:
         saved = HERE / "results" / f"paper_{name}.json"
         if not saved.exists():
             raise SystemExit(f"--rows: no saved results in {saved} to keep the other rows from")
