@@ -48,7 +48,9 @@ def _free_port() -> int:
 class Service:
     """`discern serve` on a fresh data directory; its admin token comes from the first-run sign-in URL."""
 
-    def __init__(self, data_dir: Path, extra_env: dict[str, str] | None = None, *, worker: bool = False) -> None:
+    def __init__(self, data_dir: Path, extra_env: dict[str, str] | None = None, *, worker: bool = False,
+                 cwd: Path | None = None) -> None:
+        """`cwd`: run the server package of that checkout (an older commit, to compare) instead of this one."""
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.data_dir = data_dir
@@ -58,7 +60,7 @@ class Service:
         self.env = env
         command = [sys.executable, "-m", "server.cli", "serve", "--worker" if worker else "--no-worker"]
         self.process = subprocess.Popen(command, env=env, text=True, stdout=subprocess.PIPE,
-                                        stderr=subprocess.DEVNULL)
+                                        stderr=subprocess.DEVNULL, cwd=cwd)
         assert self.process.stdout is not None
         self.token = ""
         deadline = time.monotonic() + 120

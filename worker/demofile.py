@@ -33,12 +33,15 @@ from typing import Any, Self
 import h5py
 import numpy as np
 
+from worker.hdf5_guard import DemoFileError, FileLimits, member, member_names, scan_file
+
 __all__ = [
     "ArrayInfo",
     "DemoFile",
     "DemoFileError",
     "DemoInfo",
     "DemoWriter",
+    "FileLimits",
     "add_masks",
     "demo_sort_key",
     "validate",
@@ -46,15 +49,17 @@ __all__ = [
 ]
 
 _DEMO_PREFIX = "demo_"
-_DEMO_NAME = re.compile(r"demo_(\d+)")
+# robomimic's demo_<int>, canonical (no sign, no leading zero, ASCII digits): two names never share a number.
+_DEMO_NAME = re.compile(r"demo_(0|[1-9][0-9]*)")
+MAX_DEMO_NAME = 64
+"""Longest demo group name (the SQL column's width)."""
+_MAX_DEMO_NUMBER = 2**63 - 1
 # Optional per-demo arrays that, when present, must have one entry per time step.
 _OPTIONAL_ARRAYS = ("states", "rewards", "dones")
 # Demo attributes the writers set themselves; callers may not override them.
 _RESERVED_DEMO_ATTRS = ("num_samples", "model_file")
-
-
-class DemoFileError(ValueError):
-    """The file is not a usable robomimic demo file; str(e) names the problem (and the demo/key)."""
+# Widest fixed-length string a mask entry may be stored as (a demo name is at most MAX_DEMO_NAME characters).
+_MAX_MASK_ITEM_BYTES = 4 * MAX_DEMO_NAME
 
 
 @dataclass(frozen=True)
@@ -83,19 +88,27 @@ class DemoInfo:
 
 def demo_sort_key(name: str) -> int:
     """Number of a demo group name ('demo_10' -> 10), so demo_2 sorts before demo_10."""
-    match = _DEMO_NAME.fullmatch(name)
+    match = _DEMO_NAME.fullmatch(name) if len(name) <= MAX_DEMO_NAME else None
     if match is None:
-        raise DemoFileError(f"badly named demo group {name!r}: expected demo_<integer>")
-    return int(match.group(1))
+        shown = name if len(name) <= MAX_DEMO_NAME else f"{name[:MAX_DEMO_NAME]}... ({len(name)} characters)"
+        raise DemoFileError(f"badly named demo group {shown!r}: expected demo_<integer>, the integer without "
+                            f"leading zeros, at most {MAX_DEMO_NAME} characters")
+    number = int(match.group(1))
+    if number > _MAX_DEMO_NUMBER:
+        raise DemoFileError(f"demo group {name!r}: its number is larger than {_MAX_DEMO_NUMBER}")
+    return number
 
 
 # --------------------------------------------------------------------------- helpers
 
 
-def _to_str(value: Any) -> str:
+def _to_str(value: Any, where: str = "a stored string") -> str:
     """Decode a stored string, which h5py may hand back as str, bytes or numpy bytes."""
     if isinstance(value, (bytes, np.bytes_)):
-        return bytes(value).decode("utf-8")
+        try:
+            return bytes(value).decode("utf-8")
+        except UnicodeDecodeError:
+            raise DemoFileError(f"{where} is not valid UTF-8") from None
     return str(value)
 
 
@@ -129,7 +142,7 @@ def _check_member_name(name: str, what: str) -> None:
         raise DemoFileError(f"invalid {what} {name!r}: must be a non-empty name without '/'")
 
 
-def _time_steps(obj: h5py.Dataset, where: str) -> int:
+def _time_steps(obj: Any, where: str) -> int:
     """Length of the time axis of a per-step array; a scalar dataset has none."""
     if not isinstance(obj, h5py.Dataset):
         raise DemoFileError(f"{where} is not a dataset")
@@ -169,26 +182,9 @@ def _open_hdf5(path: Path) -> h5py.File:
 
 def _demo_names(data: h5py.Group) -> list[str]:
     """Demo group names under data/, in numeric order; other members are ignored unless named demo_*."""
-    numbered: list[tuple[int, str]] = []
-    for name in data.keys():
-        if not name.startswith(_DEMO_PREFIX):
-            continue
-        number = demo_sort_key(name)
-        if not isinstance(data.get(name), h5py.Group):
-            raise DemoFileError(f"data/{name} is not a group")
-        numbered.append((number, name))
+    numbered = [(demo_sort_key(name), name) for name in member_names(data, "data")
+                if name.startswith(_DEMO_PREFIX)]
     return [name for _, name in sorted(numbered)]
-
-
-def _decode_names(obj: Any, where: str) -> list[str]:
-    """Demo names from a mask dataset stored as fixed-length bytes, vlen str or vlen bytes."""
-    if not isinstance(obj, h5py.Dataset):
-        raise DemoFileError(f"{where} is not a dataset")
-    if obj.ndim != 1:
-        raise DemoFileError(f"{where} must be a 1-d array of demo names, has shape {obj.shape}")
-    if obj.dtype.kind not in "SOU":
-        raise DemoFileError(f"{where} must hold strings, has dtype {obj.dtype}")
-    return [_to_str(v) for v in obj[()]]
 
 
 def _write_masks(h5file: h5py.File, masks: Mapping[str, Sequence[str]]) -> None:
@@ -205,7 +201,7 @@ def _write_masks(h5file: h5py.File, masks: Mapping[str, Sequence[str]]) -> None:
 
 def _copy_attrs(src: h5py.AttributeManager, dst: h5py.AttributeManager) -> None:
     """Copy attributes keeping their stored HDF5 types (fixed vs variable-length strings, int widths)."""
-    for name in src.keys():
+    for name in list(src.keys()):
         value = src[name]
         try:
             dst.create(name, value, dtype=src.get_id(name).dtype)
@@ -227,28 +223,37 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"env_args value {value!r} of type {type(value).__name__} is not JSON serializable")
 
 
+def _refuse_constant(name: str) -> Any:
+    raise DemoFileError(f"data attr env_args holds {name}, which JSON (and the database) cannot store")
+
+
 # --------------------------------------------------------------------------- reader
 
 
 class DemoFile:
-    """Lazy reader: opens the HDF5 read-only, reads arrays only when asked."""
+    """Lazy reader: opens the HDF5 read-only, reads arrays only when asked.
+
+    Opening reads nothing but the root; a demo is looked up by its name, so one request on a file of
+    100,000 demos costs what it costs on a file of one. Every member is reached through hard links only and
+    every array is checked to live in this file (`worker.hdf5_guard`).
+    """
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
         self._h5 = _open_hdf5(self.path)
         try:
-            data = self._h5.get("data")
+            data = member(self._h5, "data", "the file")
             if data is None:
                 raise DemoFileError("no 'data' group: not a robomimic demo file")
             if not isinstance(data, h5py.Group):
                 raise DemoFileError("'data' is not a group: not a robomimic demo file")
             self._data: h5py.Group = data
-            self._names = _demo_names(data)
         except BaseException:
             self._h5.close()
             raise
-        self._name_set = frozenset(self._names)
         self._infos: dict[str, DemoInfo] = {}
+        self._groups: dict[str, h5py.Group] = {}  # lookups through `member`, once per demo
+        self._members: dict[tuple[str, str], dict[str, h5py.Dataset]] = {}
 
     @classmethod
     def open(cls, path: str | os.PathLike[str]) -> Self:
@@ -270,13 +275,17 @@ class DemoFile:
         self.close()
 
     def __repr__(self) -> str:
-        return f"DemoFile({str(self.path)!r}, {len(self._names)} demos)"
+        return f"DemoFile({str(self.path)!r})"
 
     # ---- file level
 
+    @cached_property
+    def _names(self) -> list[str]:
+        return _demo_names(self._data)
+
     @property
     def demo_names(self) -> list[str]:
-        """Demo names in numeric order (a copy; the scan happens once, on open)."""
+        """Demo names in numeric order (a copy; the group is listed once, when first asked)."""
         return list(self._names)
 
     @cached_property
@@ -286,9 +295,11 @@ class DemoFile:
         if raw is None:
             return None
         try:
-            parsed = json.loads(_to_str(raw))
+            parsed = json.loads(_to_str(raw, "data attr env_args"), parse_constant=_refuse_constant)
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise DemoFileError(f"data attr env_args is not valid JSON: {exc}") from exc
+        except RecursionError:
+            raise DemoFileError("data attr env_args is nested too deeply") from None
         if not isinstance(parsed, dict):
             raise DemoFileError(f"data attr env_args must be a JSON object, got {type(parsed).__name__}")
         return parsed
@@ -299,15 +310,34 @@ class DemoFile:
         raw = self._data.attrs.get("total")
         return None if raw is None else _as_int(raw, "data attr total")
 
-    @cached_property
-    def masks(self) -> dict[str, list[str]]:
-        """Filter key -> demo names, in stored order; {} when the file has no mask group."""
-        group = self._h5.get("mask")
+    def _mask_datasets(self) -> dict[str, h5py.Dataset]:
+        """Filter key -> its 1-d string dataset, unread; {} when the file has no mask group."""
+        group = member(self._h5, "mask", "the file")
         if group is None:
             return {}
         if not isinstance(group, h5py.Group):
             raise DemoFileError("'mask' is not a group")
-        return {key: _decode_names(obj, f"mask/{key}") for key, obj in group.items()}
+        found = {}
+        for key in member_names(group, "mask"):
+            obj = member(group, key, "mask")
+            where = f"mask/{key}"
+            if not isinstance(obj, h5py.Dataset):
+                raise DemoFileError(f"{where} is not a dataset")
+            if obj.ndim != 1:
+                raise DemoFileError(f"{where} must be a 1-d array of demo names, has shape {obj.shape}")
+            if h5py.check_string_dtype(obj.dtype) is None:
+                raise DemoFileError(f"{where} must hold strings, has dtype {obj.dtype}")
+            if obj.dtype.kind == "S" and obj.dtype.itemsize > _MAX_MASK_ITEM_BYTES:
+                raise DemoFileError(f"{where} stores names {obj.dtype.itemsize} bytes wide; demo names are at "
+                                    f"most {MAX_DEMO_NAME} characters")
+            found[key] = obj
+        return found
+
+    @cached_property
+    def masks(self) -> dict[str, list[str]]:
+        """Filter key -> demo names, in stored order; {} when the file has no mask group."""
+        return {key: [_to_str(v, f"a name in mask/{key}") for v in obj[()]]
+                for key, obj in self._mask_datasets().items()}
 
     def mask(self, key: str) -> list[str]:
         """Demo names of one filter key."""
@@ -320,14 +350,24 @@ class DemoFile:
     # ---- per demo
 
     def _demo(self, demo: str) -> h5py.Group:
-        if demo not in self._name_set:
+        cached = self._groups.get(demo)
+        if cached is not None:
+            return cached
+        group = None
+        if isinstance(demo, str) and len(demo) <= MAX_DEMO_NAME and _DEMO_NAME.fullmatch(demo):
+            group = member(self._data, demo, "data")
+        if group is None:
+            names = self._names
             raise DemoFileError(
-                f"unknown demo {demo!r}; the file has {len(self._names)} demos: {_abbreviated(self._names)}"
+                f"unknown demo {demo!r}; the file has {len(names)} demos: {_abbreviated(names)}"
             )
-        return self._data[demo]
+        if not isinstance(group, h5py.Group):
+            raise DemoFileError(f"data/{demo} is not a group")
+        self._groups[demo] = group
+        return group
 
     def _obs_group(self, demo: str) -> h5py.Group:
-        group = self._demo(demo).get("obs")
+        group = member(self._demo(demo), "obs", demo)
         if group is None:
             raise DemoFileError(f"{demo} has no 'obs' group")
         if not isinstance(group, h5py.Group):
@@ -335,19 +375,37 @@ class DemoFile:
         return group
 
     def _actions(self, demo: str) -> h5py.Dataset:
-        actions = self._demo(demo).get("actions")
+        actions = member(self._demo(demo), "actions", demo)
         if actions is None:
             raise DemoFileError(f"{demo} has no 'actions' dataset")
         _time_steps(actions, f"{demo}/actions")
         return actions
 
-    def _optional(self, demo: str, name: str) -> np.ndarray | None:
-        obj = self._demo(demo).get(name)
-        if obj is None:
-            return None
-        if not isinstance(obj, h5py.Dataset):
+    def _optional_dataset(self, demo: str, name: str) -> h5py.Dataset | None:
+        obj = member(self._demo(demo), name, demo)
+        if obj is not None and not isinstance(obj, h5py.Dataset):
             raise DemoFileError(f"{demo}/{name} is not a dataset")
-        return obj[()]
+        return obj
+
+    def _optional(self, demo: str, name: str) -> np.ndarray | None:
+        obj = self._optional_dataset(demo, name)
+        return None if obj is None else obj[()]
+
+    def _obs_members(self, demo: str, group_name: str) -> dict[str, h5py.Dataset]:
+        """The datasets of a demo's obs (or next_obs) group; a member that is not an array is refused."""
+        cached = self._members.get((demo, group_name))
+        if cached is not None:
+            return cached
+        group = self._obs_group(demo) if group_name == "obs" else member(self._demo(demo), group_name, demo)
+        if not isinstance(group, h5py.Group):
+            raise DemoFileError(f"{demo}/{group_name} is not a group")
+        found = {}
+        for key in member_names(group, f"{demo}/{group_name}"):
+            obj = member(group, key, f"{demo}/{group_name}")
+            _time_steps(obj, f"{demo}/{group_name}/{key}")
+            found[key] = obj
+        self._members[(demo, group_name)] = found
+        return found
 
     def info(self, demo: str) -> DemoInfo:
         """Shapes, dtypes and flags of one demo, without reading its arrays."""
@@ -356,9 +414,9 @@ class DemoFile:
             return cached
         group = self._demo(demo)
         actions = self._actions(demo)
-        obs = {
-            key: _array_info(obj, f"{demo}/obs/{key}") for key, obj in self._obs_group(demo).items()
-        }
+        obs = {key: _array_info(obj, f"{demo}/obs/{key}") for key, obj in self._obs_members(demo, "obs").items()}
+        present = set(member_names(group, demo))
+        attrs = set(group.attrs.keys())
         raw_num_samples = group.attrs.get("num_samples")
         info = DemoInfo(
             name=demo,
@@ -368,11 +426,11 @@ class DemoFile:
             else _as_int(raw_num_samples, f"{demo} attr num_samples"),
             obs=obs,
             action=_array_info(actions, f"{demo}/actions"),
-            has_states="states" in group,
-            has_rewards="rewards" in group,
-            has_dones="dones" in group,
-            has_next_obs="next_obs" in group,
-            has_model_file="model_file" in group.attrs,
+            has_states="states" in present,
+            has_rewards="rewards" in present,
+            has_dones="dones" in present,
+            has_next_obs="next_obs" in present,
+            has_model_file="model_file" in attrs,
         )
         self._infos[demo] = info
         return info
@@ -393,14 +451,34 @@ class DemoFile:
 
     def _obs_dataset(self, demo: str, key: str) -> h5py.Dataset:
         group = self._obs_group(demo)
-        obj = group.get(key)
+        obj = member(group, key, f"{demo}/obs")
         if obj is None:
-            raise DemoFileError(
-                f"unknown obs key {key!r} in {demo}; its obs keys are: {', '.join(group.keys()) or 'none'}"
-            )
+            known = ", ".join(member_names(group, f"{demo}/obs")) or "none"
+            raise DemoFileError(f"unknown obs key {key!r} in {demo}; its obs keys are: {known}")
         if not isinstance(obj, h5py.Dataset):
             raise DemoFileError(f"{demo}/obs/{key} is not a dataset")
         return obj
+
+    def _array(self, demo: str, key: str) -> h5py.Dataset:
+        """One per-step array by its trajectory key: actions, states, rewards, dones or obs/<key>."""
+        if key.startswith("obs/"):
+            return self._obs_dataset(demo, key[len("obs/"):])
+        if key == "actions":
+            return self._actions(demo)
+        obj = self._optional_dataset(demo, key) if key in _OPTIONAL_ARRAYS else None
+        if obj is None:
+            raise DemoFileError(f"{demo} has no array {key!r}")
+        return obj
+
+    def shape(self, demo: str, key: str) -> tuple[int, ...]:
+        """The stored shape of one per-step array (trajectory key), read from metadata only."""
+        return tuple(int(n) for n in self._array(demo, key).shape)
+
+    def window(self, demo: str, key: str, start: int = 0, stop: int | None = None, stride: int = 1) -> np.ndarray:
+        """Steps start, start + stride, ... before stop of one per-step array; only those steps are read."""
+        if start < 0 or (stop is not None and stop < 0) or stride < 1:
+            raise ValueError(f"bad window start={start} stop={stop} stride={stride}")
+        return self._array(demo, key)[start:stop:stride]
 
     def obs(self, demo: str, key: str) -> np.ndarray:
         """One observation array, read now."""
@@ -417,7 +495,7 @@ class DemoFile:
         """Several observation arrays (all keys when keys is None)."""
         if isinstance(keys, str):
             raise TypeError("keys must be a sequence of obs keys, not a single string")
-        wanted = list(self._obs_group(demo).keys()) if keys is None else list(keys)
+        wanted = member_names(self._obs_group(demo), f"{demo}/obs") if keys is None else list(keys)
         return {key: self.obs(demo, key) for key in wanted}
 
     def actions(self, demo: str) -> np.ndarray:
@@ -435,34 +513,33 @@ class DemoFile:
     def model_file(self, demo: str) -> str | None:
         """The MuJoCo XML the demo was recorded with, when stored."""
         raw = self._demo(demo).attrs.get("model_file")
-        return None if raw is None else _to_str(raw)
+        return None if raw is None else _to_str(raw, f"{demo} attr model_file")
 
     def demo_attrs(self, demo: str) -> dict[str, Any]:
         """All attributes of a demo group, bytes decoded to str and numpy scalars made plain."""
         attrs = self._demo(demo).attrs
-        return {name: _plain(attrs[name]) for name in attrs.keys()}
+        return {name: _plain(attrs[name]) for name in list(attrs.keys())}
 
 
 # --------------------------------------------------------------------------- validation
 
 
-def _check_demo(f: DemoFile, demo: str) -> DemoInfo:
+def _check_demo(f: DemoFile, demo: str, limits: FileLimits) -> DemoInfo:
     """Structural checks of one demo: required members, one entry per time step everywhere."""
     info = f.info(demo)
     steps = info.length
     if steps == 0:
         raise DemoFileError(f"{demo} has no time steps (actions has length 0)")
+    if steps > limits.max_steps:
+        raise DemoFileError(f"{demo} has {steps} time steps, more than the limit of {limits.max_steps}")
     if not info.obs:
         raise DemoFileError(f"{demo} has an empty 'obs' group")
 
-    group = f._demo(demo)
-    per_step: list[tuple[str, Any]] = [(f"obs/{k}", obj) for k, obj in group["obs"].items()]
+    per_step: list[tuple[str, h5py.Dataset]] = [(f"obs/{k}", obj) for k, obj in f._obs_members(demo, "obs").items()]
     if info.has_next_obs:
-        next_obs = group["next_obs"]
-        if not isinstance(next_obs, h5py.Group):
-            raise DemoFileError(f"{demo}/next_obs is not a group")
-        per_step += [(f"next_obs/{k}", obj) for k, obj in next_obs.items()]
-    per_step += [(name, group[name]) for name in _OPTIONAL_ARRAYS if name in group]
+        per_step += [(f"next_obs/{k}", obj) for k, obj in f._obs_members(demo, "next_obs").items()]
+    per_step += [(name, obj) for name in _OPTIONAL_ARRAYS
+                 if (obj := f._optional_dataset(demo, name)) is not None]
 
     for where, obj in per_step:
         length = _time_steps(obj, f"{demo}/{where}")
@@ -472,16 +549,25 @@ def _check_demo(f: DemoFile, demo: str) -> DemoInfo:
         raise DemoFileError(
             f"{demo}: attr num_samples is {info.num_samples} but actions has {steps} steps"
         )
+    f.model_file(demo)  # decodes, raising on bytes that are not UTF-8
     return info
 
 
-def _validate_open(f: DemoFile) -> list[DemoInfo]:
+def _validate_open(f: DemoFile, limits: FileLimits) -> list[DemoInfo]:
+    scan_file(f._h5, limits)  # links, foreign storage, types and declared sizes, before anything is read
     names = f.demo_names
     if not names:
         raise DemoFileError("no demo_* groups under 'data'")
+    if len(names) > limits.max_demos:
+        raise DemoFileError(f"the file has {len(names)} demos, more than the limit of {limits.max_demos} "
+                            "(DISCERN_MAX_DEMOS)")
     f.env_args  # parses, raising on bad JSON
     f.total  # must be an integer when present
-    infos = [_check_demo(f, name) for name in names]
+    infos = [_check_demo(f, name, limits) for name in names]
+    for key, obj in f._mask_datasets().items():  # sizes first: a mask may declare millions of names
+        if obj.shape[0] > limits.max_demos:
+            raise DemoFileError(f"mask {key!r} lists {obj.shape[0]} names, more than the {limits.max_demos} demos "
+                                "a file may have (DISCERN_MAX_DEMOS)")
     known = set(names)
     for key, members in f.masks.items():
         unknown = [m for m in members if m not in known]
@@ -490,15 +576,16 @@ def _validate_open(f: DemoFile) -> list[DemoInfo]:
     return infos
 
 
-def validate(path: str | os.PathLike[str]) -> list[DemoInfo]:
+def validate(path: str | os.PathLike[str], limits: FileLimits | None = None) -> list[DemoInfo]:
     """Check a file is a usable robomimic demo file and describe its demos.
 
-    Reads only shapes, attributes and masks, never whole demo arrays, so it is cheap on
-    uploads of many GB. Raises DemoFileError naming the first problem found.
+    Reads only metadata, attributes and masks, never demo arrays, so it is cheap on uploads of many GB.
+    Refuses what robomimic data never needs and what would let a read leave the file or cost more than
+    `limits` (`worker.hdf5_guard`). Raises DemoFileError naming the first problem found.
     """
     try:
         with DemoFile(path) as f:
-            return _validate_open(f)
+            return _validate_open(f, limits or FileLimits())
     except (OSError, RuntimeError, KeyError) as exc:  # corrupt objects past a valid superblock
         raise DemoFileError(f"{str(path)!r} cannot be read as HDF5: {exc}") from exc
 
@@ -547,7 +634,7 @@ def write_subset(
         for demo in chosen:
             f._demo(demo)  # unknown demo -> DemoFileError
         f.env_args  # refuse to copy a broken env_args
-        length = f.length if validated else (lambda demo: _check_demo(f, demo).length)
+        length = f.length if validated else (lambda demo: _check_demo(f, demo, FileLimits()).length)
         total = sum(length(demo) for demo in chosen)
 
         renamed = {old: (f"demo_{i}" if renumber else old) for i, old in enumerate(chosen)}
@@ -574,7 +661,9 @@ def write_subset(
                 out_data = out.create_group("data")
                 _copy_attrs(f._data.attrs, out_data.attrs)
                 for old, new in renamed.items():
-                    f._h5.copy(f._data[old], out_data, name=new, expand_soft=True, expand_external=True)
+                    demo = f._demo(old)
+                    scan_file(demo, None)  # even for a validated file: a copy never takes a link along
+                    f._h5.copy(demo, out_data, name=new)
                 out_data.attrs["total"] = total
                 if masks:
                     _write_masks(out, masks)

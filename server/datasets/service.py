@@ -19,10 +19,9 @@ from server.datasets.upload import StagedUpload
 from server.db import after_commit, after_rollback
 from server.errors import Conflict, NotFound, Unprocessable
 from server.models import Dataset, Demo, FilterKey, FilterKeyDemo, Label
-from worker.demofile import DemoFile, DemoFileError, DemoInfo, demo_sort_key, validate
+from worker.demofile import DemoFile, DemoFileError, DemoInfo, FileLimits, demo_sort_key, validate
 
 OPERATOR_KEY = re.compile(r".+_operator_\d+")
-_MAX_BIGINT = 2**63 - 1
 
 UsageCheck = Callable[[Session, Dataset], str | None]
 """Says why a dataset cannot be deleted right now ("job 7 is training on it"), or None when it can.
@@ -54,10 +53,10 @@ class FileIndex:
         return keys
 
 
-def index_file(path: Path, display_name: str) -> FileIndex:
+def index_file(path: Path, display_name: str, limits: FileLimits | None = None) -> FileIndex:
     """Validate a file and read what the index needs; Unprocessable (422) naming the problem otherwise."""
     try:
-        infos = validate(path)
+        infos = validate(path, limits)
         with DemoFile(path) as f:
             masks = f.masks
             env_args = f.env_args
@@ -65,9 +64,6 @@ def index_file(path: Path, display_name: str) -> FileIndex:
         # The messages name the temporary file; the user knows it by the name they gave it.
         message = str(exc).replace(repr(str(path)), repr(display_name)).replace(str(path), display_name)
         raise Unprocessable(message) from None
-    for info in infos:
-        if demo_sort_key(info.name) > _MAX_BIGINT:
-            raise Unprocessable(f"{info.name}: demo number too large")
     sources: dict[str, str] = {}
     for key in sorted(masks):  # a demo in several operator keys takes the first by name
         if OPERATOR_KEY.fullmatch(key):
@@ -80,11 +76,11 @@ def find_by_sha256(session: Session, sha256: str) -> Dataset | None:
     return session.scalars(select(Dataset).where(Dataset.sha256 == sha256)).one_or_none()
 
 
-def add_dataset(session: Session, blobs: BlobStore, staged: StagedUpload, principal: Principal
-                ) -> tuple[Dataset, bool]:
+def add_dataset(session: Session, blobs: BlobStore, staged: StagedUpload, principal: Principal,
+                limits: FileLimits | None = None) -> tuple[Dataset, bool]:
     """Index and store an upload in the caller's transaction. Returns (dataset, created); the same bytes
     again return the existing dataset. The blob is removed again if the transaction rolls back."""
-    index = index_file(staged.path, staged.name)
+    index = index_file(staged.path, staged.name, limits)
     # The blob goes in before any SQL runs, so no transaction (on SQLite: the write lock) is held while a big
     # file travels to S3. Its key is new, so removing it again never touches another dataset's blob.
     key = f"datasets/{uuid.uuid4().hex}.hdf5"

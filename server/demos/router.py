@@ -6,6 +6,7 @@ from fastapi import APIRouter, Path, Query, Response
 from fastapi.responses import JSONResponse
 
 from server.auth.deps import PrincipalDep
+from server.bounds import Id, Index, Limit, Offset
 from server.datasets.service import get_dataset
 from server.db import SessionDep
 from server.demos import service
@@ -20,11 +21,11 @@ _SORT = "^-?(" + "|".join(service.SORT_KEYS) + ")$"
 
 @router.get("", response_model=DemoPage)
 def list_demos(
-    dataset_id: int,
+    dataset_id: Id,
     session: SessionDep,
     _: PrincipalDep,
-    offset: Annotated[int, Query(ge=0)] = 0,
-    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Offset = 0,
+    limit: Limit = 100,
     sort: Annotated[str, Query(pattern=_SORT, description="name (numeric), length, label or source; "
                                                           "'-' in front for descending.")] = "name",
     label: Annotated[list[Label] | None, Query(description="Only demos with these labels (repeatable).")] = None,
@@ -40,7 +41,7 @@ def list_demos(
 
 
 @router.get("/{demo}", response_model=DemoDetail)
-def get_demo(dataset_id: int, demo: str, session: SessionDep, _: PrincipalDep) -> DemoDetail:
+def get_demo(dataset_id: Id, demo: str, session: SessionDep, _: PrincipalDep) -> DemoDetail:
     row = service.get_demo(session, dataset_id, demo)
     return DemoDetail.model_validate({**DemoOut.model_validate(row).model_dump(),
                                       "filter_keys": service.demo_filter_keys(session, row)})
@@ -48,7 +49,7 @@ def get_demo(dataset_id: int, demo: str, session: SessionDep, _: PrincipalDep) -
 
 @router.get("/{demo}/trajectory", response_model=Trajectory)
 def get_trajectory(
-    dataset_id: int,
+    dataset_id: Id,
     demo: str,
     session: SessionDep,
     blobs: BlobsDep,
@@ -58,10 +59,15 @@ def get_trajectory(
                                                         "repeat or separate by commas. Default: actions and "
                                                         "the low-dimensional observations.")] = None,
     stride: Annotated[int, Query(ge=1, le=1_000_000, description="Every stride-th time step.")] = 1,
+    start: Annotated[Index, Query(description="The first time step (default 0).")] = 0,
+    stop: Annotated[Index | None, Query(description="The time step to stop before (default: the end).")] = None,
 ) -> JSONResponse:
+    """Arrays of one demo for plotting: every stride-th step of the window [start, stop). Only those steps are
+    read from the file, and a request past DISCERN_MAX_TRAJECTORY_VALUES is refused (413) before any is."""
     row = service.get_demo(session, dataset_id, demo)
     wanted = [k.strip() for part in (keys or []) for k in part.split(",") if k.strip()]
-    data = service.trajectory(blobs, get_dataset(session, dataset_id), row, wanted, stride,
+    window = service.Window(start, row.length if stop is None else min(stop, row.length), stride)
+    data = service.trajectory(blobs, get_dataset(session, dataset_id), row, wanted, window,
                               settings.max_trajectory_values)
     return JSONResponse(data)  # already plain lists: skip re-validating up to millions of numbers
 
@@ -70,16 +76,17 @@ def get_trajectory(
             responses={200: {"content": {"image/jpeg": {}}, "description": "The frame."},
                        404: {"description": "No such demo, image obs or step."}})
 def get_frame(
-    dataset_id: int,
+    dataset_id: Id,
     demo: str,
     key: str,
     session: SessionDep,
     blobs: BlobsDep,
+    settings: SettingsDep,
     _: PrincipalDep,
-    step: Annotated[int, Path(ge=0, description="The time step, from 0.")],
+    step: Annotated[Index, Path(description="The time step, from 0.")],
 ) -> Response:
     """One image observation (an obs key such as `agentview_image`) at one time step, as JPEG; an `<img>` asks
     for it with `?access_token=`. The file never changes, so browsers may keep it."""
     row = service.get_demo(session, dataset_id, demo)
-    image = service.frame_jpeg(blobs, get_dataset(session, dataset_id), row, key, step)
+    image = service.frame_jpeg(blobs, get_dataset(session, dataset_id), row, key, step, settings.max_frame_bytes)
     return Response(image, media_type="image/jpeg", headers={"Cache-Control": "private, max-age=86400"})

@@ -38,5 +38,7 @@ class Trajectory(BaseModel):
     demo: str
     length: int
     stride: int
+    start: int = Field(description="The first time step of the window.")
+    stop: int = Field(description="The time step the window stops before.")
     steps: list[int] = Field(description="The time step of each row.")
     arrays: dict[str, TrajectoryArray]

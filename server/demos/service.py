@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -108,14 +109,33 @@ def _plain(array: np.ndarray) -> list[Any]:
     return array.tolist()
 
 
-def trajectory(blobs: BlobStore, dataset: Dataset, demo: Demo, keys: list[str], stride: int,
+@dataclass(frozen=True)
+class Window:
+    """The time steps a trajectory request asks for: start, start + stride, ... before stop."""
+
+    start: int
+    stop: int
+    stride: int
+
+    @property
+    def steps(self) -> range:
+        return range(self.start, self.stop, self.stride)
+
+
+def trajectory(blobs: BlobStore, dataset: Dataset, demo: Demo, keys: list[str], window: Window,
                max_values: int) -> dict[str, Any]:
-    """Arrays of one demo, every stride-th step, for plotting.
+    """Arrays of one demo, the window's steps only, for plotting.
 
     Keys are `actions`, `rewards`, `dones`, `states` and `obs/<key>`; none means actions and the
-    low-dimensional observations. The number of values is capped so one request cannot ask for gigabytes.
+    low-dimensional observations. The size is computed from the file's stored shapes and refused past
+    `max_values` before anything is read, and only the window's steps are read: a small compressed file may
+    declare gigabytes, and one request must never cost more than the answer it gives.
     """
-    steps = math.ceil(demo.length / stride)
+    if window.start >= demo.length and demo.length > 0:
+        raise Unprocessable(f"start: {demo.name} has steps 0 to {demo.length - 1}; start {window.start} is past them")
+    if window.stop <= window.start:
+        raise Unprocessable(f"stop: {window.stop} is not after start {window.start}")
+    steps = len(window.steps)
     if not keys:
         keys = ["actions"] + [f"obs/{k}" for k, v in demo.obs.items() if len(v["shape"]) <= 1]
     keys = list(dict.fromkeys(keys))
@@ -126,31 +146,18 @@ def trajectory(blobs: BlobStore, dataset: Dataset, demo: Demo, keys: list[str], 
             raise Unprocessable(
                 f"{demo.name} has no array {', '.join(map(repr, unknown))}; it has: {', '.join(available)}"
             )
-        shapes = {"actions": demo.action["shape"], **{f"obs/{k}": v["shape"] for k, v in demo.obs.items()}}
-        estimate = sum(steps * math.prod(shapes.get(k, [1])) for k in keys)
+        estimate = sum(steps * math.prod(f.shape(demo.name, k)[1:]) for k in keys)
         if estimate > max_values:
             raise PayloadTooLarge(
                 f"{estimate} values asked for, more than the limit of {max_values} "
-                "(DISCERN_MAX_TRAJECTORY_VALUES): ask for fewer keys or a larger stride"
+                "(DISCERN_MAX_TRAJECTORY_VALUES): ask for fewer keys, a shorter window or a larger stride"
             )
         arrays: dict[str, Any] = {}
         for key in keys:
-            if key.startswith("obs/"):
-                full = f.obs(demo.name, key[len("obs/"):])
-            elif key == "actions":
-                full = f.actions(demo.name)
-            else:
-                full = getattr(f, key)(demo.name)
-            values = full[::stride]
+            values = f.window(demo.name, key, window.start, window.stop, window.stride)
             arrays[key] = {"shape": list(values.shape), "dtype": str(values.dtype), "data": _plain(values)}
-        total = sum(math.prod(a["shape"]) for a in arrays.values())
-        if total > max_values:  # states, whose width the index does not record
-            raise PayloadTooLarge(
-                f"{total} values asked for, more than the limit of {max_values} "
-                "(DISCERN_MAX_TRAJECTORY_VALUES): ask for fewer keys or a larger stride"
-            )
-    return {"demo": demo.name, "length": demo.length, "stride": stride,
-            "steps": list(range(0, demo.length, stride)), "arrays": arrays}
+    return {"demo": demo.name, "length": demo.length, "stride": window.stride, "start": window.start,
+            "stop": window.stop, "steps": list(window.steps), "arrays": arrays}
 
 
 def image_keys(demo: Demo) -> list[str]:
@@ -159,9 +166,10 @@ def image_keys(demo: Demo) -> list[str]:
         len(v["shape"]) == 2 or (len(v["shape"]) == 3 and v["shape"][-1] in (1, 3)))]
 
 
-def frame_jpeg(blobs: BlobStore, dataset: Dataset, demo: Demo, key: str, step: int, quality: int = 90) -> bytes:
+def frame_jpeg(blobs: BlobStore, dataset: Dataset, demo: Demo, key: str, step: int, max_bytes: int,
+               quality: int = 90) -> bytes:
     """One image observation of one step, as JPEG, for the demo view (its own small request per frame, so a
-    long demo's video is never one huge JSON array)."""
+    long demo's video is never one huge JSON array). A frame larger than `max_bytes` is refused unread."""
     from PIL import Image
 
     images = image_keys(demo)
@@ -170,6 +178,10 @@ def frame_jpeg(blobs: BlobStore, dataset: Dataset, demo: Demo, key: str, step: i
     if not 0 <= step < demo.length:
         raise NotFound(f"{demo.name} has no step {step}: it has steps 0 to {demo.length - 1}")
     with DemoFile(blobs.local_path(dataset.blob_key)) as f:
+        frame_bytes = math.prod(f.shape(demo.name, f"obs/{key}")[1:])  # uint8: one byte a value
+        if frame_bytes > max_bytes:
+            raise PayloadTooLarge(f"a frame of obs/{key} is {frame_bytes} bytes, more than the limit of "
+                                  f"{max_bytes} (DISCERN_MAX_FRAME_BYTES)")
         pixels = np.asarray(f.obs_at(demo.name, key, step))
     if pixels.ndim == 3 and pixels.shape[-1] == 1:
         pixels = pixels[..., 0]
