@@ -5,6 +5,7 @@ from fastapi import APIRouter, status
 from server.auth import service
 from server.auth.deps import AdminDep, PrincipalDep
 from server.auth.schemas import Me, TokenCreate, TokenCreated, TokenOut
+from server.bounds import Id
 from server.db import SessionDep
 
 router = APIRouter(tags=["tokens"])
@@ -28,6 +29,6 @@ def create_token(body: TokenCreate, session: SessionDep, _: AdminDep) -> TokenCr
 
 
 @router.delete("/tokens/{token_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_token(token_id: int, session: SessionDep, _: AdminDep) -> None:
+def delete_token(token_id: Id, session: SessionDep, _: AdminDep) -> None:
     """Revoke a token; labels it recorded keep its name."""
     service.delete_token(session, token_id)

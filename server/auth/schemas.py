@@ -4,6 +4,7 @@ from datetime import datetime
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.auth.service import MAX_TOKEN_NAME
 from server.models import Role
 
 
@@ -15,7 +16,7 @@ class Me(BaseModel):
 class TokenCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field(max_length=200, description="Who uses it; recorded as the labeler of each label.")
+    name: str = Field(max_length=MAX_TOKEN_NAME, description="Who uses it; recorded as the labeler of each label.")
     role: Role
 
 

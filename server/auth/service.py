@@ -11,12 +11,13 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from server.db import Database
-from server.errors import Conflict, NotFound
+from server.errors import Conflict, NotFound, Unprocessable
 from server.models import Role, Token
 from server.validation import check_name
 
 TOKEN_PREFIX = "dsc_"
 FIRST_ADMIN = "admin"
+MAX_TOKEN_NAME = Token.__table__.c.name.type.length  # 100: PostgreSQL refuses longer (a 500); labels record it
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,8 @@ def hash_token(value: str) -> str:
 def create_token(session: Session, name: str, role: Role) -> tuple[Token, str]:
     """A new token row and its value (the only time the value exists outside the caller)."""
     name = check_name(name, "token name")
+    if len(name) > MAX_TOKEN_NAME:
+        raise Unprocessable(f"token name is {len(name)} characters long; at most {MAX_TOKEN_NAME} are allowed")
     if session.scalar(select(Token.id).where(Token.name == name)) is not None:
         raise Conflict(f"a token named {name!r} already exists; choose another name or delete that token")
     value = TOKEN_PREFIX + secrets.token_urlsafe(32)

@@ -6,6 +6,7 @@ from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.responses import StreamingResponse
 
 from server.auth.deps import AdminDep, PrincipalDep
+from server.bounds import Id, Limit, Offset
 from server.db import SessionDep
 from server.deps import API_PREFIX, BlobsDep, QueueDep
 from server.downloads import blob_response
@@ -30,9 +31,9 @@ def create_export(body: ExportCreate, session: SessionDep, queue: QueueDep, prin
 def list_exports(
     session: SessionDep,
     _: PrincipalDep,
-    offset: Annotated[int, Query(ge=0)] = 0,
-    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    job_id: Annotated[int | None, Query(description="Only exports of this ranking job.")] = None,
+    offset: Offset = 0,
+    limit: Limit = 100,
+    job_id: Annotated[Id | None, Query(description="Only exports of this ranking job.")] = None,
 ) -> ExportPage:
     items, total = service.list_exports(session, offset=offset, limit=limit, job_id=job_id)
     return ExportPage(items=[ExportOut.build(j, API_PREFIX) for j in items], total=total, offset=offset,
@@ -40,12 +41,12 @@ def list_exports(
 
 
 @router.get("/{export_id}", response_model=ExportOut)
-def get_export(export_id: int, session: SessionDep, _: PrincipalDep) -> ExportOut:
+def get_export(export_id: Id, session: SessionDep, _: PrincipalDep) -> ExportOut:
     return ExportOut.build(service.get_export(session, export_id), API_PREFIX)
 
 
 @router.post("/{export_id}/cancel", response_model=JobOut)
-def cancel_export(export_id: int, session: SessionDep, principal: AdminDep) -> JobOut:
+def cancel_export(export_id: Id, session: SessionDep, principal: AdminDep) -> JobOut:
     return JobOut.build(cancel(session, export_id, principal, (JobKind.export,), "export"))
 
 
@@ -56,7 +57,7 @@ def cancel_export(export_id: int, session: SessionDep, principal: AdminDep) -> J
                206: {"description": "The requested byte range (`Range: bytes=a-b`)."},
                409: {"description": "The export has not succeeded."},
                416: {"description": "The range starts past the end of the file."}})
-def download_export(export_id: int, request: Request, session: SessionDep, blobs: BlobsDep,
+def download_export(export_id: Id, request: Request, session: SessionDep, blobs: BlobsDep,
                     _: PrincipalDep) -> Response:
     """The exported file, streamed, with Content-Length; one byte range per request (resumable downloads)."""
     found = service.download(session, export_id)

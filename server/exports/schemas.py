@@ -6,6 +6,7 @@ from typing import Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from server.bounds import Count, Id
 from server.models import Job, JobStatus
 from server.paging import Page
 
@@ -17,8 +18,8 @@ class ExportCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    job_id: int = Field(description="A succeeded train or score job: its ranking is what the rule selects from.")
-    top_k: int | None = Field(default=None, ge=1, description="The K best-ranked demos.")
+    job_id: Id = Field(description="A succeeded train or score job: its ranking is what the rule selects from.")
+    top_k: Count | None = Field(default=None, description="The K best-ranked demos.")
     min_score: float | None = Field(default=None, description="Every ranked demo scoring at least this.")
     demos: list[str] | None = Field(default=None, min_length=1, max_length=1_000_000,
                                     description="These demos of the ranked dataset, in this order.")

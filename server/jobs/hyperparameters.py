@@ -25,6 +25,18 @@ _STRICTLY_POSITIVE_FLOAT = {"learning_rate", "contrastive_learning_rate", "gmm_s
 _CHOICES = {"scoring": ("mean_critic", "fraction_good", "rank_gmm"),
             "gmm_assignment": ("monotone", "most_probable"), "device": ("auto", "cpu", "cuda")}
 _UNIT_INTERVAL = {"label_noise": (0.0, 0.5), "time_warp": (0.0, 1.0), "tremor_correlation": (0.0, 0.99)}
+# Upper bounds, so no value sizes an allocation or a loop beyond reason or overflows a seed (scikit-learn's GMM
+# takes a random_state of at most 2**32 - 1); far above the defaults and the paper's 500k steps. Every int field
+# is here (tests/security/test_integer_bounds.py checks that).
+_AT_MOST: dict[str, int | float] = {
+    "segment_length": 10_000, "initial_segment_length": 10_000, "final_segment_length": 10_000,
+    "num_segments": 10_000_000, "embedding_size": 4096, "hidden_size": 4096, "attention_heads": 256,
+    "contrastive_steps": 100_000_000, "critic_steps": 100_000_000, "batch_size": 65_536,
+    "ensemble_size": 100, "ensemble_processes": 1024, "min_demos_per_level": 1_000_000, "seed": 2**32 - 1,
+    "cpu_threads": 1024,
+    # floats that size something: tremor rows per critic batch (x batch_size), GMM components (x demo length)
+    "tremor_pairs": 100.0, "gmm_segments_factor": 1000.0,
+}
 
 
 def _describe(hint: Any) -> str:
@@ -53,6 +65,8 @@ def _check_range(name: str, value: Any) -> str | None:
             return "must be at least 1"
         if name not in _POSITIVE and value < 0:
             return "must not be negative"
+        if value > _AT_MOST.get(name, value):
+            return f"must be at most {_AT_MOST[name]}"
     if isinstance(value, float):
         if not math.isfinite(value):
             return "must be a finite number"
@@ -64,6 +78,8 @@ def _check_range(name: str, value: Any) -> str | None:
                 return f"must be between {low:g} and {high:g}"
         elif value < 0:
             return "must not be negative"
+        if value > _AT_MOST.get(name, value):
+            return f"must be at most {_AT_MOST[name]:g}"
     if name in _CHOICES and value not in _CHOICES[name]:
         return f"must be one of {', '.join(map(repr, _CHOICES[name]))}"
     if name == "obs_keys" and not value:

@@ -11,6 +11,7 @@ from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from server.auth.deps import AdminDep, PrincipalDep
+from server.bounds import Id, Limit, Offset
 from server.db import Database, DatabaseDep, SessionDep
 from server.deps import QueueDep
 from server.errors import NotFound
@@ -57,9 +58,9 @@ def hyperparameter_defaults(_: PrincipalDep) -> HyperparameterDefaults:
 def list_jobs(
     session: SessionDep,
     _: PrincipalDep,
-    offset: Annotated[int, Query(ge=0)] = 0,
-    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    dataset_id: Annotated[int | None, Query(description="Jobs that read this dataset.")] = None,
+    offset: Offset = 0,
+    limit: Limit = 100,
+    dataset_id: Annotated[Id | None, Query(description="Jobs that read this dataset.")] = None,
     kind: Annotated[list[JobKind] | None, Query(description="Only these kinds (repeatable).")] = None,
     status_: Annotated[list[JobStatus] | None, Query(alias="status", description="Only these (repeatable).")] = None,
 ) -> JobPage:
@@ -70,12 +71,12 @@ def list_jobs(
 
 
 @router.get("/{job_id}", response_model=JobOut)
-def get_job(job_id: int, session: SessionDep, _: PrincipalDep) -> JobOut:
+def get_job(job_id: Id, session: SessionDep, _: PrincipalDep) -> JobOut:
     return JobOut.build(service.get_job(session, job_id))
 
 
 @router.post("/{job_id}/cancel", response_model=JobOut, responses={409: {"description": "Already finished."}})
-def cancel_job(job_id: int, session: SessionDep, principal: AdminDep) -> JobOut:
+def cancel_job(job_id: Id, session: SessionDep, principal: AdminDep) -> JobOut:
     """Cancel a queued or running job; a running training stops at its next step and stores nothing."""
     return JobOut.build(service.cancel(session, job_id, principal))
 
@@ -93,7 +94,7 @@ def _event(name: str, number: int, data: dict) -> str:
             responses={200: {"content": {"text/event-stream": {}},
                              "description": "`progress` events while the job changes, one `end` event when it "
                                             "has finished, then the stream closes."}})
-async def job_events(job_id: int, request: Request, database: DatabaseDep, _: PrincipalDep) -> StreamingResponse:
+async def job_events(job_id: Id, request: Request, database: DatabaseDep, _: PrincipalDep) -> StreamingResponse:
     """Server-sent events with the job's status, progress and message, read from its row."""
     first = await run_in_threadpool(_state, database, job_id)
     if first is None:
@@ -131,11 +132,11 @@ async def job_events(job_id: int, request: Request, database: DatabaseDep, _: Pr
 @router.get("/{job_id}/ranking", response_model=RankingPage,
             responses={409: {"description": "The job has not succeeded (yet)."}})
 def get_ranking(
-    job_id: int,
+    job_id: Id,
     session: SessionDep,
     _: PrincipalDep,
-    offset: Annotated[int, Query(ge=0)] = 0,
-    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Offset = 0,
+    limit: Limit = 100,
     sort: Annotated[str, Query(pattern=_RANKING_SORT, description="rank (default: best first), score, "
                                                                   "fraction_good, name (numeric) or length; "
                                                                   "'-' in front for descending.")] = "rank",
@@ -150,7 +151,7 @@ def get_ranking(
 
 
 @router.get("/{job_id}/demos/{demo}/segments", response_model=SegmentTimeline)
-def get_segments(job_id: int, demo: str, session: SessionDep, _: PrincipalDep) -> SegmentTimeline:
+def get_segments(job_id: Id, demo: str, session: SessionDep, _: PrincipalDep) -> SegmentTimeline:
     """One ranked demo's score timeline: each scored segment's frames, critic score and GMM component."""
     ranked, row, found = service.segments(session, job_id, demo)
     return SegmentTimeline(

@@ -6,6 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.bounds import Id
 from server.models import Job, JobKind, JobStatus, Label
 from server.paging import Page
 
@@ -18,12 +19,12 @@ class JobCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     kind: JobKind = Field(default=JobKind.train, description="`train` or `score` (exports: POST /exports).")
-    dataset_id: int = Field(description="train: the dataset whose labeled demos train the model; score: the "
+    dataset_id: Id = Field(description="train: the dataset whose labeled demos train the model; score: the "
                                         "dataset whose demos are ranked.")
-    target_dataset_id: int | None = Field(
+    target_dataset_id: Id | None = Field(
         default=None, description="train only: rank this dataset's demos (it needs the same obs keys) instead "
                                   "of the training dataset's.")
-    model_job_id: int | None = Field(default=None, description="score only: the succeeded train job whose "
+    model_job_id: Id | None = Field(default=None, description="score only: the succeeded train job whose "
                                                                "model ranks the demos.")
     method: str | None = Field(default=None, description="train only: `l2d` (default) or `preference`.")
     hyperparameters: dict[str, Any] = Field(
