@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ipaddress
+import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from importlib.metadata import PackageNotFoundError, version
@@ -27,6 +28,7 @@ from server.jobs import service as jobs_service
 from server.jobs.router import router as jobs_router
 from server.labels.router import router as labels_router
 from server.limits import BodyLimitMiddleware, NulInUrlMiddleware
+from server.orphans import remove_orphan_blobs
 from server.recordings.router import router as recordings_router
 from server.rerun_viewer import ViewerFiles, viewer_router
 from server.settings import Settings, get_settings
@@ -34,6 +36,7 @@ from server.web import web_files
 from worker.queue import JobQueue, make_queue
 
 UPLOAD_ROUTE = ("POST", f"{API_PREFIX}/datasets")
+log = logging.getLogger(__name__)
 
 
 class BindRefused(RuntimeError):
@@ -69,6 +72,16 @@ def open_database(settings: Settings) -> Database:
     return database
 
 
+def sweep_leftovers(settings: Settings, database: Database, blobs: BlobStore) -> None:
+    """What a killed process left behind: partial uploads, blobs whose rows never committed. Housekeeping only,
+    so a failure is logged and the service starts anyway."""
+    try:
+        remove_stale_uploads(settings.upload_dir, settings.upload_idle_timeout_seconds)
+        remove_orphan_blobs(database, blobs, settings.orphan_blob_grace_seconds)
+    except Exception:
+        log.exception("the startup sweep of leftover uploads and blobs failed")
+
+
 def _version() -> str:
     try:
         return version("discern")
@@ -89,7 +102,7 @@ def create_app(
     database = database or open_database(settings)
     blobs = blobs or blob_store_from_settings(settings)
     queue = queue or make_queue(settings)
-    remove_stale_uploads(settings.upload_dir)
+    sweep_leftovers(settings, database, blobs)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:

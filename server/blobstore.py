@@ -13,6 +13,7 @@ import secrets
 import shutil
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 from urllib.parse import urlparse
@@ -25,6 +26,16 @@ _KEY = re.compile(r"[A-Za-z0-9._-]+(/[A-Za-z0-9._-]+)*")
 
 class BlobNotFound(KeyError):
     """No blob under that key."""
+
+
+@dataclass(frozen=True)
+class BlobEntry:
+    """One stored blob as a listing sees it: `stored_at` (POSIX seconds) tells how old it is, so a sweep can
+    leave alone a blob another process has just put and is about to name in a committed row."""
+
+    key: str
+    size: int
+    stored_at: float
 
 
 def check_key(key: str) -> str:
@@ -54,6 +65,10 @@ class BlobStore(ABC):
     @abstractmethod
     def keys(self, prefix: str = "") -> list[str]:
         """All keys under prefix, sorted."""
+
+    @abstractmethod
+    def entries(self, prefix: str = "") -> list[BlobEntry]:
+        """All blobs under prefix with their size and when they were stored, sorted by key."""
 
     @abstractmethod
     def local_path(self, key: str) -> Path:
@@ -88,6 +103,7 @@ class LocalBlobStore(BlobStore):
             except OSError:  # another filesystem: copy, then drop the source
                 shutil.copyfile(path, tmp)
                 Path(path).unlink()
+            os.utime(tmp)  # a rename keeps the source's mtime; the blob's age counts from now, as on S3
             os.replace(tmp, target)
         except BaseException:
             tmp.unlink(missing_ok=True)
@@ -119,6 +135,16 @@ class LocalBlobStore(BlobStore):
                 if key.startswith(prefix):
                     found.append(key)
         return sorted(found)
+
+    def entries(self, prefix: str = "") -> list[BlobEntry]:
+        found = []
+        for key in self.keys(prefix):
+            try:
+                stat = self._path(key).stat()
+            except FileNotFoundError:  # deleted since it was listed
+                continue
+            found.append(BlobEntry(key, stat.st_size, stat.st_mtime))
+        return found
 
     def local_path(self, key: str) -> Path:
         path = self._path(key)
@@ -195,6 +221,15 @@ class S3BlobStore(BlobStore):
         for page in self.client.get_paginator("list_objects_v2").paginate(Bucket=self.bucket, Prefix=base + prefix):
             found += [item["Key"][len(base):] for item in page.get("Contents", [])]
         return sorted(found)
+
+    def entries(self, prefix: str = "") -> list[BlobEntry]:
+        """From the listing itself: S3's LastModified is when the object's upload completed."""
+        base = f"{self.prefix}/" if self.prefix else ""
+        found = []
+        for page in self.client.get_paginator("list_objects_v2").paginate(Bucket=self.bucket, Prefix=base + prefix):
+            found += [BlobEntry(item["Key"][len(base):], int(item["Size"]), item["LastModified"].timestamp())
+                      for item in page.get("Contents", [])]
+        return sorted(found, key=lambda e: e.key)
 
     def local_path(self, key: str) -> Path:
         cached = self.cache_dir / check_key(key)

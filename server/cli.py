@@ -61,8 +61,7 @@ def serve(
 ) -> None:
     """Run the HTTP service (and one worker). On an empty database it creates an admin token and prints a
     sign-in URL."""
-    import uvicorn
-
+    from server.access_log import uvicorn_server
     from server.app import BindRefused, check_bind, create_app
     from server.auth.service import ensure_first_admin
     from worker.consumer import EmbeddedWorker
@@ -85,15 +84,20 @@ def serve(
     else:
         _say("Auth is disabled (DISCERN_AUTH_ENABLED=false): every request acts as admin.")
     _say(f"API on {settings.base_url()}/api/v1, documentation on {settings.base_url()}/docs")
+    server = uvicorn_server(api, settings.host, settings.port)  # its access log shows no ?access_token=
     embedded = EmbeddedWorker() if (settings.serve_worker if worker is None else worker) else None
     if embedded is not None:
         embedded.start()
         _say("A worker process runs jobs beside the API (--no-worker to run workers on their own).")
     try:
-        uvicorn.run(api, host=settings.host, port=settings.port, log_level="info")
+        server.run()
+    except KeyboardInterrupt:
+        pass
     finally:
         if embedded is not None:
             embedded.stop()
+    if not server.started:  # could not bind: exit as uvicorn.run does
+        raise typer.Exit(3)
 
 
 @app.command("worker")

@@ -38,6 +38,10 @@ class NotFound(ServiceError):
     status_code = 404
 
 
+class RequestTimeout(ServiceError):
+    status_code = 408
+
+
 class Conflict(ServiceError):
     status_code = 409
 
@@ -52,6 +56,10 @@ class UnsupportedMediaType(ServiceError):
 
 class Unprocessable(ServiceError):
     status_code = 422
+
+
+class TooManyRequests(ServiceError):
+    status_code = 429
 
 
 class ServiceUnavailable(ServiceError):

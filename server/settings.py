@@ -8,6 +8,8 @@ from pathlib import Path
 from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from worker.hdf5_guard import FileLimits
+
 GiB = 1024**3
 MiB = 1024**2
 
@@ -48,6 +50,31 @@ class Settings(BaseSettings):
     max_trajectory_values: int = Field(default=2_000_000, ge=1)
     """Most numbers one trajectory response may carry (ask for fewer keys or a larger stride beyond it)."""
 
+    max_frame_bytes: int = Field(default=64 * MiB, ge=1)
+    """Largest image one frame request may decode (height x width x channels x bytes per value)."""
+
+    # What an uploaded file may declare, checked from its metadata before any array is read (a small file can
+    # declare terabytes of compressed zeros); see worker/hdf5_guard.FileLimits.
+    max_array_bytes: int = Field(default=4 * GiB, ge=1)
+    """Uncompressed bytes of one dataset in an uploaded file."""
+    max_chunk_bytes: int = Field(default=64 * MiB, ge=1)
+    """Uncompressed bytes of one HDF5 chunk: reading one value decompresses its whole chunk."""
+    max_demos: int = Field(default=50_000, ge=1)
+    """Demos in one uploaded file."""
+    max_objects: int = Field(default=2_000_000, ge=1)
+    """Groups and datasets in one uploaded file."""
+    max_attribute_bytes: int = Field(default=16 * MiB, ge=1)
+    """Stored bytes of one HDF5 attribute (env_args, a demo's model XML)."""
+
+    upload_idle_timeout_seconds: float = Field(default=60.0, gt=0)
+    """An upload that sends no body bytes for this long is aborted (408) and its partial file removed, so a
+    stalled client cannot hold a connection and a staging file forever. Staging files older than this that no
+    live upload holds are removed when the server starts."""
+
+    orphan_blob_grace_seconds: float = Field(default=3600.0, ge=0)
+    """At start the server removes dataset and job blobs that no row names, once they are older than this:
+    another process stores a blob just before committing its row, so a young unnamed blob may be on its way."""
+
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
 
@@ -85,8 +112,24 @@ class Settings(BaseSettings):
     """Each succeeded train or score job queues a Rerun recording of its whole ranking (no rendered frames,
     the dataset's image obs if it has any): seconds for hundreds of demos, and "Open in Rerun" needs it."""
 
+    max_active_recordings_per_user: int = Field(default=3, ge=1)
+    """Most recordings one person may have queued or running at once (429 beyond); the ones queued
+    automatically after a ranking do not count."""
+
+    max_recording_image_size: int = Field(default=256, ge=8, le=1024)
+    """Largest `image_size` (rendered frames' width and height) a recording may ask for (422 beyond)."""
+
+    max_recording_frames: int = Field(default=1000, ge=1, le=100_000)
+    """Most frames per demo a recording may ask for (422 beyond); one that asks for no limit gets this one."""
+
     web_dir: Path | None = None
     """The browser UI's static files; unset means the `web/` folder beside the server package."""
+
+    def file_limits(self) -> FileLimits:
+        """The declared sizes an uploaded file may have."""
+        return FileLimits(max_array_bytes=self.max_array_bytes, max_chunk_bytes=self.max_chunk_bytes,
+                          max_demos=self.max_demos, max_objects=self.max_objects,
+                          max_attribute_bytes=self.max_attribute_bytes)
 
     def resolved_database_url(self) -> str:
         if self.database_url:

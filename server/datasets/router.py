@@ -7,6 +7,7 @@ from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from server.auth.deps import AdminDep, PrincipalDep
+from server.bounds import Id
 from server.datasets import service
 from server.datasets.schemas import DatasetOut
 from server.datasets.upload import receive_upload
@@ -60,10 +61,11 @@ async def upload_dataset(
     name: Annotated[str | None, Query(max_length=1000, description="Dataset name; required for a raw body.")] = None,
 ) -> DatasetOut:
     """Upload a robomimic HDF5 file, streamed to disk, checked, stored and indexed in one transaction."""
-    staged = await receive_upload(request, settings.upload_dir, settings.max_upload_bytes, name)
+    staged = await receive_upload(request, settings.upload_dir, settings.max_upload_bytes, name,
+                                  settings.upload_idle_timeout_seconds)
 
     def store() -> tuple[DatasetOut, bool]:
-        dataset, created = service.add_dataset(session, blobs, staged, principal)
+        dataset, created = service.add_dataset(session, blobs, staged, principal, settings.file_limits())
         return _described(session, [dataset])[0], created
 
     try:
@@ -88,13 +90,13 @@ def list_datasets(session: SessionDep, _: PrincipalDep) -> list[DatasetOut]:
 
 
 @router.get("/{dataset_id}", response_model=DatasetOut)
-def get_dataset(dataset_id: int, session: SessionDep, _: PrincipalDep) -> DatasetOut:
+def get_dataset(dataset_id: Id, session: SessionDep, _: PrincipalDep) -> DatasetOut:
     return _described(session, [service.get_dataset(session, dataset_id)])[0]
 
 
 @router.delete("/{dataset_id}", status_code=status.HTTP_204_NO_CONTENT,
                responses={409: {"description": "A job is using the dataset."}})
-def delete_dataset(dataset_id: int, session: SessionDep, blobs: BlobsDep, checks: UsageChecksDep,
+def delete_dataset(dataset_id: Id, session: SessionDep, blobs: BlobsDep, checks: UsageChecksDep,
                    hooks: DeleteHooksDep, _: AdminDep) -> None:
     """Delete a dataset: its rows, labels included, its stored file, and the jobs that read it with their
     rankings, models and exports."""

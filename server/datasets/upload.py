@@ -4,11 +4,16 @@ Two ways to send a file: the raw body (`Content-Type: application/x-hdf5`, name 
 `multipart/form-data` form with a `file` part (and optionally a `name` field), parsed as it streams by
 python-multipart's push parser. Chunks are gathered into ~1 MiB batches that a worker thread parses,
 hashes and writes, so the event loop stays free and memory stays flat whatever the file's size.
+
+A client that stops sending is cut off after `DISCERN_UPLOAD_IDLE_TIMEOUT_SECONDS` without a byte (408). While
+an upload is live, its process holds an advisory lock on a file beside its staging file, so the sweep a starting
+server runs (`remove_stale_uploads`) removes only what a dead process left behind, however old a live one looks.
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import secrets
 import time
@@ -24,16 +29,23 @@ from starlette.requests import ClientDisconnect, Request
 from server.errors import (
     BadRequest,
     PayloadTooLarge,
+    RequestTimeout,
     Unprocessable,
     UnsupportedMediaType,
 )
 from server.validation import check_name
 
+try:
+    import fcntl
+except ImportError:  # not POSIX: no locks, the age alone decides (and an open file cannot be removed there)
+    fcntl = None  # type: ignore[assignment]
+
+log = logging.getLogger(__name__)
+
 RAW_TYPES = {"application/x-hdf5", "application/x-hdf", "application/octet-stream"}
 BATCH_BYTES = 1 << 20
 _TEXT_FIELDS = {"name"}
 _TEXT_LIMIT = 4096
-STALE_AFTER_S = 24 * 3600
 
 
 @dataclass
@@ -44,9 +56,39 @@ class StagedUpload:
     name: str
     size: int
     sha256: str
+    lock: _StagingLock | None = None
 
     def discard(self) -> None:
         self.path.unlink(missing_ok=True)
+        if self.lock is not None:
+            self.lock.release()
+
+
+def _lock_path(part: Path) -> Path:
+    return part.with_suffix(".lock")
+
+
+class _StagingLock:
+    """An exclusive flock on `upload-<id>.lock`, made before `upload-<id>.part` and held until the upload is
+    stored or dropped: the startup sweep of another process leaves a staging file whose lock it cannot take.
+    A file of its own: HDF5 flocks the file it checks, and would fail on one we hold locked."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._fd: int | None = None
+        if fcntl is not None:
+            self._fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
+            try:
+                fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BaseException:
+                self.release()
+                raise
+
+    def release(self) -> None:
+        if self._fd is not None:
+            self.path.unlink(missing_ok=True)  # before the lock goes, so no one takes it on a live name
+            os.close(self._fd)
+            self._fd = None
 
 
 class _Sink:
@@ -210,9 +252,15 @@ def _too_large(limit: int) -> PayloadTooLarge:
     return PayloadTooLarge(f"upload is larger than the limit of {limit} bytes (DISCERN_MAX_UPLOAD_BYTES)")
 
 
-async def _pump(request: Request, body: _RawBody | _MultipartBody, limit: int) -> int:
+def _idle(timeout: float, received: int) -> RequestTimeout:
+    return RequestTimeout(f"upload aborted: no data arrived for {timeout:g} s (DISCERN_UPLOAD_IDLE_TIMEOUT_SECONDS) "
+                          f"after {received} bytes", headers={"Connection": "close"})
+
+
+async def _pump(request: Request, body: _RawBody | _MultipartBody, limit: int, idle_timeout: float) -> int:
     """Receive the body while a worker thread parses, hashes and writes the previous batch (both cores busy),
-    holding at most a batch in flight and one being gathered. Returns the number of bytes received."""
+    holding at most a batch in flight and one being gathered. Returns the number of bytes received. Each wait
+    for the next chunk is bounded by idle_timeout, so a client that stalls cannot hold the upload open."""
     send, batches = anyio.create_memory_object_stream[list[bytes]](max_buffer_size=1)
     received = 0
 
@@ -226,8 +274,16 @@ async def _pump(request: Request, body: _RawBody | _MultipartBody, limit: int) -
         async with send:
             batch: list[bytes] = []
             pending = 0
+            chunks = request.stream()
             try:
-                async for chunk in request.stream():
+                while True:
+                    try:
+                        with anyio.fail_after(idle_timeout):
+                            chunk = await anext(chunks)
+                    except StopAsyncIteration:
+                        break
+                    except TimeoutError:
+                        raise _idle(idle_timeout, received) from None
                     received += len(chunk)
                     if received > limit:
                         raise _too_large(limit)
@@ -258,8 +314,10 @@ def _leaves(group: BaseExceptionGroup) -> list[BaseException]:
     return found
 
 
-async def receive_upload(request: Request, staging: Path, limit: int, name: str | None) -> StagedUpload:
-    """Stream the request body into staging/; any failure removes the partial file and raises a 4xx."""
+async def receive_upload(request: Request, staging: Path, limit: int, name: str | None,
+                         idle_timeout: float = 60.0) -> StagedUpload:
+    """Stream the request body into staging/; any failure removes the partial file and raises a 4xx (408 after
+    idle_timeout seconds without a byte)."""
     mime, params = parse_options_header(request.headers.get("content-type", ""))
     mime_type = mime.decode("latin-1")
     if mime_type in RAW_TYPES:
@@ -281,10 +339,16 @@ async def receive_upload(request: Request, staging: Path, limit: int, name: str 
         raise _too_large(limit)
 
     staging.mkdir(parents=True, exist_ok=True)
-    sink = _Sink(staging / f"upload-{secrets.token_hex(8)}.part")
+    part = staging / f"upload-{secrets.token_hex(8)}.part"
+    lock = _StagingLock(_lock_path(part))
+    try:
+        sink = _Sink(part)
+    except BaseException:
+        lock.release()
+        raise
     body = _RawBody(sink) if mime_type in RAW_TYPES else _MultipartBody(params[b"boundary"], sink)
     try:
-        received = await _pump(request, body, limit)
+        received = await _pump(request, body, limit, idle_timeout)
         if declared is not None and received != declared:
             raise BadRequest(f"upload ended after {received} of the {declared} bytes its Content-Length announced")
         await anyio.to_thread.run_sync(body.finish)
@@ -298,21 +362,64 @@ async def receive_upload(request: Request, staging: Path, limit: int, name: str 
     except BaseException:
         sink.close()
         sink.path.unlink(missing_ok=True)
+        lock.release()
         raise
-    return StagedUpload(path=sink.path, name=final_name, size=sink.size, sha256=digest)
+    return StagedUpload(path=sink.path, name=final_name, size=sink.size, sha256=digest, lock=lock)
 
 
-def remove_stale_uploads(staging: Path, older_than_s: float = STALE_AFTER_S) -> int:
-    """Drop partial files a crashed process left behind (live uploads are younger than a day)."""
-    if not staging.is_dir():
-        return 0
-    cutoff = time.time() - older_than_s
-    removed = 0
-    for path in staging.glob("upload-*.part"):
+def _remove_if_dead(part: Path | None, lock: Path) -> int | None:
+    """Remove a staging file (or a lock without one) that no live upload holds: the bytes removed, or None when
+    it is live or already gone."""
+    try:
+        if fcntl is None:  # no locks were made: the age alone decided
+            size = part.stat().st_size if part is not None else 0
+            if part is not None:
+                part.unlink()
+            return size
         try:
-            if path.stat().st_mtime < cutoff:
-                path.unlink()
+            fd = os.open(lock, os.O_RDONLY)
+        except FileNotFoundError:  # a live upload makes its lock first: without one, the file is dead
+            fd = None
+        try:
+            if fd is not None:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # BlockingIOError: live, in another process
+            size = 0
+            if part is not None:
+                size = part.stat().st_size
+                part.unlink()
+            lock.unlink(missing_ok=True)
+            return size
+        finally:
+            if fd is not None:
+                os.close(fd)
+    except OSError:
+        return None
+
+
+def _older(path: Path, cutoff: float) -> bool:
+    try:
+        return path.stat().st_mtime < cutoff
+    except FileNotFoundError:
+        return False
+
+
+def remove_stale_uploads(staging: Path, older_than_s: float) -> tuple[int, int]:
+    """Drop the partial files a killed process left behind: older than older_than_s (the idle timeout) and
+    locked by no live upload. The lock, not the age, protects a live upload of another process that is between
+    two batches or being checked (minutes, for a big file). Returns (files, bytes) removed."""
+    if not staging.is_dir():
+        return 0, 0
+    cutoff = time.time() - older_than_s
+    removed = removed_bytes = 0
+    for part in staging.glob("upload-*.part"):
+        if _older(part, cutoff):
+            size = _remove_if_dead(part, _lock_path(part))
+            if size is not None:
                 removed += 1
-        except FileNotFoundError:
-            pass
-    return removed
+                removed_bytes += size
+    for lock in staging.glob("upload-*.lock"):  # killed between making the lock and the staging file
+        if not lock.with_suffix(".part").exists() and _older(lock, cutoff):
+            _remove_if_dead(None, lock)
+    if removed:
+        log.warning("removed %d stale upload staging file(s), %d bytes, from %s", removed, removed_bytes, staging)
+    return removed, removed_bytes

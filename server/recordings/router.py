@@ -6,11 +6,11 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Request, Response, status
 
 from server.auth.deps import PrincipalDep
+from server.bounds import Id, Limit, Offset
 from server.db import SessionDep
-from server.deps import API_PREFIX, BlobsDep, QueueDep
+from server.deps import API_PREFIX, BlobsDep, QueueDep, SettingsDep
 from server.downloads import blob_response
 from server.jobs.schemas import JobOut
-from server.jobs.service import cancel
 from server.models import Job
 from server.recordings import service
 from server.recordings.schemas import RecordingCreate, RecordingOut, RecordingPage
@@ -28,21 +28,24 @@ _RRD_RESPONSES: dict[int | str, dict] = {
 
 @router.post("/recordings", response_model=RecordingOut, status_code=status.HTTP_201_CREATED,
              responses={409: {"description": "The ranking job has not succeeded."},
-                        422: {"description": "No such job; demos not in its ranking; no segment scores."}})
-def create_recording(body: RecordingCreate, session: SessionDep, queue: QueueDep,
+                        422: {"description": "No such job; demos not in its ranking; no segment scores; frames "
+                                             "larger or more than this server allows."},
+                        429: {"description": "The caller already has as many recordings queued or running as "
+                                             "one person may."}})
+def create_recording(body: RecordingCreate, session: SessionDep, queue: QueueDep, settings: SettingsDep,
                      principal: PrincipalDep) -> RecordingOut:
     """Queue a Rerun recording of a ranking (or of some of its demos): segment scores, labels, channels, frames.
-    Any role may ask: it only shows what the ranking already holds."""
-    return RecordingOut.build(service.create_recording(session, queue, body, principal), API_PREFIX)
+    Any role may ask: it only shows what the ranking already holds (within the server's recording limits)."""
+    return RecordingOut.build(service.create_recording(session, queue, body, principal, settings), API_PREFIX)
 
 
 @router.get("/recordings", response_model=RecordingPage)
 def list_recordings(
     session: SessionDep,
     _: PrincipalDep,
-    offset: Annotated[int, Query(ge=0)] = 0,
-    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    job_id: Annotated[int | None, Query(description="Only recordings of this ranking job.")] = None,
+    offset: Offset = 0,
+    limit: Limit = 100,
+    job_id: Annotated[Id | None, Query(description="Only recordings of this ranking job.")] = None,
 ) -> RecordingPage:
     items, total = service.list_recordings(session, offset=offset, limit=limit, job_id=job_id)
     return RecordingPage(items=[RecordingOut.build(j, API_PREFIX) for j in items], total=total, offset=offset,
@@ -50,13 +53,14 @@ def list_recordings(
 
 
 @router.get("/recordings/{recording_id}", response_model=RecordingOut)
-def get_recording(recording_id: int, session: SessionDep, _: PrincipalDep) -> RecordingOut:
+def get_recording(recording_id: Id, session: SessionDep, _: PrincipalDep) -> RecordingOut:
     return RecordingOut.build(service.get_recording(session, recording_id), API_PREFIX)
 
 
-@router.post("/recordings/{recording_id}/cancel", response_model=JobOut)
-def cancel_recording(recording_id: int, session: SessionDep, principal: PrincipalDep) -> JobOut:
-    return JobOut.build(cancel(session, recording_id, principal, service.KINDS, "recording"))
+@router.post("/recordings/{recording_id}/cancel", response_model=JobOut,
+             responses={403: {"description": "A labeler's cancel of someone else's recording."}})
+def cancel_recording(recording_id: Id, session: SessionDep, principal: PrincipalDep) -> JobOut:
+    return JobOut.build(service.cancel_recording(session, recording_id, principal))
 
 
 def _rrd(request: Request, blobs: BlobsDep, recording: Job, filename: str) -> Response:
@@ -73,7 +77,7 @@ def _rrd(request: Request, blobs: BlobsDep, recording: Job, filename: str) -> Re
 
 @router.head("/recordings/{recording_id}/recording.rrd", include_in_schema=False)
 @router.get("/recordings/{recording_id}/recording.rrd", responses=_RRD_RESPONSES)
-def download_recording(recording_id: int, request: Request, session: SessionDep, blobs: BlobsDep,
+def download_recording(recording_id: Id, request: Request, session: SessionDep, blobs: BlobsDep,
                        _: PrincipalDep) -> Response:
     """One recording's `.rrd` file."""
     recording = service.get_recording(session, recording_id)
@@ -82,14 +86,14 @@ def download_recording(recording_id: int, request: Request, session: SessionDep,
 
 @router.head("/jobs/{job_id}/recording.rrd", include_in_schema=False)
 @router.get("/jobs/{job_id}/recording.rrd", responses=_RRD_RESPONSES)
-def job_recording(job_id: int, request: Request, session: SessionDep, blobs: BlobsDep, _: PrincipalDep) -> Response:
+def job_recording(job_id: Id, request: Request, session: SessionDep, blobs: BlobsDep, _: PrincipalDep) -> Response:
     """The newest recording of the job's whole ranking (each succeeded train or score job queues one)."""
     return _rrd(request, blobs, service.latest_for(session, job_id, None), f"discern-job{job_id}.rrd")
 
 
 @router.head("/jobs/{job_id}/demos/{demo}/recording.rrd", include_in_schema=False)
 @router.get("/jobs/{job_id}/demos/{demo}/recording.rrd", responses=_RRD_RESPONSES)
-def demo_recording(job_id: int, demo: str, request: Request, session: SessionDep, blobs: BlobsDep,
+def demo_recording(job_id: Id, demo: str, request: Request, session: SessionDep, blobs: BlobsDep,
                    _: PrincipalDep) -> Response:
     """The newest recording of this one ranked demo (`POST /recordings` with `"demos": [demo]` makes one)."""
     return _rrd(request, blobs, service.latest_for(session, job_id, demo), f"discern-job{job_id}-{_UNSAFE.sub('_', demo)}.rrd")

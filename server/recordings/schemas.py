@@ -5,6 +5,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.bounds import Id
 from server.models import Job, JobStatus
 from server.paging import Page
 
@@ -14,7 +15,7 @@ class RecordingCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    job_id: int = Field(description="A succeeded train or score job whose ranking (segment scores) is recorded.")
+    job_id: Id = Field(description="A succeeded train or score job whose ranking (segment scores) is recorded.")
     demos: list[str] | None = Field(default=None, min_length=1, max_length=100_000,
                                     description="These ranked demos; unset means the whole ranking.")
     render: bool | None = Field(

@@ -3,24 +3,34 @@
 A recording is a job (kind `recording`) whose parent is the ranking job, so it gets the queue, progress
 events, cancel and reclaim of every other job. Every succeeded train or score job queues one of its whole
 ranking (`DISCERN_RECORD_RANKINGS`); per-demo recordings, and ones with rendered frames, are asked for.
+
+Asked-for recordings cost worker time (rendering is about 0.1 s a frame), so each person may have only
+`DISCERN_MAX_ACTIVE_RECORDINGS_PER_USER` queued or running (429 beyond), frames only up to
+`DISCERN_MAX_RECORDING_IMAGE_SIZE` pixels and `DISCERN_MAX_RECORDING_FRAMES` per demo (422 beyond; the schema's
+bounds stay the hard ceiling). Admins too: the limits protect the one queue everybody shares, against a looping
+script as much as a hostile labeler, and an admin who needs more raises the setting. The automatic recordings
+of rankings count against no one. A labeler may cancel only their own recordings; an admin any.
 """
 
 from __future__ import annotations
 
+import hashlib
 from collections import Counter
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import select, text
 from sqlalchemy.orm import Session
 
 from server.auth.service import Principal
 from server.db import Database, after_commit
-from server.errors import Conflict, NotFound, Unprocessable
+from server.errors import Conflict, Forbidden, NotFound, TooManyRequests, Unprocessable
 from server.jobs import store
 from server.jobs.service import (
+    ACTIVE,
     RANKING_KINDS,
     a_kind,
     abbreviated,
+    cancel,
     get_job,
     list_children,
     ranked_dataset_id,
@@ -28,11 +38,13 @@ from server.jobs.service import (
 )
 from server.models import Demo, Job, JobKind, JobStatus, RankedDemo, SegmentScore
 from server.recordings.schemas import RecordingCreate
+from server.settings import Settings
 from worker.queue import JobQueue
 
 KINDS = (JobKind.recording,)
 FILENAME = "recording.rrd"
-
+AUTOMATIC = "automatic"
+"""The parameter that marks the recording the system queues after a ranking: it counts against no one."""
 
 
 def _ranking_job(session: Session, job_id: int, error: type[Exception] = Unprocessable, field: str = "job_id: "
@@ -70,14 +82,52 @@ def _new_recording(session: Session, job: Job, demos: list[str] | None, created_
                          method=job.method, created_by=created_by, parameters={"demos": demos, **options})
 
 
-def create_recording(session: Session, queue: JobQueue, body: RecordingCreate, principal: Principal) -> Job:
+def _check_size(body: RecordingCreate, settings: Settings) -> tuple[int, int]:
+    """422 past this server's frame limits. Returns the image size and frames per demo to record: what was asked
+    for, or where nothing was, the default within the limits (no frame limit asked for: the server's)."""
+    image_size = body.image_size
+    if "image_size" not in body.model_fields_set:
+        image_size = min(image_size, settings.max_recording_image_size)
+    elif image_size > settings.max_recording_image_size:
+        raise Unprocessable(f"image_size: {image_size} is larger than this server allows, "
+                            f"{settings.max_recording_image_size} pixels (DISCERN_MAX_RECORDING_IMAGE_SIZE)")
+    if body.max_frames is not None and body.max_frames > settings.max_recording_frames:
+        raise Unprocessable(f"max_frames: {body.max_frames} is more than this server allows, "
+                            f"{settings.max_recording_frames} frames per demo (DISCERN_MAX_RECORDING_FRAMES)")
+    return image_size, settings.max_recording_frames if body.max_frames is None else body.max_frames
+
+
+def _lock_person(session: Session, name: str) -> None:
+    """Serialise one person's recording requests until the transaction ends, so two at once cannot both pass
+    the count. SQLite's write transactions are serialised already (BEGIN IMMEDIATE)."""
+    if session.get_bind().dialect.name == "postgresql":
+        key = int.from_bytes(hashlib.sha256(f"discern-recordings:{name}".encode()).digest()[:8], "big", signed=True)
+        session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": key})
+
+
+def _check_active(session: Session, principal: Principal, settings: Settings) -> None:
+    """429 when the caller already has as many recordings queued or running as one person may."""
+    _lock_person(session, principal.name)
+    limit = settings.max_active_recordings_per_user
+    active = sum(1 for params in session.scalars(
+        select(Job.parameters).where(Job.kind == JobKind.recording, Job.status.in_(ACTIVE),
+                                     Job.created_by == principal.name)) if not params.get(AUTOMATIC))
+    if active >= limit:
+        raise TooManyRequests(f"{principal.name!r} already has {active} recording(s) queued or running, the most "
+                              f"one person may have at once ({limit}, DISCERN_MAX_ACTIVE_RECORDINGS_PER_USER): "
+                              "wait for one to finish, or cancel one")
+
+
+def create_recording(session: Session, queue: JobQueue, body: RecordingCreate, principal: Principal,
+                     settings: Settings) -> Job:
     job = _ranking_job(session, body.job_id)
     if not _has_segments(session, job.id):
         raise Unprocessable(f"job_id: job {job.id}'s ranking ({job.method}) has no segment scores to record")
     demos = None if body.demos is None else _check_demos(session, job, body.demos)
+    image_size, max_frames = _check_size(body, settings)
+    _check_active(session, principal, settings)
     recording = _new_recording(session, job, demos, principal.name, render=body.render,
-                               frame_stride=body.frame_stride, image_size=body.image_size,
-                               max_frames=body.max_frames)
+                               frame_stride=body.frame_stride, image_size=image_size, max_frames=max_frames)
     after_commit(session, lambda: queue.enqueue(recording.id))
     return recording
 
@@ -90,11 +140,20 @@ def queue_ranking_recording(database: Database, job_id: int) -> int | None:
         if job is None or job.status != JobStatus.succeeded or not _has_segments(session, job_id):
             return None
         return _new_recording(session, job, None, job.created_by, render=False, frame_stride=5,
-                              image_size=128, max_frames=None).id
+                              image_size=128, max_frames=None, **{AUTOMATIC: True}).id
 
 
 def get_recording(session: Session, recording_id: int) -> Job:
     return get_job(session, recording_id, KINDS, "recording")
+
+
+def cancel_recording(session: Session, recording_id: int, principal: Principal) -> Job:
+    """A labeler may stop only the recordings they asked for (the work is theirs); an admin may stop any."""
+    recording = get_recording(session, recording_id)
+    if not principal.is_admin and recording.created_by != principal.name:
+        raise Forbidden(f"recording {recording_id} was asked for by {recording.created_by!r}: a labeler may cancel "
+                        "only their own recordings (an admin may cancel any)")
+    return cancel(session, recording_id, principal, KINDS, "recording")
 
 
 def list_recordings(session: Session, *, offset: int, limit: int, job_id: int | None) -> tuple[list[Job], int]:
