@@ -21,6 +21,7 @@ import pytest
 import sqlalchemy as sa
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
+from moto.server import ThreadedMotoServer
 
 from server import migrate
 from server.app import create_app
@@ -218,3 +219,20 @@ def demo_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def other_demo_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_demo_file(tmp_path_factory.mktemp("files") / "other_mh.hdf5", n_demos=6, seed=1)
+
+
+# --------------------------------------------------------------------------- S3
+
+
+S3_CREDENTIALS = {"s3_access_key_id": "discern-test", "s3_secret_access_key": "discern-test-secret",
+                  "s3_region": "us-east-1"}
+
+
+@pytest.fixture(scope="module")
+def s3_endpoint() -> Iterator[str]:
+    """moto's S3 server on a free local port, for the S3 blob store tests."""
+    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server.start()
+    host, port = server.get_host_and_port()
+    yield f"http://{host}:{port}"
+    server.stop()

@@ -9,6 +9,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -138,3 +139,25 @@ def check_mask_export(exported: Path, source: Path, selected: list[str]) -> None
         assert out.demo_names == src.demo_names
         assert out.total == src.total
         assert out.masks == {**src.masks, "discern_selected": selected}
+
+
+@dataclass
+class ScoreRow:
+    """What store.finish_ranking reads of one ranked demo, for tests that write a ranking without training."""
+
+    demo: str
+    score: float = 1.0
+    fraction_good: float | None = 0.5
+    label: str | None = "good"
+    tiebreak: float = 0.0
+
+
+@dataclass
+class TimelineRow:
+    """What store.finish_ranking reads of one demo's segment timeline."""
+
+    demo: str
+    starts: tuple = (0, 4)
+    ends: tuple = (4, 8)
+    critic: tuple = (0.1, 0.2)
+    labels: tuple = ("good", "bad")

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 
 import boto3
 import pytest
-from moto.server import ThreadedMotoServer
 
 from server.blobstore import (
     BlobNotFound,
@@ -15,19 +13,9 @@ from server.blobstore import (
     S3BlobStore,
     blob_store_from_settings,
 )
-from tests.api.conftest import make_settings, start_api
+from tests.api.conftest import S3_CREDENTIALS, make_settings, start_api
 
-CREDENTIALS = {"s3_access_key_id": "discern-test", "s3_secret_access_key": "discern-test-secret",
-               "s3_region": "us-east-1"}
-
-
-@pytest.fixture(scope="module")
-def s3_endpoint() -> Iterator[str]:
-    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
-    server.start()
-    host, port = server.get_host_and_port()
-    yield f"http://{host}:{port}"
-    server.stop()
+CREDENTIALS = S3_CREDENTIALS
 
 
 def _bucket(endpoint: str, name: str) -> None:

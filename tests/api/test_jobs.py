@@ -18,6 +18,8 @@ from server.jobs import store
 from server.models import Dataset, Job, JobKind, RankedDemo, SegmentScore, utcnow
 from tests.api.conftest import Api, make_settings, start_api
 from tests.api.jobtools import (
+    ScoreRow,
+    TimelineRow,
     SMALL_FILE_KEYS,
     TINY,
     Background,
@@ -486,31 +488,16 @@ def test_segment_rows_follow_their_job(jobs: Jobs, demo_file: Path) -> None:
     claim = store.claim(jobs.api.database, job["id"], "w")
     assert claim is not None
 
-    @dataclass
-    class Score:
-        demo: str
-        score: float = 1.0
-        fraction_good: float | None = 0.5
-        label: str | None = "good"
-        tiebreak: float = 0.0
-
-    @dataclass
-    class Line:
-        demo: str
-        starts: tuple = (0, 4)
-        ends: tuple = (4, 8)
-        critic: tuple = (0.1, 0.2)
-        labels: tuple = ("good", "bad")
-
     with pytest.raises(store.InputsGone, match="no longer has demos demo_404"):
-        store.finish_ranking(jobs.api.database, claim, [Score("demo_1"), Score("demo_404")], [Line("demo_1")],
-                             output_key=None, output_bytes=None, metrics={})
+        store.finish_ranking(jobs.api.database, claim, [ScoreRow("demo_1"), ScoreRow("demo_404")],
+                             [TimelineRow("demo_1")], output_key=None, output_bytes=None, metrics={})
     assert jobs.job(job["id"])["status"] == "running"
     with jobs.api.database.engine.connect() as connection:
         for table in (RankedDemo, SegmentScore):
             assert connection.execute(sa.select(sa.func.count()).select_from(table)).scalar_one() == 0
-    store.finish_ranking(jobs.api.database, claim, [Score("demo_3"), Score("demo_1", score=0.5)],
-                         [Line("demo_3"), Line("demo_1")], output_key=None, output_bytes=None, metrics={"n": 2})
+    store.finish_ranking(jobs.api.database, claim, [ScoreRow("demo_3"), ScoreRow("demo_1", score=0.5)],
+                         [TimelineRow("demo_3"), TimelineRow("demo_1")], output_key=None, output_bytes=None,
+                         metrics={"n": 2})
     ranking = jobs.get(f"/jobs/{job['id']}/ranking").json()["items"]
     assert [(i["demo"], i["rank"]) for i in ranking] == [("demo_3", 1), ("demo_1", 2)]
     segments = jobs.get(f"/jobs/{job['id']}/demos/demo_1/segments").json()["segments"]
