@@ -3,8 +3,9 @@
 Robomimic data needs none of HDF5's ways of pointing elsewhere (soft and external links, raw data stored in
 another file, virtual datasets), nor exotic types (references, compounds, opaque, vlen arrays), so a file that
 has any of them is refused whole by `scan_file`, which walks the file once through hard links only, never
-reading array data. Readers still open every member through `member` and every array through `checked_dataset`,
-so a file that slipped past the scan could not make them follow a link or read another file either.
+reading array data. Readers still open every member through `member`, which follows hard links only and
+checks every dataset's storage, so a file that slipped past the scan could not make them follow a link or read
+another file either.
 
 One rule for every caller of h5py here: never hand a lazy h5py view (`.keys()`, `.items()`) to code that may raise
 while iterating. h5py holds its global lock while such an iterator is suspended, so an exception thrown there
@@ -25,7 +26,6 @@ from h5py import h5d, h5l, h5o
 __all__ = [
     "DemoFileError",
     "FileLimits",
-    "checked_dataset",
     "member",
     "member_names",
     "scan_file",
@@ -101,7 +101,10 @@ def member(group: h5py.Group, name: str, where: str) -> h5py.Group | h5py.Datase
     """
     if not name or "/" in name or name in (".", ".."):
         raise DemoFileError(f"invalid member name {name!r} in {where}: must be a non-empty name without '/'")
-    encoded = name.encode("utf-8")
+    try:
+        encoded = name.encode("utf-8")
+    except UnicodeEncodeError:
+        raise DemoFileError(f"invalid member name {name!r} in {where}: not valid UTF-8") from None
     links = group.id.links
     if not links.exists(encoded):  # H5Lexists on one name: it resolves no link
         return None
@@ -114,12 +117,6 @@ def member(group: h5py.Group, name: str, where: str) -> h5py.Group | h5py.Datase
         _check_storage(obj.id, _place(where, name))
     elif not isinstance(obj, h5py.Group):
         raise DemoFileError(f"{_place(where, name)} is a named datatype, not a group or dataset")
-    return obj
-
-
-def checked_dataset(obj: h5py.Dataset, where: str) -> h5py.Dataset:
-    """The dataset, after checking its bytes live in this file (for arrays reached other than via `member`)."""
-    _check_storage(obj.id, where)
     return obj
 
 
