@@ -24,7 +24,8 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
-def generate_with_progress(task: str, per_operator: int, seed: int, out: Path, workers: int | None):
+def generate_with_progress(task: str, per_operator: int, seed: int, out: Path, workers: int | None,
+                           zoo: int | None = None):
     """Run generation with a progress bar (demos kept, attempts, ETA) on stderr."""
     from worker.sim.generate import generate
 
@@ -39,7 +40,7 @@ def generate_with_progress(task: str, per_operator: int, seed: int, out: Path, w
             kept[operator] = demos
             progress.update(bar, completed=sum(kept.values()))
 
-        return generate(task, per_operator, seed, out, workers=workers, progress=update)
+        return generate(task, per_operator, seed, out, workers=workers, progress=update, zoo=zoo)
 
 
 @app.command()
@@ -49,8 +50,13 @@ def generate(
     per_operator: Annotated[int, typer.Option(min=1, help="Successful demos per operator (6 operators).")] = 50,
     seed: Annotated[int, typer.Option(help="Seed: the same seed gives the same file.")] = 0,
     workers: Annotated[int | None, typer.Option(min=1, help="Simulator processes (default: one per core).")] = None,
+    zoo: Annotated[int | None, typer.Option(min=0, help="Draw the six operators of this operator-zoo world "
+                                             "instead of the fixed six (style independent of quality).")] = None,
 ) -> None:
-    """Generate a dataset of demos from six operators (two per quality level), keeping only successes."""
+    """Generate a dataset of demos from six operators (two per quality level), keeping only successes.
+
+    Beside the file, NAME.operators.json records each operator's parameters and each demo's faults.
+    """
     if task not in TASKS:
         _fail(f"unknown task {task!r}; choose one of: {', '.join(TASKS)}")
     if out.exists() and out.is_dir():
@@ -58,10 +64,11 @@ def generate(
     if not out.parent.exists():
         _fail(f"folder {out.parent} does not exist")
     try:
-        report = generate_with_progress(task, per_operator, seed, out, workers)
+        report = generate_with_progress(task, per_operator, seed, out, workers, zoo)
     except RuntimeError as e:  # an operator that keeps failing: say which, leave no file
         _fail(str(e))
-    table = Table("operator", "kept", "attempts", "failed", title=f"{report.demos} demos in {report.path}")
+    world = "fixed operators" if zoo is None else f"zoo world {zoo}"
+    table = Table("operator", "kept", "attempts", "failed", title=f"{report.demos} demos in {report.path} ({world})")
     for name, tally in report.operators.items():
         table.add_row(name, str(tally.kept), str(tally.attempts), str(tally.failed))
     err.print(table)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -28,6 +28,8 @@ class Episode:
     rewards: np.ndarray
     dones: np.ndarray
     states: np.ndarray
+    style: dict = field(default_factory=dict)  # the operator as they were on this episode (OperatorStyle.to_json)
+    faults: list[dict] = field(default_factory=list)  # the quality faults made, each with its first step
 
     @property
     def length(self) -> int:
@@ -85,4 +87,6 @@ def run_episode(env, task: Task, operator: OperatorStyle, seed: int) -> Episode:
         rewards=np.asarray(rewards, dtype=np.float64),
         dones=dones,
         states=np.asarray(states),
+        style=style.to_json(),
+        faults=list(hand.faults),
     )

@@ -8,6 +8,7 @@ train/valid) come with the paper's two splits (familiar and unseen demonstrators
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -19,7 +20,7 @@ import numpy as np
 from worker.demofile import DemoWriter
 from worker.sim.env import env_args_for, make_env
 from worker.sim.episode import Episode, run_episode, seed_everything
-from worker.sim.operators import OPERATORS, OPERATORS_BY_NAME, QUALITIES
+from worker.sim.operators import OPERATORS, QUALITIES, OperatorStyle
 from worker.sim.tasks import TASKS, Task
 
 # Attempts an operator may use per demo asked for before generation gives up on it.
@@ -55,18 +56,20 @@ def episode_seed(seed: int, operator_index: int, attempt: int) -> int:
 # -- worker processes: one env each, made the same way everywhere so the model (e.g. Lift's cube) is identical
 _env = None
 _task: Task | None = None
+_operators: dict[str, OperatorStyle] = {}
 
 
-def _start_worker(task_name: str, seed: int) -> None:
-    global _env, _task
+def _start_worker(task_name: str, seed: int, operators: Sequence[OperatorStyle]) -> None:
+    global _env, _task, _operators
     _task = TASKS[task_name]
+    _operators = {op.name: op for op in operators}
     seed_everything(seed)
     _env = make_env(_task.env_name)
 
 
 def _attempt(operator_name: str, episode_seed_: int) -> Episode | None:
     assert _env is not None and _task is not None
-    episode = run_episode(_env, _task, OPERATORS_BY_NAME[operator_name], episode_seed_)
+    episode = run_episode(_env, _task, _operators[operator_name], episode_seed_)
     return episode if episode.success else None
 
 
@@ -75,12 +78,13 @@ def _model_xml() -> str:
     return _env.sim.model.get_xml()
 
 
-def collect(task: Task, per_operator: int, seed: int, workers: int,
-            progress: ProgressCallback | None = None) -> tuple[dict[str, list[Episode]], str, dict[str, OperatorTally]]:
+def collect(task: Task, per_operator: int, seed: int, workers: int, progress: ProgressCallback | None = None,
+            operators: Sequence[OperatorStyle] = OPERATORS
+            ) -> tuple[dict[str, list[Episode]], str, dict[str, OperatorTally]]:
     """Run attempts until each operator has `per_operator` successes (the first ones in seed order)."""
-    tallies = {op.name: OperatorTally() for op in OPERATORS}
-    results: dict[str, dict[int, Episode | None]] = {op.name: {} for op in OPERATORS}
-    next_attempt = {op.name: 0 for op in OPERATORS}
+    tallies = {op.name: OperatorTally() for op in operators}
+    results: dict[str, dict[int, Episode | None]] = {op.name: {} for op in operators}
+    next_attempt = {op.name: 0 for op in operators}
     limit = MAX_ATTEMPTS_PER_DEMO * per_operator + 10
 
     def kept(name: str) -> list[Episode]:
@@ -93,11 +97,12 @@ def collect(task: Task, per_operator: int, seed: int, workers: int,
             attempt += 1
         return out
 
-    with ProcessPoolExecutor(max_workers=workers, initializer=_start_worker, initargs=(task.name, seed)) as pool:
+    with ProcessPoolExecutor(max_workers=workers, initializer=_start_worker,
+                             initargs=(task.name, seed, tuple(operators))) as pool:
         model_xml = pool.submit(_model_xml).result()
         running: dict[Future, tuple[str, int]] = {}
         while True:
-            for index, op in enumerate(OPERATORS):
+            for index, op in enumerate(operators):
                 name = op.name
                 pending = sum(1 for n, _ in running.values() if n == name)
                 while len(kept(name)) + pending < per_operator and pending < workers:
@@ -122,7 +127,7 @@ def collect(task: Task, per_operator: int, seed: int, workers: int,
                 tallies[name].kept = len(kept(name))
                 if progress:
                     progress(name, tallies[name].attempts, tallies[name].kept)
-    return {op.name: kept(op.name) for op in OPERATORS}, model_xml, tallies
+    return {op.name: kept(op.name) for op in operators}, model_xml, tallies
 
 
 def interleave(kept: dict[str, list[Episode]], rng: np.random.Generator) -> list[Episode]:
@@ -166,19 +171,51 @@ def filter_keys(operator_of: Sequence[str], rng: np.random.Generator) -> dict[st
     return masks
 
 
+def sidecar_path(out: str | os.PathLike) -> Path:
+    """Where the record of a generated file's operators and faults is written: `NAME.operators.json`."""
+    out = Path(out)
+    return out.with_name(out.stem + ".operators.json")
+
+
+def write_sidecar(out: str | os.PathLike, task: str, seed: int, zoo: int | None, operators: Sequence[OperatorStyle],
+                  episodes: Sequence[Episode]) -> Path:
+    """Each operator's parameters and each demo's operator, episode style and fault events, as JSON beside the file.
+
+    Kept out of the HDF5 so the file is exactly what a robomimic user would upload; every figure over generated
+    data can be explained from it (which faults the top-ranked demos made, which style a level had).
+    """
+    record = {
+        "task": task, "seed": seed, "world": "fixed" if zoo is None else f"zoo {zoo}", "zoo_seed": zoo,
+        "operators": {op.name: op.to_json() for op in operators},
+        "demos": {f"demo_{i}": {"operator": e.operator, "episode_seed": e.seed, "length": e.length,
+                                "faults": e.faults, "style": e.style} for i, e in enumerate(episodes)},
+    }
+    path = sidecar_path(out)
+    path.write_text(json.dumps(record, indent=1))
+    return path
+
+
 def generate(task_name: str, per_operator: int, seed: int, out: str | os.PathLike, *, workers: int | None = None,
-             progress: ProgressCallback | None = None) -> GenerationReport:
-    """Generate a dataset of `per_operator` successful demos for each of the six operators into `out`."""
+             progress: ProgressCallback | None = None, zoo: int | None = None) -> GenerationReport:
+    """Generate a dataset of `per_operator` successful demos for each of six operators into `out`.
+
+    The operators are the six fixed ones, or with `zoo` the six drawn for that zoo world (worker/sim/zoo.py).
+    """
     import time
+
+    from worker.sim.zoo import draw_world
 
     if task_name not in TASKS:
         raise ValueError(f"unknown task {task_name!r}; choose one of {', '.join(TASKS)}")
     if per_operator < 1:
         raise ValueError("per_operator must be at least 1")
+    if zoo is not None and zoo < 0:
+        raise ValueError(f"a zoo world is a non-negative seed, got {zoo}")
     task = TASKS[task_name]
+    operators = OPERATORS if zoo is None else draw_world(zoo)
     workers = workers or max(1, min(os.cpu_count() or 1, 6))
     started = time.monotonic()
-    kept, model_xml, tallies = collect(task, per_operator, seed, workers, progress)
+    kept, model_xml, tallies = collect(task, per_operator, seed, workers, progress, operators)
     rng = np.random.default_rng([seed, 1])
     episodes = interleave(kept, rng)
     path = Path(out)
@@ -190,5 +227,5 @@ def generate(task_name: str, per_operator: int, seed: int, out: str | os.PathLik
             )
         for key, demos in filter_keys([e.operator for e in episodes], rng).items():
             writer.set_mask(key, demos)
+    write_sidecar(path, task_name, seed, zoo, operators, episodes)
     return GenerationReport(path, task_name, len(episodes), time.monotonic() - started, tallies)
-

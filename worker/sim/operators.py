@@ -15,6 +15,7 @@ are separate axes:
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -58,6 +59,20 @@ class OperatorStyle:
     misgrasp_prob: float = 0.0  # chance that a grasp misses and must be redone
     idle_prob: float = 0.0  # chance of a long idle pause between phases
     idle_steps: tuple[int, int] = (0, 0)
+    # -- more style, for the operator zoo (worker/sim/zoo.py); the defaults are the six operators' own ways
+    profile: str = "smooth"  # speed profile: smooth, minjerk, constant, bursty, keyboard (see demonstrator.py)
+    path: str = "arc"  # path shape: arc (bulge `arc`; 0 is straight), straight, side, meander
+    side: float = 0.0  # "side": how far to the side of a target the last leg starts
+    meander: float = 0.0  # "meander": std of the wandering via points of a long move
+    hold_steps: int = 1  # control-rate quantisation: a command is kept for this many steps
+    habit_pause_prob: float = 0.0  # patience: a short habitual pause before a long move (style, not a fault)
+    habit_pause_steps: tuple[int, int] = (0, 0)
+    # -- more faults, for the zoo
+    recenter_prob: float = 0.0  # chance of re-centring over the object with small corrections before descending
+    lift_lower_prob: float = 0.0  # chance of lifting a little, lowering back, and lifting again
+    drop_prob: float = 0.0  # chance of letting go from `drop_height` above the goal
+    drop_height: float = 0.0
+    fail_recover_prob: float = 0.0  # chance of losing a held object right after the grasp and grasping again
 
     def for_episode(self, rng: np.random.Generator) -> OperatorStyle:
         """The same person on another day: the style kept, its magnitudes jittered a little."""
@@ -77,7 +92,15 @@ class OperatorStyle:
             grasp_shift=self.grasp_shift + float(rng.normal(0.0, 0.002)),
             yaw_bias=self.yaw_bias + float(rng.normal(0.0, 0.05)),
             release_height=max(0.0, vary(self.release_height, 0.25)),
+            # drawn only where used, so the six operators' episodes stay as they were
+            side=vary(self.side, 0.2) if self.side else 0.0,
+            meander=vary(self.meander, 0.2) if self.meander else 0.0,
         )
+
+    def to_json(self) -> dict:
+        """Every parameter, JSON-ready: what a generated file's sidecar records of its operators."""
+        return {key: list(value) if isinstance(value, tuple) else value
+                for key, value in dataclasses.asdict(self).items()}
 
 
 BRISK = dict(speed=0.95, gain=1.5, accel=0.45, tolerance=0.008, settle_steps=1, close_steps=5, linger_steps=3)

@@ -34,6 +34,7 @@ def _grasped(env, object_geoms) -> bool:
 def _missed_by(hand: Demonstrator, attempt: int) -> np.ndarray:
     """Where a sloppy operator's first grasp lands off the object (zero for a good grasp)."""
     if attempt == 0 and hand.rng.random() < hand.style.misgrasp_prob:
+        hand.note("misgrasp")
         angle = hand.rng.uniform(0, 2 * np.pi)
         return 0.035 * np.array([np.cos(angle), np.sin(angle), 0.0])
     return np.zeros(3)
@@ -42,22 +43,50 @@ def _missed_by(hand: Demonstrator, attempt: int) -> np.ndarray:
 def _pick(hand: Demonstrator, env, grasp_point: Callable[[], np.ndarray], yaw: Callable[[], float], geoms,
           lift_to: Callable[[], np.ndarray]) -> Iterator[np.ndarray]:
     """Approach, descend, close and lift; retried until the object is held. Returns whether it is."""
-    style = hand.style
+    style, rng = hand.style, hand.rng
     for attempt in range(GRASP_ATTEMPTS):
         miss = _missed_by(hand, attempt)
         wrist = yaw()
         point = lambda: grasp_point() + miss  # noqa: E731
         above = lambda: point() + np.array([0.0, 0.0, style.hover])  # noqa: E731
         yield from hand.travel(above, yaw=wrist, grip=OPEN)
+        if style.recenter_prob > 0 and rng.random() < style.recenter_prob:
+            yield from _recenter(hand, above, wrist)
         yield from hand.move(point, yaw=wrist, grip=OPEN, speed=0.6 * style.speed, tolerance=0.006, precise=True)
         yield from hand.hold(style.settle_steps, grip=OPEN, yaw=wrist, precise=True)
         yield from hand.grip(CLOSED, style.close_steps)
+        if attempt == 0 and style.fail_recover_prob > 0 and rng.random() < style.fail_recover_prob:
+            hand.note("fail_recover")  # the object slips out just after the grasp: let go, back off, redo
+            yield from hand.move(hand.eef_pos() + np.array([0.0, 0.0, 0.025]), yaw=wrist, grip=CLOSED,
+                                 tolerance=0.01, max_steps=40)
+            yield from hand.grip(OPEN, 4)
+            yield from hand.move(hand.eef_pos() + np.array([0.0, 0.0, 0.05]), yaw=wrist, grip=OPEN, tolerance=0.02)
+            continue
+        if style.lift_lower_prob > 0 and rng.random() < style.lift_lower_prob:
+            # lift a little (below Lift's success height), set it down again, then lift for real
+            hand.note("lift_lower")
+            low = hand.eef_pos()
+            yield from hand.move(low + np.array([0.0, 0.0, 0.03]), yaw=wrist, grip=CLOSED, tolerance=0.01,
+                                 max_steps=50)
+            yield from hand.move(low + np.array([0.0, 0.0, 0.004]), yaw=wrist, grip=CLOSED, tolerance=0.008,
+                                 max_steps=50, precise=True)
+            yield from hand.hold(int(rng.integers(3, 10)), grip=CLOSED, yaw=wrist, precise=True)
         yield from hand.move(lift_to, yaw=wrist, grip=CLOSED, tolerance=0.02, max_steps=80)
         if _grasped(env, geoms):
             return True
         yield from hand.grip(OPEN, 8)
         yield from hand.move(hand.eef_pos() + np.array([0.0, 0.0, 0.05]), yaw=wrist, grip=OPEN, tolerance=0.02)
     return False
+
+
+def _recenter(hand: Demonstrator, above: Callable[[], np.ndarray], wrist: float) -> Iterator[np.ndarray]:
+    """One to three small corrections over the object before descending, as an unsure operator lines up."""
+    hand.note("recenter")
+    for _ in range(int(hand.rng.integers(1, 4))):
+        angle = hand.rng.uniform(0, 2 * np.pi)
+        offset = hand.rng.uniform(0.012, 0.03) * np.array([np.cos(angle), np.sin(angle), 0.0])
+        yield from hand.move(lambda o=offset: above() + o, yaw=wrist, grip=OPEN, tolerance=0.008, max_steps=40)
+        yield from hand.move(above, yaw=wrist, grip=OPEN, tolerance=0.008, max_steps=40)
 
 
 def _carry(hand: Demonstrator, held: Callable[[], np.ndarray], goal: Callable[[], np.ndarray]
@@ -75,6 +104,9 @@ def _place(hand: Demonstrator, held: Callable[[], np.ndarray], place_at: np.ndar
     yield from hand.wave(_carry(hand, held, lambda: above), yaw=yaw, grip=CLOSED)
     yield from hand.pause_maybe(CLOSED)
     release = place_at + np.array([0.0, 0.0, style.release_height])
+    if style.drop_prob > 0 and hand.rng.random() < style.drop_prob:
+        hand.note("drop")
+        release = release + np.array([0.0, 0.0, style.drop_height])
     yield from hand.move(_carry(hand, held, lambda: release), yaw=yaw, grip=CLOSED,
                          speed=0.6 * style.speed, tolerance=0.006, max_steps=150, precise=True)
     yield from hand.grip(OPEN, 6)
