@@ -8,6 +8,7 @@ train/valid) come with the paper's two splits (familiar and unseen demonstrators
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from collections.abc import Callable, Sequence
@@ -59,9 +60,9 @@ _task: Task | None = None
 _operators: dict[str, OperatorStyle] = {}
 
 
-def _start_worker(task_name: str, seed: int, operators: Sequence[OperatorStyle]) -> None:
+def _start_worker(task: Task, seed: int, operators: Sequence[OperatorStyle]) -> None:
     global _env, _task, _operators
-    _task = TASKS[task_name]
+    _task = task
     _operators = {op.name: op for op in operators}
     seed_everything(seed)
     _env = make_env(_task.env_name)
@@ -98,7 +99,7 @@ def collect(task: Task, per_operator: int, seed: int, workers: int, progress: Pr
         return out
 
     with ProcessPoolExecutor(max_workers=workers, initializer=_start_worker,
-                             initargs=(task.name, seed, tuple(operators))) as pool:
+                             initargs=(task, seed, tuple(operators))) as pool:
         model_xml = pool.submit(_model_xml).result()
         running: dict[Future, tuple[str, int]] = {}
         while True:
@@ -203,7 +204,7 @@ def generate(task_name: str, per_operator: int, seed: int, out: str | os.PathLik
     """
     import time
 
-    from worker.sim.zoo import draw_world
+    from worker.sim.zoo import HORIZON_FACTOR, draw_world
 
     if task_name not in TASKS:
         raise ValueError(f"unknown task {task_name!r}; choose one of {', '.join(TASKS)}")
@@ -213,6 +214,8 @@ def generate(task_name: str, per_operator: int, seed: int, out: str | os.PathLik
         raise ValueError(f"a zoo world is a non-negative seed, got {zoo}")
     task = TASKS[task_name]
     operators = OPERATORS if zoo is None else draw_world(zoo)
+    if zoo is not None:
+        task = dataclasses.replace(task, horizon=int(task.horizon * HORIZON_FACTOR))
     workers = workers or max(1, min(os.cpu_count() or 1, 6))
     started = time.monotonic()
     kept, model_xml, tallies = collect(task, per_operator, seed, workers, progress, operators)

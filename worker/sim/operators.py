@@ -57,6 +57,7 @@ class OperatorStyle:
     wave_cycles: int = 0  # side-to-side waving above the goal before placing
     wave_amp: float = 0.0
     misgrasp_prob: float = 0.0  # chance that a grasp misses and must be redone
+    miss_distance: float = 0.035  # how far off the object a missed grasp lands
     idle_prob: float = 0.0  # chance of a long idle pause between phases
     idle_steps: tuple[int, int] = (0, 0)
     # -- more style, for the operator zoo (worker/sim/zoo.py); the defaults are the six operators' own ways

@@ -36,7 +36,7 @@ def _missed_by(hand: Demonstrator, attempt: int) -> np.ndarray:
     if attempt == 0 and hand.rng.random() < hand.style.misgrasp_prob:
         hand.note("misgrasp")
         angle = hand.rng.uniform(0, 2 * np.pi)
-        return 0.035 * np.array([np.cos(angle), np.sin(angle), 0.0])
+        return hand.style.miss_distance * np.array([np.cos(angle), np.sin(angle), 0.0])
     return np.zeros(3)
 
 

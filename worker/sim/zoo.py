@@ -28,6 +28,8 @@ STYLE_FIELDS = ("profile", "path", "speed", "gain", "accel", "jitter", "jitter_c
 # Per level: the chance that a person has a given fault at all, and the range its rate is drawn from.
 FAULT_PRESENCE = {"better": 0.3, "okay": 0.7, "worse": 0.9}
 FAULT_RATE = {"better": (0.02, 0.1), "okay": (0.15, 0.4), "worse": (0.3, 0.65)}
+# Zoo attempts get this many times the task's horizon: a novice drawn with every fault needs the time.
+HORIZON_FACTOR = 1.5
 MIN_FAULTS = {"better": 0, "okay": 2, "worse": 4}  # a novice who happens to make no mistakes is no novice
 # How long and how large faults are, by level: (hesitation steps, idle steps, size scale).
 FAULT_EXTENT = {"better": ((3, 10), (8, 20), 0.7), "okay": ((6, 18), (12, 30), 1.0),
@@ -54,14 +56,17 @@ def balanced_choice(seed: int, level: int, axis: int, options: tuple[str, ...], 
 
 def draw_style(rng: np.random.Generator, profile: str, path: str) -> dict:
     """One person's style: every axis drawn from the same distribution whatever their level."""
-    smooth = profile in ("smooth", "minjerk")
     settle_high = int(rng.integers(1, 11))
+    # A hand that changes its command slowly (small accel) must aim softly (small gain), or it circles its
+    # target for ever; minjerk's reference does the smoothing, so its hand may be quick.
+    accel = _log_uniform(rng, 0.05, 0.2) if profile == "smooth" else _log_uniform(rng, 0.2, 0.6)
+    gain_high = min(2.0, 0.8 + 4 * accel)
     return dict(
         profile=profile,
         path=path,
         speed=float(rng.uniform(0.35, 1.0)),
-        gain=_log_uniform(rng, 0.7, 2.0) * (1.6 if profile == "minjerk" else 1.0),
-        accel=_log_uniform(rng, 0.05, 0.2) if smooth else _log_uniform(rng, 0.2, 0.6),
+        gain=_log_uniform(rng, 0.6, gain_high) * (1.6 if profile == "minjerk" else 1.0),
+        accel=accel,
         jitter=_log_uniform(rng, 0.01, 0.16),
         jitter_corr=float(rng.uniform(0.6, 0.92)),
         tolerance=float(rng.uniform(0.004, 0.009)),
@@ -95,7 +100,7 @@ def draw_faults(rng: np.random.Generator, quality: str) -> tuple[dict, list[str]
         hesitate_prob=rate["hesitation"], hesitate_steps=hesitate_steps,
         overshoot_prob=rate["overshoot"], overshoot=size * float(rng.uniform(0.025, 0.05)),
         recenter_prob=rate["recenter"],
-        misgrasp_prob=rate["misgrasp"],
+        misgrasp_prob=rate["misgrasp"], miss_distance=float(rng.uniform(0.045, 0.06)),  # clear of the object
         detour_prob=rate["detour"], detour=size * float(rng.uniform(0.03, 0.07)),
         # waving is a habit, not a chance: its rate sets how many cycles
         wave_cycles=int(np.ceil(4 * rate["wave"])), wave_amp=size * float(rng.uniform(0.02, 0.035)),
