@@ -33,7 +33,7 @@ _AT_MOST: dict[str, int | float] = {
     "num_segments": 10_000_000, "embedding_size": 4096, "hidden_size": 4096, "attention_heads": 256,
     "contrastive_steps": 100_000_000, "critic_steps": 100_000_000, "batch_size": 65_536,
     "ensemble_size": 100, "ensemble_processes": 1024, "min_demos_per_level": 1_000_000, "seed": 2**32 - 1,
-    "cpu_threads": 1024,
+    "cpu_threads": 1024, "style_copies": 64,
     # floats that size something: tremor rows per critic batch (x batch_size), GMM components (x demo length)
     "tremor_pairs": 100.0, "gmm_segments_factor": 1000.0,
 }
@@ -86,6 +86,10 @@ def _check_range(name: str, value: Any) -> str | None:
         return "must name at least one observation key"
     if name == "tremor_scale" and not 0 < value[0] <= value[1]:
         return "must be two numbers, low and high, with 0 < low <= high"
+    if name == "style_speed" and not 0.1 <= value[0] <= value[1] <= 10:  # a copy's length is T / speed
+        return "must be two numbers, low and high, with 0.1 <= low <= high <= 10"
+    if name == "style_tremor" and not 0 <= value[0] <= value[1] <= 100:
+        return "must be two numbers, low and high, with 0 <= low <= high <= 100"
     return None
 
 

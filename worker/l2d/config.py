@@ -64,6 +64,13 @@ class L2DConfig:
     tremor_key: str = "robot0_eef_pos"
     tremor_scale: tuple[float, float] = (0.3, 1.5)
     tremor_correlation: float = 0.8
+    # Departure: style augmentation (worker/l2d/restyle.py). Each labelled demo also trains as `style_copies`
+    # copies of itself, each replayed at a speed drawn from `style_speed` and with a tremor drawn from
+    # `style_tremor` (in units of the demos' own acceleration) added to `tremor_key`, keeping its label.
+    # 0 gives the paper's training set.
+    style_copies: int = 0
+    style_speed: tuple[float, float] = (0.7, 1.4)
+    style_tremor: tuple[float, float] = (0.0, 1.5)
     # Departure: an ensemble of `ensemble_size` encoder-critic pairs, each trained from its own seed (member 0
     # from `seed`), scoring a segment by their mean standardised critic score. bench/l2d_ensemble.py, seed 0,
     # mean good demos in the top 50 over every subset of its 4 members, one model against three: generated Lift
@@ -98,7 +105,7 @@ class L2DConfig:
     def from_json(cls, data: dict) -> L2DConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         values = {k: v for k, v in data.items() if k in known}
-        for name in ("obs_keys", "tremor_scale"):  # JSON has lists, the config tuples
+        for name in ("obs_keys", "tremor_scale", "style_speed", "style_tremor"):  # JSON lists, config tuples
             if name in values:
                 values[name] = tuple(values[name])
         return cls(**values)

@@ -20,6 +20,7 @@ from worker.l2d.critic import QualityCritic, bradley_terry_loss
 from worker.l2d.data import RANK, Demo
 from worker.l2d.encoder import SegmentEncoder
 from worker.l2d.features import FeatureSpec, Normalizer
+from worker.l2d.restyle import restyled_copies
 from worker.l2d.segments import SegmentBank
 from worker.l2d.tremor import with_tremor
 
@@ -62,8 +63,12 @@ def train_member(config: L2DConfig, labeled: Sequence[Demo], normalizer: Normali
     """The contrastive stage, then the Bradley-Terry critic (with the synthetic tremor pairs), from `config.seed`."""
     spec = FeatureSpec.of(config)
     rng = np.random.default_rng(config.seed)
-    labels = [d.label for d in labeled]
-    bank = SegmentBank([spec.build(d, normalizer) for d in labeled], config.segment_length)
+    # the labelled demos, and their restyled copies with the same labels (an own stream: other draws stay put)
+    training = list(labeled) + restyled_copies(labeled, config.style_copies, config.tremor_key, config.style_speed,
+                                               config.style_tremor, config.tremor_correlation,
+                                               np.random.default_rng([config.seed, 2]))
+    labels = [d.label for d in training]
+    bank = SegmentBank([spec.build(d, normalizer) for d in training], config.segment_length)
     encoder, critic = build_networks(config, bank.width, device)
 
     def report(done: int, message: str) -> None:
@@ -78,7 +83,7 @@ def train_member(config: L2DConfig, labeled: Sequence[Demo], normalizer: Normali
     pool = SegmentPool(bank, labels, config.num_segments, rng)
     trembling = None
     if config.tremor_pairs > 0:
-        shaky = with_tremor(labeled, config.tremor_key, config.tremor_scale, config.tremor_correlation,
+        shaky = with_tremor(training, config.tremor_key, config.tremor_scale, config.tremor_correlation,
                             np.random.default_rng([config.seed, 1]))  # its own stream: other draws stay put
         trembling = SegmentBank([spec.build(d, normalizer) for d in shaky], config.segment_length)
     history["critic"] = _train_critic(encoder, critic, config, device, bank, pool, trembling, rng,
