@@ -32,6 +32,7 @@ from server.orphans import remove_orphan_blobs
 from server.recordings.router import router as recordings_router
 from server.rerun_viewer import ViewerFiles, viewer_router
 from server.settings import Settings, get_settings
+from server.suggestions.router import router as suggestions_router
 from server.web import web_files
 from worker.queue import JobQueue, make_queue
 
@@ -143,6 +144,7 @@ def create_app(
     api.include_router(auth_router)
     api.include_router(datasets_router)
     api.include_router(demos_router)
+    api.include_router(suggestions_router)
     api.include_router(labels_router)
     api.include_router(jobs_router)
     api.include_router(exports_router)

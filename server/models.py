@@ -289,3 +289,26 @@ class SegmentScore(Base):
     critic: Mapped[float] = mapped_column(Float)
     component: Mapped[Label | None] = mapped_column(LabelColumn)
     """The quality label of the GMM component the segment's critic score falls in."""
+
+
+class SuggestedScore(Base):
+    """One demo's place in a dataset's suggested order by a label-free method (`sparc`, ...), computed once.
+
+    The uploaded file never changes, so an order never goes stale; its rows go with the dataset. All rows of a
+    (dataset, method) are written in one transaction: any row there means the order is complete. A change to a
+    method's formula needs a migration that deletes that method's rows.
+    """
+
+    __tablename__ = "suggested_scores"
+    __table_args__ = (
+        UniqueConstraint("dataset_id", "method", "rank", name="uq_suggested_scores_dataset_id_method_rank"),
+    )
+
+    dataset_id: Mapped[int] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"), primary_key=True)
+    method: Mapped[str] = mapped_column(String(32), primary_key=True)
+    demo_id: Mapped[int] = mapped_column(ForeignKey("demos.id", ondelete="CASCADE"), primary_key=True, index=True)
+    rank: Mapped[int] = mapped_column(Integer)
+    """1 is the best; demos the method could not score come after every scored one, by number."""
+    score: Mapped[float | None] = mapped_column(Float)
+    """Higher is better; None when the method could not score the demo (`problem` says why)."""
+    problem: Mapped[str | None] = mapped_column(String(500))

@@ -53,6 +53,10 @@ class Settings(BaseSettings):
     max_frame_bytes: int = Field(default=64 * MiB, ge=1)
     """Largest image one frame request may decode (height x width x channels x bytes per value)."""
 
+    max_suggested_order_values: int = Field(default=100_000_000, ge=1)
+    """Most numbers (the observations a label-free method reads, and the actions, over every demo) that computing
+    a dataset's suggested order may read; a larger dataset is refused (413) rather than hold an API thread."""
+
     # What an uploaded file may declare, checked from its metadata before any array is read (a small file can
     # declare terabytes of compressed zeros); see worker/hdf5_guard.FileLimits.
     max_array_bytes: int = Field(default=4 * GiB, ge=1)

@@ -42,7 +42,8 @@ def test_fit_then_rank_with_the_saved_model_matches_ranking_in_one_go(lift_file,
     assert json.loads(later.stdout) == json.loads(at_once.stdout)
 
 
-@pytest.mark.parametrize("method", ["naive", "length", "action_variance", "oracle", "contrastive", "preference"])
+@pytest.mark.parametrize("method", ["naive", "length", "action_variance", "oracle", "contrastive", "preference",
+                                    "sparc"])
 def test_every_baseline_ranks_through_the_same_contract(lift_file, method):
     result = run("rank", lift_file, "--train-filter", "familiar_known", "--filter", "familiar_unknown",
                  "--top-k", 6, "--json", "--method", method, *QUICK)
@@ -60,6 +61,9 @@ def test_every_baseline_ranks_through_the_same_contract(lift_file, method):
      "obs keys robot0_nose are not in the file"),
     (["--filter", "familiar_unknown"], "either --model MODEL_DIR or --train-filter KEY"),
     (["--train-filter", "familiar_known", "--filter", "familiar_unknown", "--method", "magic"], "unknown method"),
+    (["--filter", "familiar_unknown", "--method", "preference"], "or a label-free --method: sparc, jerk, psd"),
+    (["--model", "/nowhere", "--method", "sparc"], "--model: sparc needs no labels and keeps no model"),
+    (["--method", "jerk", "--filter", "no_such_key"], "unknown filter key 'no_such_key'"),
 ])
 def test_errors_are_one_clear_line_and_a_nonzero_exit(lift_file, args, message):
     result = run("rank", lift_file, *args, *QUICK)
@@ -68,10 +72,33 @@ def test_errors_are_one_clear_line_and_a_nonzero_exit(lift_file, args, message):
     assert result.stdout == ""
 
 
+@pytest.mark.parametrize("method", ["sparc", "jerk", "psd", "length"])
+def test_label_free_methods_rank_a_file_without_labels_or_training(lift_file, method):
+    from worker.l2d.data import Ranking, load_demos
+    from worker.methods import make_method
+
+    result = run("rank", lift_file, "--method", method, "--top-k", 5, "--json")
+    assert result.exit_code == 0, result.output
+    assert "training" not in result.stderr  # nothing was fitted
+    out = json.loads(result.stdout)
+    assert out["method"] == method and len(out["ranking"]) == 36  # every demo: no --filter
+    scores = [r["score"] for r in out["ranking"]]
+    assert scores == sorted(scores, reverse=True) and out["selected"] == [r["demo"] for r in out["ranking"][:5]]
+    # The same numbers as the library's, at the file's 20 Hz.
+    model = make_method(method)
+    expected = Ranking.from_scores(method, model.score(load_demos(lift_file, obs_keys=model.obs_keys)))
+    assert [(r["demo"], r["score"]) for r in out["ranking"]] == [(s.demo, s.score) for s in expected.scores]
+
+    subset = run("rank", lift_file, "--method", method, "--filter", "familiar_unknown", "--json")
+    assert subset.exit_code == 0 and len(json.loads(subset.stdout)["ranking"]) == 18
+
+
 def test_fit_refuses_methods_that_keep_no_model(lift_file, tmp_path):
     result = run("fit", lift_file, "--filter", "familiar_known", "--out", tmp_path / "m", "--method", "naive")
     assert result.exit_code == 2 and "keeps no trained model" in result.stderr
     assert not (tmp_path / "m").exists()
+    label_free = run("fit", lift_file, "--filter", "familiar_known", "--out", tmp_path / "m", "--method", "sparc")
+    assert label_free.exit_code == 2 and "`discern rank DATA --filter KEY2 --method sparc`" in label_free.stderr
 
 
 def test_obs_keys_without_the_tremor_key_train_without_tremor_pairs_and_say_so(lift_file):

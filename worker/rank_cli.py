@@ -18,13 +18,13 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from worker.demofile import DemoFile, DemoFileError
 from worker.l2d.config import L2DConfig
 from worker.l2d.data import Demo, Ranking, labels_from_masks, load_demos
-from worker.methods import METHODS, SAVABLE, make_method
+from worker.methods import LABEL_FREE, METHODS, SAVABLE, make_method, obs_keys_of
 
 err = Console(stderr=True)
 
 
 def _fail(message: str) -> None:
-    err.print(f"[bold red]error:[/] {message}", highlight=False)
+    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)  # one line, however long
     raise typer.Exit(2)
 
 
@@ -98,8 +98,9 @@ def fit(
     from worker.l2d.pipeline import NotEnoughLabels  # torch: imported only when a command runs
 
     if method not in SAVABLE:
+        how = "" if method in LABEL_FREE else " --train-filter KEY"
         _fail(f"method {method!r} keeps no trained model; use one of {', '.join(SAVABLE)}, or rank in one go "
-              f"with `discern rank DATA --train-filter KEY --filter KEY2 --method {method}`")
+              f"with `discern rank DATA{how} --filter KEY2 --method {method}`")
     try:
         model = make_method(method, _config(steps, seed, device, obs_key, ensemble_size, method))
         _train(model, _labeled(data, filter_key, model.config.obs_keys))
@@ -111,11 +112,13 @@ def fit(
 
 def rank(
     data: Annotated[Path, typer.Argument(help="A robomimic-format HDF5 file.")],
-    filter_key: Annotated[str, typer.Option("--filter", help="Rank the demos of this filter key.")],
+    filter_key: Annotated[str | None, typer.Option(
+        "--filter", help="Rank the demos of this filter key (default: every demo).")] = None,
     model_dir: Annotated[Path | None, typer.Option("--model", help="A model saved by `discern fit`.")] = None,
     train_filter: Annotated[str | None, typer.Option(help="Fit on this filter key's labeled demos first.")] = None,
     top_k: Annotated[int, typer.Option(min=1, help="How many demos to select.")] = 50,
-    method: Annotated[str, typer.Option(help=f"With --train-filter: {', '.join(METHODS)}.")] = "l2d",
+    method: Annotated[str, typer.Option(help=f"With --train-filter: {', '.join(METHODS)}. Label-free, so with "
+                                             f"neither --train-filter nor --model: {', '.join(LABEL_FREE)}.")] = "l2d",
     steps: Annotated[int | None, typer.Option(min=1, help="Critic steps (the contrastive stage gets half).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of training (and of naive's draw).")] = 0,
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
@@ -123,26 +126,38 @@ def rank(
     obs_key: ObsKeys = None,
     ensemble_size: EnsembleSize = None,
 ) -> None:
-    """Rank the demos of a filter key, best first, and select the top K."""
-    from worker.l2d.pipeline import L2D, NotEnoughLabels  # torch: imported only when a command runs
+    """Rank the demos of a filter key (or all), best first, and select the top K."""
+    from worker.baselines.smoothness import file_control_rate  # scipy, like torch: only when a command runs
+    from worker.l2d.pipeline import L2D, NotEnoughLabels
 
-    if (model_dir is None) == (train_filter is None):
-        _fail("give either --model MODEL_DIR or --train-filter KEY")
     if method not in METHODS:
         _fail(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
+    label_free = method in LABEL_FREE
+    if label_free and model_dir is not None:
+        _fail(f"--model: {method} needs no labels and keeps no model; drop --model, or drop --method {method} to "
+              "rank with the saved model")
+    if not label_free and (model_dir is None) == (train_filter is None):
+        _fail(f"give either --model MODEL_DIR or --train-filter KEY (or a label-free --method: "
+              f"{', '.join(LABEL_FREE)})")
     try:
         if model_dir is not None:
             model = L2D.load_any(model_dir, device=device)
+        elif label_free:
+            if obs_key:
+                err.print(f"--obs-key applies to the learned methods; {method} reads what it needs by itself")
+            with DemoFile(data) as f:
+                model = make_method(method, L2DConfig(seed=seed), control_rate_hz=file_control_rate(f.env_args))
+            if train_filter is not None:  # nothing to learn, but the labeled demos are checked as ever
+                _train(model, _labeled(data, train_filter, obs_keys_of(model)))
         else:
             config = _config(steps, seed, device, obs_key, ensemble_size, method)
             model = make_method(method, config)
             _train(model, _labeled(data, train_filter, config.obs_keys))
-        obs_keys = model.config.obs_keys if hasattr(model, "config") else _config(steps, seed, device, obs_key).obs_keys
         true_labels = {}
         if method == "oracle":  # the oracle alone may look at the true labels of the ranked demos
             with DemoFile(data) as f:
                 true_labels = labels_from_masks(f.masks)
-        demos = load_demos(data, filter_key=filter_key, obs_keys=obs_keys, labels=true_labels)
+        demos = load_demos(data, filter_key=filter_key, obs_keys=obs_keys_of(model), labels=true_labels)
         ranking = Ranking.from_scores(model.name, model.score(demos), top_k=top_k)
     except (DemoFileError, NotEnoughLabels, FileNotFoundError, ValueError) as e:
         _fail(str(e))

@@ -191,8 +191,11 @@ class JobRunner:
     def _train(self, claim: Claim, beat: Heartbeat, work: Path) -> None:
         from worker.l2d.config import L2DConfig
         from worker.l2d.data import load_demos
-        from worker.methods import make_method
+        from worker.methods import LABEL_FREE, make_method
 
+        if claim.method in LABEL_FREE:
+            self._rank_label_free(claim, beat, work)
+            return
         params = claim.parameters
         config = L2DConfig.from_json(params["config"])
         inputs = store.load_claimed_inputs(self.database, claim)
@@ -217,6 +220,22 @@ class JobRunner:
                         for name, losses in getattr(method, "history", {}).items() if losses})
         self._rank_and_store(claim, beat, work, method, inputs["ranked"]["blob_key"], metrics, save_model=True)
 
+    def _rank_label_free(self, claim: Claim, beat: Heartbeat, work: Path) -> None:
+        """A train job of a label-free method: nothing to fit, no model to keep; it ranks the demos it was given."""
+        from worker.baselines.smoothness import file_control_rate
+        from worker.demofile import DemoFile
+        from worker.methods import make_method
+
+        assert claim.method is not None
+        inputs = store.load_claimed_inputs(self.database, claim)
+        ranked_key = inputs["ranked"]["blob_key"]
+        with DemoFile(self._dataset_path(ranked_key)) as f:
+            rate = file_control_rate(f.env_args)
+        method = make_method(claim.method, control_rate_hz=rate)
+        beat.report(0.05, f"{claim.method} needs no labels: nothing to train")
+        metrics: dict[str, Any] = {"train_demos": 0, "label_counts": {}, "fit_seconds": 0.0, "skipped_demos": {}}
+        self._rank_and_store(claim, beat, work, method, ranked_key, metrics, save_model=False)
+
     def _score(self, claim: Claim, beat: Heartbeat, work: Path) -> None:
         from worker.l2d.pipeline import L2D
 
@@ -231,16 +250,21 @@ class JobRunner:
     def _rank_and_store(self, claim: Claim, beat: Heartbeat, work: Path, method: Any, ranked_key: str,
                         metrics: dict[str, Any], *, save_model: bool) -> None:
         from worker.l2d.data import Ranking, load_demos
+        from worker.methods import LABEL_FREE, obs_keys_of, score_each
 
         names: list[str] = claim.parameters["rank_demos"]
         beat.report(0.9, f"scoring {len(names)} demos")
-        ranked = _finite(load_demos(self._dataset_path(ranked_key), demos=names, obs_keys=method.config.obs_keys),
+        ranked = _finite(load_demos(self._dataset_path(ranked_key), demos=names, obs_keys=obs_keys_of(method)),
                          metrics["skipped_demos"])
-        if not ranked:
+        score_started = time.monotonic()
+        if method.name in LABEL_FREE:  # each demo alone: one too short to score is skipped, not fatal
+            scores = score_each(method, ranked, metrics["skipped_demos"])
+        else:
+            scores = method.score(ranked) if ranked else []
+        if not scores:
             raise ValueError(f"none of the {len(names)} demos to rank can be scored: "
                              + "; ".join(f"{k}: {v}" for k, v in list(metrics["skipped_demos"].items())[:5]))
-        score_started = time.monotonic()
-        ranking = Ranking.from_scores(method.name, method.score(ranked))
+        ranking = Ranking.from_scores(method.name, scores)
         timelines = method.timelines(ranked) if hasattr(method, "timelines") else []
         beat.check()
         metrics.update({

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from sqlalchemy import case, func, select
+from sqlalchemy import ColumnElement, case, func, select
 from sqlalchemy.orm import Session
 
 from server.blobstore import BlobStore
@@ -38,6 +38,29 @@ def filter_key_id(session: Session, dataset: Dataset, name: str) -> int:
     raise Unprocessable(f"dataset {dataset.id} has no filter key {name!r}; its filter keys: {known}")
 
 
+def demo_filters(session: Session, dataset: Dataset, *, labels: list[Label], unlabeled: bool | None,
+                 source: str | None, filter_key: str | None) -> list[ColumnElement[bool]]:
+    """The WHERE conditions of a demo listing's filters (every list of demos filters the same way).
+
+    `labels` and `unlabeled=true` add up (good or unlabeled); `unlabeled=false` alone means labeled only.
+    """
+    conditions: list[ColumnElement[bool]] = [Demo.dataset_id == dataset.id]
+    if labels and unlabeled:
+        conditions.append(Demo.label.in_(labels) | Demo.label.is_(None))
+    elif labels:
+        conditions.append(Demo.label.in_(labels))
+    elif unlabeled is True:
+        conditions.append(Demo.label.is_(None))
+    elif unlabeled is False:
+        conditions.append(Demo.label.is_not(None))
+    if source is not None:
+        conditions.append(Demo.source == source)
+    if filter_key is not None:
+        key_id = filter_key_id(session, dataset, filter_key)
+        conditions.append(Demo.id.in_(select(FilterKeyDemo.demo_id).where(FilterKeyDemo.filter_key_id == key_id)))
+    return conditions
+
+
 def list_demos(
     session: Session,
     dataset_id: int,
@@ -50,26 +73,10 @@ def list_demos(
     source: str | None,
     filter_key: str | None,
 ) -> tuple[list[Demo], int]:
-    """One page of demos and the number matching the filters.
-
-    `labels` and `unlabeled=true` add up (good or unlabeled); `unlabeled=false` alone means labeled only.
-    """
+    """One page of demos and the number matching the filters (`demo_filters`)."""
     dataset = get_dataset(session, dataset_id)
-    query = select(Demo).where(Demo.dataset_id == dataset_id)
-    if labels and unlabeled:
-        query = query.where(Demo.label.in_(labels) | Demo.label.is_(None))
-    elif labels:
-        query = query.where(Demo.label.in_(labels))
-    elif unlabeled is True:
-        query = query.where(Demo.label.is_(None))
-    elif unlabeled is False:
-        query = query.where(Demo.label.is_not(None))
-    if source is not None:
-        query = query.where(Demo.source == source)
-    if filter_key is not None:
-        key_id = filter_key_id(session, dataset, filter_key)
-        query = query.where(Demo.id.in_(select(FilterKeyDemo.demo_id).where(FilterKeyDemo.filter_key_id == key_id)))
-
+    query = select(Demo).where(*demo_filters(session, dataset, labels=labels, unlabeled=unlabeled, source=source,
+                                             filter_key=filter_key))
     total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
     descending = sort.startswith("-")
     key = sort.lstrip("-")

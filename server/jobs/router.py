@@ -28,7 +28,7 @@ from server.jobs.schemas import (
 )
 from server.models import JobKind, JobStatus
 from worker.l2d.config import L2DConfig
-from worker.methods import SAVABLE
+from worker.methods import LABEL_FREE
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 
@@ -51,7 +51,8 @@ def create_job(body: JobCreate, session: SessionDep, queue: QueueDep, principal:
 def hyperparameter_defaults(_: PrincipalDep) -> HyperparameterDefaults:
     """What a train job uses for every hyperparameter it is not given, and the methods it can train; a form
     shows these rather than a copy that could go stale."""
-    return HyperparameterDefaults(defaults=L2DConfig().to_json(), methods=list(SAVABLE))
+    return HyperparameterDefaults(defaults=L2DConfig().to_json(), methods=list(service.TRAINABLE),
+                                  label_free=list(LABEL_FREE))
 
 
 @router.get("", response_model=JobPage)

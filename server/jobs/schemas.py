@@ -26,7 +26,9 @@ class JobCreate(BaseModel):
                                   "of the training dataset's.")
     model_job_id: Id | None = Field(default=None, description="score only: the succeeded train job whose "
                                                                "model ranks the demos.")
-    method: str | None = Field(default=None, description="train only: `l2d` (default) or `preference`.")
+    method: str | None = Field(default=None, description="train only: `l2d` (default), `preference`, or a "
+                                                          "label-free method (`sparc`, `jerk`, `psd`, `length`, "
+                                                          "`action_variance`): no labels needed, no model kept.")
     hyperparameters: dict[str, Any] = Field(
         default_factory=dict, description="train only: L2DConfig fields, e.g. {\"critic_steps\": 2000, "
                                           "\"seed\": 1}; unnamed ones keep their defaults.")
@@ -38,6 +40,8 @@ class JobCreate(BaseModel):
 class HyperparameterDefaults(BaseModel):
     defaults: dict[str, Any] = Field(description="Every L2DConfig field with its default value.")
     methods: list[str] = Field(description="The methods a train job can train, the first one the default.")
+    label_free: list[str] = Field(description="Those of `methods` that need no labels, take no hyperparameters "
+                                              "and keep no model (a score job cannot reuse them).")
 
 
 class JobOut(BaseModel):
@@ -50,7 +54,8 @@ class JobOut(BaseModel):
                                                   "ranking it selects from.")
     method: str | None
     scope: str | None
-    config: dict[str, Any] | None = Field(description="The full L2DConfig the job trains or scores with.")
+    config: dict[str, Any] | None = Field(description="The full L2DConfig the job trains or scores with (none for "
+                                                      "a label-free method).")
     hyperparameters: dict[str, Any] = Field(description="The hyperparameters as requested.")
     label_counts: dict[str, int] | None = Field(description="The label snapshot taken at submit time, counted.")
     demos_to_rank: int | None

@@ -32,10 +32,11 @@ from server.models import (
 )
 from worker.demofile import demo_sort_key
 from worker.l2d.config import L2DConfig
-from worker.methods import SAVABLE
+from worker.methods import LABEL_FREE, SAVABLE, make_method, obs_keys_of
 from worker.queue import JobQueue
 
 ACTIVE = (JobStatus.queued, JobStatus.running)
+TRAINABLE = SAVABLE + LABEL_FREE  # what a train job may use; the label-free ones save no model
 RANKING_KINDS = (JobKind.train, JobKind.score)
 RANKING_SORT = {
     "rank": RankedDemo.rank,
@@ -118,24 +119,30 @@ def _submit_train(session: Session, queue: JobQueue, body: JobCreate, principal:
     if body.model_job_id is not None:
         raise Unprocessable("model_job_id: only score jobs use another job's model")
     method = body.method or "l2d"
-    if method not in SAVABLE:
+    if method not in TRAINABLE:
         raise Unprocessable(f"method: unknown or unsupported method {method!r}; jobs train one of: "
-                            f"{', '.join(SAVABLE)}")
+                            f"{', '.join(TRAINABLE)}")
+    label_free = method in LABEL_FREE
+    if label_free and body.hyperparameters:
+        raise Unprocessable(f"hyperparameters: {method} needs no labels and has no hyperparameters; send none")
     config = build_config(body.hyperparameters)
+    # What the method reads: L2DConfig's obs keys for a learned one, its own (maybe none) for a label-free one.
+    keys = obs_keys_of(make_method(method)) if label_free else config.obs_keys
     dataset = _referenced_dataset(session, body.dataset_id, "dataset_id")
-    _check_obs_keys(dataset, config.obs_keys, "to train on")
+    _check_obs_keys(dataset, keys, "to train on" if not label_free else f"{method} reads")
     ranked = dataset
     if body.target_dataset_id is not None and body.target_dataset_id != dataset.id:
         ranked = _referenced_dataset(session, body.target_dataset_id, "target_dataset_id")
-        _check_obs_keys(ranked, config.obs_keys, "the model is trained on")
+        _check_obs_keys(ranked, keys, "the model is trained on" if not label_free else f"{method} reads")
     snapshot = _label_snapshot(session, dataset)
-    _check_labels(snapshot, config, dataset)
+    if not label_free:  # a label-free method ranks a dataset no one has labeled; the snapshot is only a record
+        _check_labels(snapshot, config, dataset)
     scope = body.scope or ("unlabeled" if ranked is dataset else "all")
     job = store.new_job(
         session, kind=JobKind.train, dataset_id=dataset.id,
         target_dataset_id=None if ranked is dataset else ranked.id, method=method, created_by=principal.name,
-        parameters={"config": config.to_json(), "hyperparameters": body.hyperparameters, "labels": snapshot,
-                    "scope": scope, "rank_demos": _demos_to_rank(session, ranked, scope)},
+        parameters={"config": None if label_free else config.to_json(), "hyperparameters": body.hyperparameters,
+                    "labels": snapshot, "scope": scope, "rank_demos": _demos_to_rank(session, ranked, scope)},
     )
     _enqueue_after_commit(session, queue, job.id)
     return job
@@ -155,6 +162,10 @@ def _submit_score(session: Session, queue: JobQueue, body: JobCreate, principal:
     if parent.kind != JobKind.train:
         raise Unprocessable(f"model_job_id: job {parent.id} is {a_kind(parent.kind.value)} job; only train jobs "
                             "have a model")
+    if parent.method in LABEL_FREE:
+        raise Unprocessable(f"model_job_id: job {parent.id} ranked with {parent.method}, which needs no labels and "
+                            f"keeps no model; to rank dataset {body.dataset_id} with it, submit a train job with "
+                            f"method {parent.method!r} (or read GET /api/v1/datasets/{body.dataset_id}/suggested-order)")
     if parent.status != JobStatus.succeeded or not parent.output_key:
         raise Conflict(f"job {parent.id} is {parent.status.value}: its model is there once it has succeeded")
     dataset = _referenced_dataset(session, body.dataset_id, "dataset_id")

@@ -22,6 +22,7 @@ LABELER_ROUTES = {
     ("GET", "/api/v1/datasets/{dataset_id}/demos/{demo}/trajectory"),
     ("GET", "/api/v1/datasets/{dataset_id}/demos/{demo}/labels"),
     ("GET", "/api/v1/datasets/{dataset_id}/label-counts"),
+    ("GET", "/api/v1/datasets/{dataset_id}/suggested-order"),
     ("PUT", "/api/v1/datasets/{dataset_id}/demos/{demo}/label"),
     ("DELETE", "/api/v1/datasets/{dataset_id}/demos/{demo}/label"),
     ("GET", "/api/v1/jobs"),

@@ -102,7 +102,8 @@ def test_hyperparameter_defaults_are_l2d_configs(api: Api) -> None:
     from worker.l2d.config import L2DConfig
 
     found = api.client.get("/api/v1/jobs/hyperparameters", headers=api.labeler).json()
-    assert found["methods"] == ["l2d", "preference"]
+    assert found["methods"] == ["l2d", "preference", "sparc", "jerk", "psd", "length", "action_variance"]
+    assert found["label_free"] == ["sparc", "jerk", "psd", "length", "action_variance"]
     assert L2DConfig.from_json(found["defaults"]) == L2DConfig()
 
 

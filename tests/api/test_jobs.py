@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
 
+import numpy as np
 import pytest
 import sqlalchemy as sa
 
@@ -28,6 +29,7 @@ from tests.api.jobtools import (
     wait_for,
 )
 from worker.consumer import Sweeper
+from worker.demofile import DemoWriter
 from worker.queue import JobQueue
 from worker.tasks import JobRunner, output_prefix
 
@@ -275,6 +277,70 @@ def test_train_on_one_dataset_rank_another_with_the_preference_baseline(jobs: Jo
     assert deleted.status_code == 204  # nothing runs any more; the train job that ranked it goes with it
     assert jobs.get(f"/jobs/{job['id']}").status_code == 404
     assert jobs.job(scored["id"])["parent_job_id"] is None
+
+
+def test_a_train_job_with_a_label_free_method_ranks_a_dataset_no_one_has_labeled(
+        jobs: Jobs, demo_file: Path, other_demo_file: Path, tmp_path: Path) -> None:
+    dataset = jobs.api.upload(demo_file)  # no labels at all
+    other = jobs.api.upload(other_demo_file)
+    job = jobs.submit({"dataset_id": dataset["id"], "method": "sparc"})
+    assert (job["method"], job["scope"], job["label_counts"], job["demos_to_rank"], job["config"]) == (
+        "sparc", "unlabeled", {}, 12, None)
+    jobs.queue.run_pending()
+    done = jobs.job(job["id"])
+    assert done["status"] == "succeeded", done["error"]
+    assert done["output_bytes"] is None and jobs.blob_keys(f"jobs/{job['id']}/") == []  # no model is kept
+    metrics = done["metrics"]
+    assert (metrics["train_demos"], metrics["ranked_demos"], metrics["segments"]) == (0, 11, 0)
+    assert list(metrics["skipped_demos"]) == ["demo_1"]  # the NaN in its positions
+
+    # The same order as the dataset's suggested order by the same method.
+    ranking = jobs.get(f"/jobs/{job['id']}/ranking", params={"limit": 1000}).json()
+    suggested = jobs.get(f"/datasets/{dataset['id']}/suggested-order", params={"method": "sparc"}).json()
+    assert ranking["method"] == "sparc"
+    assert [(i["demo"], i["score"]) for i in ranking["items"]] == [
+        (i["name"], i["score"]) for i in suggested["items"] if i["score"] is not None]
+    assert all(i["fraction_good"] is None and i["predicted_label"] is None for i in ranking["items"])
+
+    # It ranks another dataset too, and its ranking exports like any other.
+    cross = jobs.submit({"dataset_id": dataset["id"], "target_dataset_id": other["id"], "method": "psd"})
+    assert (cross["scope"], cross["demos_to_rank"]) == ("all", 6)
+    jobs.queue.run_pending()
+    assert jobs.job(cross["id"])["status"] == "succeeded"
+    assert jobs.get(f"/jobs/{cross['id']}/ranking").json()["dataset_id"] == other["id"]
+    top = jobs.export({"job_id": job["id"], "top_k": 3})
+    jobs.queue.run_pending()
+    best = [i["demo"] for i in ranking["items"][:3]]
+    check_subset_export(_download(jobs, {**top, **jobs.get(f"/exports/{top['id']}").json()}, tmp_path), demo_file,
+                        best)
+
+    # What a label-free train job does not take, and what it does not give: a model for a score job.
+    before = jobs.api.snapshot()
+    for body, phrase in (
+        ({"kind": "score", "dataset_id": other["id"], "model_job_id": job["id"]},
+         f"job {job['id']} ranked with sparc, which needs no labels and keeps no model"),
+        ({"dataset_id": dataset["id"], "method": "jerk", "hyperparameters": {"seed": 1}},
+         "hyperparameters: jerk needs no labels and has no hyperparameters"),
+        ({"dataset_id": dataset["id"], "method": "smoothness"}, "jobs train one of: l2d, preference, sparc, jerk"),
+    ):
+        response = jobs.post("/jobs", body)
+        assert response.status_code == 422 and phrase in response.json()["detail"], response.text
+    assert jobs.api.snapshot() == before
+
+
+def test_a_label_free_train_job_needs_the_key_its_method_reads(jobs: Jobs, tmp_path: Path) -> None:
+    path = tmp_path / "no_eef.hdf5"
+    with DemoWriter(path, {"env_name": "Lift", "type": 1, "env_kwargs": {}}) as writer:
+        for steps in (10, 12):
+            writer.add_demo({"object": np.zeros((steps, 4))}, np.zeros((steps, 7)))
+    dataset = jobs.api.upload(path)
+    refused = jobs.post("/jobs", {"dataset_id": dataset["id"], "method": "sparc"})
+    assert refused.status_code == 422
+    assert "lacks the obs keys sparc reads: robot0_eef_pos; it has: object" in refused.json()["detail"]
+    by_length = jobs.submit({"dataset_id": dataset["id"], "method": "length", "scope": "all"})  # reads no obs
+    jobs.queue.run_pending()
+    assert jobs.job(by_length["id"])["status"] == "succeeded"
+    assert [i["demo"] for i in jobs.get(f"/jobs/{by_length['id']}/ranking").json()["items"]] == ["demo_0", "demo_1"]
 
 
 def test_bad_job_requests_change_nothing(jobs: Jobs, demo_file: Path) -> None:

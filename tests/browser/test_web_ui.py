@@ -430,6 +430,59 @@ def test_a_labeler_may_label_but_not_upload_train_or_delete(page, site: Site, tm
     expect(page.locator("table[aria-label=Demos] tbody tr")).to_have_count(10)
 
 
+def test_a_suggested_order_orders_a_dataset_no_one_has_labeled(page, site: Site, tmp_path: Path,
+                                                              screenshots: Path) -> None:
+    dataset = upload(site, write_demo_file(tmp_path / "suggest_mh.hdf5", n_demos=8, seed=17))
+    base = f"/api/v1/datasets/{dataset['id']}"
+    sign_in(page, site)
+    page.goto(f"{site.url}/#/datasets/{dataset['id']}")
+    title = page.locator("#demo-title")
+    expect(title).to_have_text("demo_0")
+    names = page.locator("table[aria-label=Demos] tbody tr td:first-child")
+    choose = page.get_by_label("Suggested order")
+    note = page.get_by_test_id("order-note")
+    expect(choose).to_have_value("")
+    expect(note).to_be_hidden()
+
+    # Smoothest first, with what that means, each row's score in its tooltip; demo_1 (a NaN) has none, and is last.
+    choose.select_option("sparc")
+    expect(note).to_have_text("smoothest end-effector motion first (spectral arc length of its speed), "
+                              "no labels needed")
+    sparc = site.api.get(f"{base}/suggested-order", params={"method": "sparc"}).json()["items"]
+    expect(names).to_have_text([i["name"] for i in sparc])
+    assert sparc[-1]["name"] == "demo_1" and sparc[-1]["score"] is None
+    rows = page.locator("table[aria-label=Demos] tbody tr")
+    expect(rows.first).to_have_attribute("title", re.compile(r"^sparc score -[0-9.]+, rank 1$"))
+    shown = float(rows.first.get_attribute("title").split()[2].rstrip(","))
+    assert shown == pytest.approx(sparc[0]["score"], rel=5e-3)  # three significant digits
+    expect(rows.last).to_have_attribute("title", re.compile(r"^sparc: no score \(demo_1: .*non-finite values\)$"))
+    shot(page, screenshots, "suggested-order")
+
+    # Labeling walks the suggested order.
+    rows.first.click()
+    expect(title).to_have_text(sparc[0]["name"])
+    page.keyboard.press("1")
+    expect(title).to_have_text(sparc[1]["name"])
+    expect(rows.first.locator("td.label-cell")).to_contain_text("good")
+    assert site.api.get(f"{base}/demos/{sparc[0]['name']}/labels").json()[-1]["label"] == "good"
+    page.keyboard.press("j")
+    expect(title).to_have_text(sparc[2]["name"])
+
+    # Another method, with the filters; then sorting by a column goes back to the table's own order.
+    choose.select_option("jerk")
+    expect(note).to_contain_text("least end-effector jerk first")
+    jerk = site.api.get(f"{base}/suggested-order", params={"method": "jerk"}).json()["items"]
+    expect(names).to_have_text([i["name"] for i in jerk])
+    page.get_by_role("group", name="Filters").get_by_label("unlabeled").check()
+    expect(names).to_have_text([i["name"] for i in jerk if i["name"] != sparc[0]["name"]])
+    page.get_by_role("group", name="Filters").get_by_label("unlabeled").uncheck()
+    page.get_by_role("button", name="Length", exact=True).click()
+    expect(choose).to_have_value("")
+    expect(note).to_be_hidden()
+    expect(names).to_have_text([f"demo_{n}" for n in range(8)])  # lengths grow with the number
+    expect(rows.first).not_to_have_attribute("title", re.compile("."))
+
+
 def test_deleting_a_dataset_asks_first(page, site: Site, tmp_path: Path) -> None:
     dataset = upload(site, write_demo_file(tmp_path / "delete_me.hdf5", n_demos=4, seed=13))
     sign_in(page, site)

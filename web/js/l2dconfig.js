@@ -26,4 +26,9 @@ export const DEVICES = ['auto', 'cpu', 'cuda'];
 export const METHOD_NAMES = {
   l2d: 'L2D (Learning to Discern)',
   preference: 'Preference baseline (critic only)',
+  sparc: 'SPARC smoothness (no labels needed)',
+  jerk: 'Mean jerk (no labels needed)',
+  psd: 'High-frequency power (no labels needed)',
+  length: 'Episode length (no labels needed)',
+  action_variance: 'Action variance (no labels needed)',
 };

@@ -1,6 +1,6 @@
-// The labeling page: a demo table (paging, sorting, filters) beside the chosen demo's plots and frames, with
-// buttons and keys to label it (1 good, 2 okay, 3 bad, 0 clear) and move on (j next, k previous, u next
-// unlabeled), the label progress per level, and who labeled the demo when.
+// The labeling page: a demo table (paging, sorting, filters, or a suggested order that needs no labels) beside
+// the chosen demo's plots and frames, with buttons and keys to label it (1 good, 2 okay, 3 bad, 0 clear) and
+// move on (j next, k previous, u next unlabeled), the label progress per level, and who labeled the demo when.
 
 import { api } from './api.js';
 import { datasetHeader } from './datasetnav.js';
@@ -21,6 +21,13 @@ const COLUMNS = [
   { key: 'source', title: 'Source' },
   { key: 'label', title: 'Label' },
 ];
+// Label-free orders the server computes from the file (GET .../suggested-order); '' is the table's own sorting.
+const ORDERS = [
+  { value: '', text: 'dataset order' },
+  { value: 'sparc', text: 'sparc (smoothest first)' },
+  { value: 'jerk', text: 'jerk (least jerk first)' },
+  { value: 'psd', text: 'psd (least jitter first)' },
+];
 
 /** True when a key press belongs to a form field (typing a number must not label a demo). */
 function typingInto(target) {
@@ -34,6 +41,7 @@ class Labeler {
   constructor(dataset, initialDemo) {
     this.dataset = dataset;
     this.sort = 'name';
+    this.order = ''; // a label-free method while the table shows its suggested order
     this.offset = 0;
     this.filters = { labels: new Set(), unlabeled: false, source: '', filterKey: '' };
     this.items = [];
@@ -56,6 +64,7 @@ class Labeler {
       h('div', { class: 'split' },
         h('section', { class: 'card demo-list', 'aria-labelledby': 'demos-title' },
           h('h2', { id: 'demos-title' }, 'Demos'),
+          this.orderBar(),
           this.filterBar(),
           h('div', { class: 'table-wrap scroll' },
             h('table', { class: 'data-table compact', 'aria-label': 'Demos' }, this.tableHead, this.tableBody)),
@@ -71,6 +80,30 @@ class Labeler {
   }
 
   // ------------------------------------------------------------------ the list
+
+  /** The suggested-order select, and one line saying what the chosen order means (the server's words). */
+  orderBar() {
+    this.orderNote = h('p', { class: 'muted small order-note', 'data-testid': 'order-note', hidden: true });
+    this.orderSelect = h('select', {
+      id: 'suggested-order',
+      onchange: (event) => {
+        this.order = event.target.value;
+        event.target.blur(); // hand the keys back to the shortcuts
+        if (!this.order) this.orderNote.hidden = true;
+        this.reload();
+      },
+    }, ORDERS.map((o) => h('option', { value: o.value }, o.text)));
+    return h('div', { class: 'order-bar' },
+      h('label', { class: 'inline', for: 'suggested-order' }, h('span', {}, 'Suggested order'), this.orderSelect),
+      this.orderNote);
+  }
+
+  /** What a row's tooltip says of its place in the suggested order. */
+  scoreNote(demo) {
+    if (!this.order) return null;
+    if (demo.score === null || demo.score === undefined) return `${this.order}: no score (${demo.problem || 'not scored'})`;
+    return `${this.order} score ${Number(demo.score.toPrecision(3))}, rank ${demo.rank}`;
+  }
 
   filterBar() {
     const labelBox = (value, text) => h('label', { class: 'check' },
@@ -110,7 +143,11 @@ class Labeler {
   }
 
   async fetchPage(offset) {
-    return api(`/datasets/${this.dataset.id}/demos`, { query: this.query(offset) });
+    if (!this.order) return api(`/datasets/${this.dataset.id}/demos`, { query: this.query(offset) });
+    const page = await api(`/datasets/${this.dataset.id}/suggested-order`,
+      { query: { ...this.query(offset), sort: null, method: this.order } });
+    if (page.method === this.order) setChildren(this.orderNote, page.description).hidden = false;
+    return page;
   }
 
   async load(offset = this.offset) {
@@ -134,16 +171,20 @@ class Labeler {
 
   renderTable() {
     const [desc, key] = this.sort.startsWith('-') ? [true, this.sort.slice(1)] : [false, this.sort];
+    const sorted = (c) => !this.order && c.key === key; // a suggested order is sorted by its score alone
     setChildren(this.tableHead, h('tr', {}, COLUMNS.map((c) => h('th', {
       scope: 'col', class: c.num ? 'num' : null,
-      'aria-sort': c.key === key ? (desc ? 'descending' : 'ascending') : 'none',
+      'aria-sort': sorted(c) ? (desc ? 'descending' : 'ascending') : 'none',
     }, h('button', {
       type: 'button', class: 'sort',
       onclick: () => {
-        this.sort = c.key === key && !desc ? `-${c.key}` : c.key;
+        this.sort = sorted(c) && !desc ? `-${c.key}` : c.key;
+        this.order = ''; // sorting by a column leaves the suggested order
+        this.orderSelect.value = '';
+        this.orderNote.hidden = true;
         this.reload();
       },
-    }, c.title, c.key === key ? h('span', { 'aria-hidden': 'true' }, desc ? ' ▼' : ' ▲') : null)))));
+    }, c.title, sorted(c) ? h('span', { 'aria-hidden': 'true' }, desc ? ' ▼' : ' ▲') : null)))));
     if (!this.items.length) {
       setChildren(this.tableBody, h('tr', {}, h('td', { colspan: COLUMNS.length, class: 'empty' }, 'No demos match these filters.')));
     } else {
@@ -151,12 +192,13 @@ class Labeler {
         class: demo.name === this.current ? 'selected' : null,
         'aria-selected': String(demo.name === this.current),
         'data-demo': demo.name,
+        title: this.scoreNote(demo),
         onclick: () => this.select(demo.name),
       },
       h('td', {}, h('button', { type: 'button', class: 'link', onclick: (e) => { e.stopPropagation(); this.select(demo.name); } }, demo.name)),
       h('td', { class: 'num' }, demo.length),
       h('td', {}, demo.source || '—'),
-      h('td', {}, labelChip(demo.label)))));
+      h('td', { class: 'label-cell' }, labelChip(demo.label)))));
     }
     const last = Math.min(this.offset + this.items.length, this.total);
     setChildren(this.pager,
@@ -261,7 +303,7 @@ class Labeler {
       const result = await api(path, { method: 'PUT', body: { label } });
       const row = this.items.find((d) => d.name === name);
       if (row) row.label = result.label;
-      const cell = this.tableBody.querySelector(`tr[data-demo="${CSS.escape(name)}"] td:last-child`);
+      const cell = this.tableBody.querySelector(`tr[data-demo="${CSS.escape(name)}"] td.label-cell`);
       if (cell) setChildren(cell, labelChip(result.label));
       if (this.current === name) {
         this.demoPanel.querySelector('[data-testid="current-label"]')?.replaceChildren('Label: ', labelChip(result.label));

@@ -17,7 +17,7 @@ function learnableKeys(dataset) {
   return Object.entries(dataset.obs_keys).filter(([, info]) => info.shape.length <= 1).map(([key]) => key);
 }
 
-function trainForm(dataset, datasets, { defaults, methods }, onSubmitted) {
+function trainForm(dataset, datasets, { defaults, methods, label_free: labelFree = [] }, onSubmitted) {
   const learnable = learnableKeys(dataset);
   // L2D's default keys where the file has them; without any, every low-dimensional key.
   const defaultKeys = defaults.obs_keys;
@@ -71,7 +71,8 @@ function trainForm(dataset, datasets, { defaults, methods }, onSubmitted) {
         dataset_id: dataset.id,
         method: method.value,
         scope: form.querySelector('input[name="scope"]:checked').value,
-        hyperparameters: hyperparameters(),
+        // A label-free method trains nothing and takes no hyperparameters (the server refuses any).
+        hyperparameters: labelFree.includes(method.value) ? {} : hyperparameters(),
       };
       if (target.value) body.target_dataset_id = Number(target.value);
       try {

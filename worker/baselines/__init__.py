@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 from worker.baselines.simple import ActionVarianceRanker, EpisodeLengthRanker, NaiveRanker, OracleRanker
+from worker.baselines.smoothness import SMOOTHNESS_METHODS, JerkRanker, PsdRanker, SparcRanker
 
 SIMPLE_METHODS: dict[str, type] = {
     cls.name: cls for cls in (NaiveRanker, EpisodeLengthRanker, ActionVarianceRanker, OracleRanker)
 }
 
-__all__ = ["SIMPLE_METHODS", "ActionVarianceRanker", "EpisodeLengthRanker", "NaiveRanker", "OracleRanker"]
+__all__ = ["SIMPLE_METHODS", "SMOOTHNESS_METHODS", "ActionVarianceRanker", "EpisodeLengthRanker", "JerkRanker",
+           "NaiveRanker", "OracleRanker", "PsdRanker", "SparcRanker"]

@@ -38,6 +38,7 @@ class _NoTraining:
     """Methods that learn nothing from labels: fit only checks its input and reports completion."""
 
     name: str
+    obs_keys: tuple[str, ...] = ()  # they read lengths, actions or labels: no observation needs loading
 
     def fit(self, labeled: Sequence[Demo], *, progress: ProgressFn | None = None) -> None:
         _check_demos(labeled, allow_empty=False)
