@@ -23,7 +23,8 @@ _POSITIVE = {"num_segments", "segment_length", "initial_segment_length", "final_
              "min_demos_per_level", "cpu_threads", "ensemble_size", "ensemble_processes"}
 _STRICTLY_POSITIVE_FLOAT = {"learning_rate", "contrastive_learning_rate", "gmm_segments_factor"}
 _CHOICES = {"scoring": ("mean_critic", "fraction_good", "rank_gmm"),
-            "gmm_assignment": ("monotone", "most_probable"), "device": ("auto", "cpu", "cuda")}
+            "gmm_assignment": ("monotone", "most_probable"), "device": ("auto", "cpu", "cuda"),
+            "derivative_scale": ("global", "per_demo")}
 _UNIT_INTERVAL = {"label_noise": (0.0, 0.5), "time_warp": (0.0, 1.0), "tremor_correlation": (0.0, 0.99)}
 # Upper bounds, so no value sizes an allocation or a loop beyond reason or overflows a seed (scikit-learn's GMM
 # takes a random_state of at most 2**32 - 1); far above the defaults and the paper's 500k steps. Every int field

@@ -27,6 +27,9 @@ class L2DConfig:
     # (+ velocities) to 0.96 (+ accelerations); see features.py for why.
     use_velocities: bool = True
     use_accelerations: bool = True
+    # "per_demo" divides each demo's derivative channels by their own median frame norm (features.py): the
+    # operator's overall pace and shake, which are style, are taken out. "global" is as above.
+    derivative_scale: str = "global"
     position_encoding: bool = True  # use_pos_encoding: True
     # -- segments (appendix table)
     segment_length: int = 48  # discriminator_segment_length
