@@ -1,0 +1,44 @@
+"""`bench/zoo.py`'s bookkeeping: a saved result is found again after L2DConfig gains a field (so a rerun does
+not pay for it twice), and the table says which row is the best rival and where L2D beat it."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import bench.zoo as zoo
+from worker.l2d.config import L2DConfig
+
+
+def _row(entry: str, method: str, config: dict, world: int, good: int, k: int = 20) -> dict:
+    return {"key": "old", "task": "lift", "world": world, "per_operator": 20, "split": "unseen", "entry": entry,
+            "method": method, "config": config, "k": k, "top_k": {"good": good, "okay": k - good, "bad": 0},
+            "roc_auc": good / k, "fit_seconds": 1.0, "chosen_by_operator": {}}
+
+
+@pytest.fixture
+def results_file(tmp_path, monkeypatch):
+    path = tmp_path / "results.jsonl"
+    monkeypatch.setattr(zoo, "RESULTS", path)
+    return path
+
+
+def test_a_result_saved_before_a_new_config_field_keeps_its_key(results_file):
+    before = {k: v for k, v in L2DConfig().to_json().items() if k not in ("style_copies", "derivative_scale")}
+    results_file.write_text(json.dumps(_row("l2d", "l2d", before, 0, 15)) + "\n")
+    key = zoo.job_key("lift", 0, 20, "unseen", "l2d", L2DConfig().to_json())
+    assert zoo.load_results()[key]["top_k"]["good"] == 15
+    switched_on = zoo.job_key("lift", 0, 20, "unseen", "l2d", L2DConfig(style_copies=2).to_json())
+    assert switched_on not in zoo.load_results()
+
+
+def test_the_table_names_the_best_rival_and_counts_l2d_wins():
+    rows = {"length": {("unseen", w): _row("length", "length", {}, w, good) for w, good in enumerate([15, 10])},
+            "sparc": {("unseen", w): _row("sparc", "sparc", {}, w, good) for w, good in enumerate([12, 12])},
+            "l2d": {("unseen", w): _row("l2d", "l2d", {}, w, good) for w, good in enumerate([16, 9])}}
+    text = zoo.markdown("lift", [0, 1], 20, ["unseen"], rows, "test")
+    lines = {line.split(" |")[0].strip("| "): line for line in text.splitlines() if line.startswith("| ")}
+    assert "length (best rival)" in lines  # 62.5 % against sparc's 60 %
+    assert "| 62.5% | 50% |" in lines["length (best rival)"]
+    assert "| 1 of 2 |" in lines["l2d"] and lines["l2d"].endswith("| 16 9 |")
