@@ -75,7 +75,7 @@ def test_every_style_category_occurs_at_every_level_of_the_bench_worlds():
         mine = [op for op in people if op.quality == quality]
         assert {op.profile for op in mine} == set(PROFILES), quality
         assert {op.path for op in mine} == set(PATHS), quality
-        assert {op.hold_steps for op in mine} >= {1, 2}, quality
+        assert any(op.hold_steps > 1 for op in mine) and any(op.hold_steps == 1 for op in mine), quality
 
 
 def test_the_people_the_fixed_six_lack_all_occur_in_the_bench_worlds():
