@@ -85,7 +85,7 @@ def test_the_viewer_served_by_discern_draws_a_jobs_recording(tmp_path: Path) -> 
             deadline = time.monotonic() + 300  # a 40 MB wasm compiled on a busy CPU
             while True:
                 time.sleep(5)
-                pixels = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
+                pixels = np.asarray(Image.open(io.BytesIO(page.screenshot(timeout=120_000))).convert("RGB")).astype(int)
 
                 def count(color, pixels=pixels):  # type: ignore[no-untyped-def]
                     return int((np.abs(pixels - np.array(color)).max(axis=-1) <= 12).sum())
