@@ -6,12 +6,15 @@
 A zoo world (worker/sim/zoo.py) is six operators drawn at random with style independent of quality, so a method
 that ranks many worlds well has learnt quality rather than one population's style. For each world and split,
 each entry fits on `<split>_known` (label-free ones fit nothing) and ranks `<split>_unknown`; K is the number
-of good demos there, so a perfect ranking scores K of K. Entries: the label-free rivals, the other baselines,
-Discern's L2D with every departure from the paper switched off one at a time, and L2D as published.
+of good demos there, so a perfect ranking scores K of K. Entries: the label-free rivals (two also with L2D's
+propagation over style neighbours, to show what pooling alone buys), the other baselines, Discern's L2D with
+every departure from the paper switched off one at a time, L2D as published, and a ceiling that reads the
+ground truth (fewest true faults first). Entries that differ only in L2D's scoring fields share one fit.
 
 Worlds are generated once into bench/data/zoo/ (TASK_zooW_pP.hdf5 and its .operators.json; the seconds each
-took go to generation.json); every result is appended to bench/data/zoo/results.jsonl, keyed by world, split,
-method and full config, so a rerun computes only what is missing (and `--report-only` none). The tables go to
+took go to bench/results/zoo_generation.json); every result is appended to bench/results/zoo_results.jsonl (in
+git, so results outlive the worlds), keyed by world, split, method and full config, so a rerun computes only
+what is missing (and `--report-only` none). The tables go to
 bench/results/zoo_TASK.md: per entry the mean share of good demos in the top K, the worst world, the mean
 ROC-AUC (good against the rest) and, for L2D rows, in how many worlds it beat the best rival.
 """
@@ -30,13 +33,20 @@ import numpy as np
 
 HERE = Path(__file__).parent
 DATA = HERE / "data" / "zoo"
-RESULTS = DATA / "results.jsonl"
+RESULTS = HERE / "results" / "zoo_results.jsonl"  # kept in git: results outlive the worlds (19 MB each)
+GENERATION_TIMES = HERE / "results" / "zoo_generation.json"
 SPLITS = ("unseen", "familiar")
 LABEL_FREE = ("sparc", "jerk", "psd", "length", "action_variance", "naive")
+# Label-free rivals also run with L2D's propagation over style neighbours (worker/l2d/propagation.py, the
+# default beta and neighbours), to show what the pooling alone buys and what the labels add to it.
+POOLED_RIVALS = ("sparc", "length")
+POOLED = "+propagation"  # the method suffix of such a row
+TRUE_FAULTS = "fewest faults"  # a ceiling, not a method: ranks by the sidecar's true fault counts
 # L2D as published: no derivative channels, a frozen encoder under the critic, no tremor pairs, one model, the
 # GMM's most probable component and the share of good segments as the score.
 PUBLISHED = {"use_velocities": False, "use_accelerations": False, "train_encoder_with_critic": False,
-             "tremor_pairs": 0.0, "gmm_assignment": "most_probable", "scoring": "fraction_good"}
+             "tremor_pairs": 0.0, "gmm_assignment": "most_probable", "scoring": "fraction_good",
+             "task_cues": False, "critic_gate": False, "propagation": 0.0, "anchor_labels": False}
 # Discern's departures from the paper, each switched off alone (the ensemble is the --ensemble-size budget).
 DEPARTURES_OFF = {
     "l2d - velocity channels": {"use_velocities": False},
@@ -44,10 +54,19 @@ DEPARTURES_OFF = {
     "l2d - encoder fine-tuning": {"train_encoder_with_critic": False},
     "l2d - tremor pairs": {"tremor_pairs": 0.0},
     "l2d - mean-critic scoring": {"scoring": "fraction_good"},
+    "l2d - task cues": {"task_cues": False},
+    "l2d - style propagation": {"propagation": 0.0},
+    "l2d - critic gate": {"critic_gate": False},
+    "l2d - task cues - style propagation": {"task_cues": False, "critic_gate": False, "propagation": 0.0,
+                                            "anchor_labels": False},
 }
 
 # Departures under trial, switched on one at a time over the default.
 CANDIDATES = {
+    "l2d, propagation 0.8": {"propagation": 0.8},
+    "l2d, propagation 0.9": {"propagation": 0.9},
+    "l2d, 10 style neighbours": {"neighbours": 10},
+    "l2d - label anchors": {"anchor_labels": False},
     "l2d + style augmentation": {"style_copies": 2},
     "l2d + style augmentation - tremor pairs": {"style_copies": 2, "tremor_pairs": 0.0},
     "l2d + per-demo derivatives": {"derivative_scale": "per_demo"},
@@ -58,6 +77,8 @@ CANDIDATES = {
 def entries() -> dict[str, tuple[str, dict]]:
     """Every row of the tables: name -> (method, L2DConfig overrides)."""
     rows: dict[str, tuple[str, dict]] = {name: (name, {}) for name in LABEL_FREE}
+    rows.update({f"{name} + style propagation": (f"{name}{POOLED}", {}) for name in POOLED_RIVALS})
+    rows[f"{TRUE_FAULTS} (ground truth)"] = (TRUE_FAULTS, {})
     rows["preference"] = ("preference", {})
     rows["l2d"] = ("l2d", {})
     rows.update({name: ("l2d", change) for name, change in DEPARTURES_OFF.items()})
@@ -83,10 +104,9 @@ def ensure_world(task: str, world: int, per_operator: int, workers: int, log) ->
     report = generate(task, per_operator, seed=world, out=partial, workers=workers, zoo=world)
     sidecar_path(partial).rename(sidecar_path(path))
     partial.rename(path)
-    times_file = DATA / "generation.json"
-    times = json.loads(times_file.read_text()) if times_file.exists() else {}
+    times = json.loads(GENERATION_TIMES.read_text()) if GENERATION_TIMES.exists() else {}
     times[path.name] = {"seconds": round(report.seconds, 1), "demos": report.demos, "workers": workers}
-    times_file.write_text(json.dumps(times, indent=1))
+    GENERATION_TIMES.write_text(json.dumps(times, indent=1))
     log(f"  {report.demos} demos in {report.seconds:.0f} s")
     return path
 
@@ -96,15 +116,20 @@ def job_key(task: str, world: int, per_operator: int, split: str, method: str, c
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def run_one(path: str, split: str, method_name: str, config_json: dict) -> dict:
-    """Fit on `<split>_known`, rank `<split>_unknown`; the measures of that ranking."""
+def run_one(path: str, split: str, method_name: str, variants: dict[str, dict],
+            saved_critic: dict | None = None) -> dict[str, dict]:
+    """Fit on `<split>_known` once, rank `<split>_unknown` under each variant config (they differ only in
+    SCORING_FIELDS); the measures of each ranking, by variant key. With `saved_critic` (an L2D row of the same
+    fit scored with every scoring departure off), nothing is fitted: the variants start from its critic scores,
+    which is what the fit would give again (seeded, deterministic on CPU)."""
     from worker.demofile import DemoFile
     from worker.l2d.config import L2DConfig
     from worker.l2d.data import Ranking, labels_from_masks, load_demos
     from worker.l2d.metrics import composition, roc_auc_good_vs_rest
     from worker.methods import make_method
 
-    config = L2DConfig.from_json(config_json)
+    configs = {key: L2DConfig.from_json(config_json) for key, config_json in variants.items()}
+    config = next(iter(configs.values()))
     with DemoFile(path) as f:
         truth = labels_from_masks(f.masks)
         operator_of = {d: key for key, demos in f.masks.items()
@@ -112,29 +137,125 @@ def run_one(path: str, split: str, method_name: str, config_json: dict) -> dict:
     known = load_demos(path, filter_key=f"{split}_known", obs_keys=config.obs_keys, labels=truth)
     unknown = load_demos(path, filter_key=f"{split}_unknown", obs_keys=config.obs_keys)
     started = time.monotonic()
-    method = make_method(method_name, config)
-    method.fit(known)
-    fit_seconds = time.monotonic() - started
-    scores = method.score(unknown)
+    pooled = method_name.endswith(POOLED)
+    method = None if method_name == TRUE_FAULTS or saved_critic else make_method(method_name.removesuffix(POOLED),
+                                                                                  config)
+    if method is not None:
+        method.fit(known)
+    fit_seconds = saved_critic["fit_seconds"] if saved_critic else time.monotonic() - started
     k = sum(truth[d.name] == "good" for d in unknown)
-    ranking = Ranking.from_scores(method_name, scores, top_k=k)
-    chosen = defaultdict(int)
-    for demo in ranking.selected:
-        chosen[operator_of.get(demo, "?")] += 1
-    return {"k": k, "top_k": composition(ranking.selected, truth), "roc_auc": roc_auc_good_vs_rest(scores, truth),
-            "fit_seconds": round(fit_seconds, 1), "chosen_by_operator": dict(sorted(chosen.items()))}
+    purity = _style_purity(unknown, operator_of, config)
+    results = {}
+    for key, variant in configs.items():
+        if saved_critic:
+            scores = _rescored(saved_critic["scores"], known, unknown, variant)
+        elif method is None:
+            scores = _fewest_faults(path, unknown)
+        else:
+            if hasattr(method, "config"):
+                method.config = variant
+            scores = method.score(unknown)
+        if pooled:
+            scores = _pooled(scores, unknown, L2DConfig())
+        ranking = Ranking.from_scores(method_name, scores, top_k=k)
+        chosen: dict[str, int] = defaultdict(int)
+        for demo in ranking.selected:
+            chosen[operator_of.get(demo, "?")] += 1
+        results[key] = {"k": k, "top_k": composition(ranking.selected, truth),
+                        "roc_auc": roc_auc_good_vs_rest(scores, truth), "fit_seconds": round(fit_seconds, 1),
+                        "chosen_by_operator": dict(sorted(chosen.items())), "style_purity": purity,
+                        "scores": {s.demo: round(s.score, 6) for s in scores}}
+    return results
+
+
+def _rescored(critic: dict[str, float], known: list, unknown: list, config) -> list:
+    """L2D's scores of `unknown` under `config`'s scoring fields, from saved critic scores (worker/l2d/evidence.py
+    does what L2D.score does after the critic)."""
+    from worker.l2d.cues import CueWeights, position_key, task_cues
+    from worker.l2d.data import DemoScore
+    from worker.l2d.evidence import combine
+    from worker.l2d.propagation import signatures_of
+
+    hand = position_key(config.obs_keys)
+    labels = [d.label for d in known]
+    weights = CueWeights.fit(np.array([task_cues(d, hand) for d in known]), labels)
+    final = combine(config, unknown, np.array([critic[d.name] for d in unknown]), weights,
+                    signatures_of(known, hand), labels)
+    return [DemoScore(d.name, float(v)) for d, v in zip(unknown, final)]
+
+
+def critic_only(config: dict) -> dict:
+    """The config of the same fit with every scoring departure off: its scores are the critic's own."""
+    return {**config, "task_cues": False, "critic_gate": False, "propagation": 0.0, "anchor_labels": False}
+
+
+def _fewest_faults(path: str, demos: list) -> list:
+    """Scores from the ground truth: minus each demo's number of faults, from the file's sidecar. A ceiling for
+    any method that judges each demo alone (a faultless okay demo cannot be told from a good one)."""
+    from worker.l2d.data import DemoScore
+    from worker.sim.generate import sidecar_path
+
+    record = json.loads(sidecar_path(path).read_text())["demos"]
+    return [DemoScore(d.name, -float(len(record[d.name]["faults"]))) for d in demos]
+
+
+def _style_purity(demos: list, operator_of: dict[str, str], config) -> float:
+    """Share of the style-graph edges among the ranked demos (worker/l2d/propagation.py) that join two demos of
+    the same operator: how well style signatures tell people apart in this world."""
+    from worker.l2d.cues import position_key
+    from worker.l2d.propagation import neighbour_graph, signatures_of
+
+    graph = neighbour_graph(signatures_of(demos, position_key(config.obs_keys)), config.neighbours).tocoo()
+    same = [operator_of.get(demos[i].name) == operator_of.get(demos[j].name) for i, j in zip(graph.row, graph.col)]
+    return round(float(np.mean(same)), 4) if same else 0.0
+
+
+def _pooled(scores: list, demos: list, config) -> list:
+    """A label-free method's scores spread over style neighbours as L2D spreads its own (no labels involved)."""
+    import dataclasses
+
+    from worker.l2d.cues import position_key
+    from worker.l2d.propagation import propagate, signatures_of
+
+    by_name = {d.name: d for d in demos}
+    spread = propagate(np.array([s.score for s in scores]),
+                       signatures_of([by_name[s.demo] for s in scores], position_key(config.obs_keys)),
+                       beta=config.propagation, neighbours=config.neighbours)
+    return [dataclasses.replace(s, score=float(v)) for s, v in zip(scores, spread)]
+
+
+def fit_key(method: str, config: dict) -> str:
+    """What one fit serves: the method and its config with the scoring-only fields left out."""
+    from worker.l2d.config import SCORING_FIELDS
+
+    return json.dumps([method, {k: v for k, v in config.items() if k not in SCORING_FIELDS}], sort_keys=True)
+
+
+# L2DConfig fields added on by default since results were first saved, with the value that switches each off:
+# a saved run made before a field existed is what the config with that field off gives.
+ADDED_SINCE = {"task_cues": False, "critic_gate": False, "propagation": 0.0, "anchor_labels": False}
 
 
 def load_results() -> dict[str, dict]:
-    """Saved results by key, the key recomputed with fields added to L2DConfig since at their defaults (a new
-    departure comes switched off, so a saved run is what the new config with it off would give)."""
-    from worker.l2d.config import L2DConfig
-
+    """Saved results by key, the key recomputed with fields added to L2DConfig since: those in ADDED_SINCE at
+    their off value, the rest (new departures that came switched off) at their defaults."""
     if not RESULTS.exists():
         return {}
     rows = [json.loads(line) for line in RESULTS.read_text().splitlines() if line.strip()]
     return {job_key(row["task"], row["world"], row["per_operator"], row["split"], row["method"],
-                    L2DConfig.from_json(row["config"]).to_json()): row for row in rows}
+                    entry_config(row["method"], {**ADDED_SINCE, **row["config"]})): row for row in rows}
+
+
+def is_label_free(method: str) -> bool:
+    return method.removesuffix(POOLED) in LABEL_FREE or method == TRUE_FAULTS
+
+
+def entry_config(method: str, overrides: dict) -> dict:
+    """The config a row is keyed on: the full L2DConfig for learned methods, none for label-free ones (they
+    read none, so a change of L2D's defaults must not make them run again)."""
+    from worker.l2d.config import L2DConfig
+
+    return {} if is_label_free(method) else L2DConfig.from_json(overrides).to_json()
 
 
 def precision(row: dict) -> float:
@@ -144,22 +265,26 @@ def precision(row: dict) -> float:
 def markdown(task: str, worlds: list[int], per_operator: int, splits: list[str], rows: dict[str, dict],
              budget: str) -> str:
     """The tables: one per split, entries as rows."""
-    lines = [f"# Operator zoo, {task}: {len(worlds)} worlds (zoo seeds {worlds[0]}-{worlds[-1]}), "
-             f"{per_operator} demos per operator", "",
+    title = (f"# Operator zoo, {task}: {len(worlds)} worlds (zoo seeds {worlds[0]}-{worlds[-1]}), "
+             f"{per_operator} demos per operator")
+    lines = [title, "",
              "Generated by `python bench/zoo.py --task " + task + f" --worlds {len(worlds)} --per-operator "
              f"{per_operator}` ({budget}). Each world: six operators drawn from the zoo (worker/sim/zoo.py), "
              "fit on `<split>_known`, rank `<split>_unknown`; K = the good demos there "
              f"({per_operator} per world). "
              "Top K: share of the K chosen that are good, mean over worlds and worst world; "
              "ROC-AUC good vs rest, mean. For L2D rows: worlds where it chose more good demos than the best "
-             "rival (the best label-free or baseline row by mean).", ""]
+             "rival (the best label-free or baseline row by mean; a rival given L2D's style propagation and the "
+             "ground-truth ceiling are shown, not counted as rivals).", ""]
     for split in splits:
         table = {name: by_world for name, by_world in rows.items()
                  if all((split, w) in by_world for w in worlds)}
         if not table:
             continue
         means = {name: np.mean([precision(table[name][(split, w)]) for w in worlds]) for name in table}
-        rivals = [name for name in table if not name.startswith("l2d")]
+        # the rivals as published: not L2D, not a rival given L2D's own pooling, not the ground truth
+        rivals = [name for name in table if not name.startswith("l2d") and not name.endswith("style propagation")
+                  and not name.startswith(TRUE_FAULTS)]
         best_rival = max(rivals, key=lambda name: means[name]) if rivals else None
         lines += [f"## {split} demonstrators", "",
                   "| method | top K good, mean | worst world | ROC-AUC | beats best rival | fit s | per world |",
@@ -177,12 +302,17 @@ def markdown(task: str, worlds: list[int], per_operator: int, splits: list[str],
             mark = " (best rival)" if name == best_rival else ""
             lines.append(f"| {name}{mark} | {np.mean(shares):.1%} | {min(shares):.0%} | {np.mean(aucs):.3f} | "
                          f"{wins} | {fit:.0f} | {per_world} |")
+        purity = [row["style_purity"] for by_world in table.values() for row in by_world.values()
+                  if "style_purity" in row and row["split"] == split]
+        if purity:
+            lines += ["", (f"Style neighbours (the graph of `worker/l2d/propagation.py` over the ranked demos) "
+                           f"that join two demos of one operator: {np.mean(purity):.1%} (lowest world "
+                           f"{min(purity):.1%}).")]
         lines.append("")
     return "\n".join(lines)
 
 
 def main() -> None:
-    from worker.l2d.config import L2DConfig
     from worker.methods import METHODS
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -195,6 +325,8 @@ def main() -> None:
     parser.add_argument("--config", default="{}", help="L2DConfig overrides for every learned row, as JSON")
     parser.add_argument("--jobs", type=int, default=2, help="fits run side by side, one thread each")
     parser.add_argument("--report-only", action="store_true", help="write the tables from saved results only")
+    parser.add_argument("--run-worlds", type=int, nargs="+", default=None,
+                        help="compute only these worlds (the tables still cover 0 .. N-1 where results exist)")
     args = parser.parse_args()
 
     def log(message: str) -> None:
@@ -202,39 +334,49 @@ def main() -> None:
 
     every = entries()
     chosen = args.entries or list(every)
-    unknown = [name for name in chosen if name not in every or every[name][0] not in METHODS]
+    unknown = [name for name in chosen if name not in every
+               or every[name][0].removesuffix(POOLED) not in (*METHODS, TRUE_FAULTS)]
     if unknown:
         parser.error(f"unknown or unavailable entries: {', '.join(unknown)}; choose from {', '.join(every)}")
     worlds = list(range(args.worlds))
     base = {**json.loads(args.config), "ensemble_size": args.ensemble_size, "ensemble_processes": 1,
             "cpu_threads": 1}
-    # label-free rows read no config beyond the obs keys: keyed on the defaults, so they run once
-    configs = {name: L2DConfig().to_json() if name in LABEL_FREE
-               else L2DConfig.from_json({**base, **every[name][1]}).to_json() for name in chosen}
+    configs = {name: entry_config(every[name][0], {**base, **every[name][1]}) for name in chosen}
     if not args.report_only:
-        paths = {w: ensure_world(args.task, w, args.per_operator, args.jobs, log) for w in worlds}
+        running = [w for w in worlds if args.run_worlds is None or w in args.run_worlds]
+        paths = {w: ensure_world(args.task, w, args.per_operator, args.jobs, log) for w in running}
         done = load_results()
-        todo = []
-        for w in worlds:
+        groups: dict[tuple, dict[str, tuple]] = defaultdict(dict)  # (world, split, fit) -> key -> entry
+        for w in running:
             for split in args.splits:
                 for name in chosen:
-                    key = job_key(args.task, w, args.per_operator, split, every[name][0], configs[name])
+                    method = every[name][0]
+                    key = job_key(args.task, w, args.per_operator, split, method, configs[name])
                     if key not in done:
-                        todo.append((key, w, split, name))
-        log(f"{len(todo)} runs to do")
+                        groups[(w, split, method, fit_key(method, configs[name]))][key] = name
+        log(f"{sum(map(len, groups.values()))} runs to do in {len(groups)} fits")
         started = time.monotonic()
+        def saved_critic(w: int, split: str, method: str, members: dict) -> dict | None:
+            if method != "l2d":
+                return None
+            config = configs[next(iter(members.values()))]
+            return done.get(job_key(args.task, w, args.per_operator, split, method, critic_only(config)))
+
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-            futures = {pool.submit(run_one, str(paths[w]), split, every[name][0], configs[name]): (key, w, split, name)
-                       for key, w, split, name in todo}
+            futures = {pool.submit(run_one, str(paths[w]), split, method,
+                                   {key: configs[name] for key, name in members.items()},
+                                   saved_critic(w, split, method, members)): (w, split, method, members)
+                       for (w, split, method, _), members in groups.items()}
             for number, future in enumerate(as_completed(futures), 1):
-                key, w, split, name = futures[future]
-                result = future.result()
-                row = {"key": key, "task": args.task, "world": w, "per_operator": args.per_operator, "split": split,
-                       "entry": name, "method": every[name][0], "config": configs[name], **result}
-                with RESULTS.open("a") as out:
-                    out.write(json.dumps(row) + "\n")
-                log(f"[{number}/{len(todo)} {time.monotonic() - started:.0f} s] world {w} {split} {name}: "
-                    f"{result['top_k']['good']} of {result['k']} good, ROC-AUC {result['roc_auc']:.3f}")
+                w, split, method, members = futures[future]
+                for key, result in future.result().items():
+                    name = members[key]
+                    row = {"key": key, "task": args.task, "world": w, "per_operator": args.per_operator,
+                           "split": split, "entry": name, "method": method, "config": configs[name], **result}
+                    with RESULTS.open("a") as out:
+                        out.write(json.dumps(row) + "\n")
+                    log(f"[{number}/{len(groups)} {time.monotonic() - started:.0f} s] world {w} {split} {name}: "
+                        f"{result['top_k']['good']} of {result['k']} good, ROC-AUC {result['roc_auc']:.3f}")
     saved = load_results()
     rows: dict[str, dict] = {}
     for name in chosen:

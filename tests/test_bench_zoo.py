@@ -25,12 +25,24 @@ def results_file(tmp_path, monkeypatch):
 
 
 def test_a_result_saved_before_a_new_config_field_keeps_its_key(results_file):
-    before = {k: v for k, v in L2DConfig().to_json().items() if k not in ("style_copies", "derivative_scale")}
+    """A departure added switched off takes its default; one added switched on (ADDED_SINCE) is off in old runs,
+    so an old run counts for the config with it off and never for the new default."""
+    before = {k: v for k, v in L2DConfig().to_json().items()
+              if k not in ("style_copies", "derivative_scale", *zoo.ADDED_SINCE)}
     results_file.write_text(json.dumps(_row("l2d", "l2d", before, 0, 15)) + "\n")
-    key = zoo.job_key("lift", 0, 20, "unseen", "l2d", L2DConfig().to_json())
-    assert zoo.load_results()[key]["top_k"]["good"] == 15
-    switched_on = zoo.job_key("lift", 0, 20, "unseen", "l2d", L2DConfig(style_copies=2).to_json())
-    assert switched_on not in zoo.load_results()
+    saved = zoo.load_results()
+    assert zoo.job_key("lift", 0, 20, "unseen", "l2d", L2DConfig(**zoo.ADDED_SINCE).to_json()) in saved
+    assert zoo.job_key("lift", 0, 20, "unseen", "l2d", L2DConfig().to_json()) not in saved
+    switched_on = zoo.job_key("lift", 0, 20, "unseen", "l2d", L2DConfig(style_copies=2, **zoo.ADDED_SINCE).to_json())
+    assert switched_on not in saved
+
+
+def test_entries_that_differ_only_in_scoring_share_one_fit():
+    every = zoo.entries()
+    config = {name: L2DConfig(**every[name][1]).to_json() for name in ("l2d", "l2d - style propagation",
+                                                                      "l2d - task cues", "l2d as published")}
+    fits = {name: zoo.fit_key("l2d", c) for name, c in config.items()}
+    assert fits["l2d"] == fits["l2d - style propagation"] == fits["l2d - task cues"] != fits["l2d as published"]
 
 
 def test_the_table_names_the_best_rival_and_counts_l2d_wins():

@@ -20,12 +20,13 @@ from worker.l2d.config import L2DConfig
 # Fields that must be at least 1 (counts and sizes); every other int must be >= 0 (numpy refuses negative seeds).
 _POSITIVE = {"num_segments", "segment_length", "initial_segment_length", "final_segment_length",
              "embedding_size", "hidden_size", "attention_heads", "critic_steps", "batch_size",
-             "min_demos_per_level", "cpu_threads", "ensemble_size", "ensemble_processes"}
+             "min_demos_per_level", "cpu_threads", "ensemble_size", "ensemble_processes", "neighbours"}
 _STRICTLY_POSITIVE_FLOAT = {"learning_rate", "contrastive_learning_rate", "gmm_segments_factor"}
 _CHOICES = {"scoring": ("mean_critic", "fraction_good", "rank_gmm"),
             "gmm_assignment": ("monotone", "most_probable"), "device": ("auto", "cpu", "cuda"),
             "derivative_scale": ("global", "per_demo")}
-_UNIT_INTERVAL = {"label_noise": (0.0, 0.5), "time_warp": (0.0, 1.0), "tremor_correlation": (0.0, 0.99)}
+_UNIT_INTERVAL = {"label_noise": (0.0, 0.5), "time_warp": (0.0, 1.0), "tremor_correlation": (0.0, 0.99),
+                  "propagation": (0.0, 0.999)}
 # Upper bounds, so no value sizes an allocation or a loop beyond reason or overflows a seed (scikit-learn's GMM
 # takes a random_state of at most 2**32 - 1); far above the defaults and the paper's 500k steps. Every int field
 # is here (tests/security/test_integer_bounds.py checks that).
@@ -34,7 +35,7 @@ _AT_MOST: dict[str, int | float] = {
     "num_segments": 10_000_000, "embedding_size": 4096, "hidden_size": 4096, "attention_heads": 256,
     "contrastive_steps": 100_000_000, "critic_steps": 100_000_000, "batch_size": 65_536,
     "ensemble_size": 100, "ensemble_processes": 1024, "min_demos_per_level": 1_000_000, "seed": 2**32 - 1,
-    "cpu_threads": 1024, "style_copies": 64,
+    "cpu_threads": 1024, "style_copies": 64, "neighbours": 1000,
     # floats that size something: tremor rows per critic batch (x batch_size), GMM components (x demo length)
     "tremor_pairs": 100.0, "gmm_segments_factor": 1000.0,
 }

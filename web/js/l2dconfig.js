@@ -12,6 +12,8 @@ export const NUMBER_FIELDS = [
   { name: 'learning_rate', label: 'Critic learning rate', step: 'any', min: 0 },
   { name: 'tremor_pairs', label: 'Tremor pairs', step: 'any', min: 0, help: 'per labelled pair in a critic batch, a segment ranked above its copy with a hand tremor added; 0 turns them off' },
   { name: 'ensemble_size', label: 'Ensemble size', step: 1, min: 1, help: 'models trained from different seeds, their scores averaged for a steadier ranking; they train side by side, one per CPU core' },
+  { name: 'propagation', label: 'Style propagation', step: 'any', min: 0, help: 'how far scores spread between ranked demos that move alike (most likely one person\'s); below 1, 0 scores each demo alone' },
+  { name: 'neighbours', label: 'Style neighbours', step: 1, min: 1, help: 'the demos closest in style that each demo\'s score spreads to' },
   { name: 'min_demos_per_level', label: 'Minimum demos per level', step: 1, min: 1, help: 'fewer labels in a level refuse the job' },
 ];
 
@@ -20,6 +22,9 @@ export const BOOLEAN_FIELDS = [
   { name: 'use_accelerations', label: 'acceleration channels' },
   { name: 'use_actions', label: 'actions as features' },
   { name: 'train_encoder_with_critic', label: 'fine-tune the encoder with the critic' },
+  { name: 'task_cues', label: 'task cues (backtracking, regrasps, stops), weighted by your labels' },
+  { name: 'critic_gate', label: 'the critic judges only people like the labelled ones (with task cues)' },
+  { name: 'anchor_labels', label: 'labelled demos join the style propagation, held at their labels' },
 ];
 
 export const DEVICES = ['auto', 'cpu', 'cuda'];

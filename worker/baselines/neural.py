@@ -26,7 +26,7 @@ from worker.l2d.segments import SegmentBank, scoring_starts
 def preference_config(config: L2DConfig | None = None) -> L2DConfig:
     return (config or L2DConfig()).replace(use_s1=False, use_s2=False, position_encoding=False,
                                            train_encoder_with_critic=True, tremor_pairs=0.0,
-                                           ensemble_size=1)
+                                           ensemble_size=1, task_cues=False, propagation=0.0)
 
 
 class PreferenceRanker(L2D):

@@ -5,8 +5,8 @@ contrastive + 1000 critic steps) was measured with `bench/l2d_budget.py` on gene
 demonstrators, seeds 0-2, encoder fine-tuned: budgets 250 / 500 / 1000 / 2000 critic steps reached ROC-AUC
 0.880 / 0.947 / 0.961 / 0.973 (34.0 / 40.3 / 41.7 / 43.7 good demos in the top 50) in 37 / 71 / 124 / 233 s
 per fit of 150 demos on one thread; 1000 keeps a fit near two minutes. Besides the budget, the derivative
-channels, the fine-tuned encoder, the synthetic tremor pairs, the ensemble and the scoring, everything is as
-published.
+channels, the fine-tuned encoder, the synthetic tremor pairs, the ensemble, the scoring, the task cues and the
+propagation over style neighbours, everything is as published.
 """
 
 from __future__ import annotations
@@ -15,6 +15,9 @@ import dataclasses
 from dataclasses import dataclass
 
 from worker.l2d.data import DEFAULT_OBS_KEYS
+
+# Fields read only when scoring: a fitted model may score under other values of them (config.replace).
+SCORING_FIELDS = ("task_cues", "critic_gate", "propagation", "neighbours", "anchor_labels")
 
 
 @dataclass(frozen=True)
@@ -92,6 +95,22 @@ class L2DConfig:
     # (share of segments in the good component) and "rank_gmm" (figure 2: a GMM over each demo's mean and
     # variance of segment ranks) are options. See worker/l2d/scoring.py.
     scoring: str = "mean_critic"
+    # Departure: task cues (worker/l2d/cues.py). Label-free, demo-level measures of how directly a demo does the
+    # task (backtracking on the reach and the carry, regrasps, the object lifted and lowered, path length, long
+    # stops, length, SPARC), weighted by non-negative weights fitted to the labels, join the critic's score
+    # (each standardised over the demos ranked). False gives the critic's score alone.
+    task_cues: bool = True
+    # With task cues, the critic's score counts fully for ranked demos of labelled people and not at all for
+    # new people, whom it ranks by the labelled person they move like (worker/l2d/evidence.py).
+    critic_gate: bool = True
+    # Departure: propagation over style neighbours (worker/l2d/propagation.py). Each ranked demo's score is
+    # pulled towards those of the `neighbours` demos ranked with it that are closest in style (style.py);
+    # `propagation` is how far scores spread (0 gives each demo its own score, as published). `anchor_labels`
+    # adds the labelled demos to the graph, held at their labels, as far as the ranked demos are labelled
+    # people's (worker/l2d/evidence.py).
+    propagation: float = 0.97
+    neighbours: int = 5
+    anchor_labels: bool = True
     min_demos_per_level: int = 2
     # -- reproducibility
     seed: int = 0

@@ -1,7 +1,9 @@
 """L2D end to end, in the order of section 4: features -> segments -> contrastive encoder -> critic -> GMM.
 
 The encoder and critic are trained `ensemble_size` times from different seeds (worker/l2d/ensemble.py); a
-segment's score is the members' mean standardised critic score, and the GMM is fitted on those.
+segment's score is the members' mean standardised critic score, and the GMM is fitted on those. Two departures
+act on the demo scores (evidence.py): label-weighted task cues join them, the critic counting only as far as the
+ranked people resemble the labelled ones, and scores spread over style neighbours.
 
 `L2D(config).fit(labeled_demos)` trains; `.score(demos)` rates any demos with the same obs keys (higher is
 better); `.timelines(demos)` gives each demo's per-segment scores; `.save(dir)` / `L2D.load(dir)` keep a trained
@@ -10,6 +12,7 @@ model so one trained on one file scores another.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import platform
@@ -20,11 +23,22 @@ import numpy as np
 import torch
 
 from worker.l2d.config import L2DConfig
-from worker.l2d.data import Demo, DemoScore, NotEnoughLabels, ProgressFn, check_labels
+from worker.l2d.cues import CueWeights, position_key, task_cues
+from worker.l2d.data import (
+    LABELS,
+    RANK,
+    Demo,
+    DemoScore,
+    NotEnoughLabels,
+    ProgressFn,
+    check_labels,
+)
 from worker.l2d.ensemble import train_members
+from worker.l2d.evidence import combine
 from worker.l2d.features import FeatureSpec, Normalizer
 from worker.l2d.gmm import QualityGMM
 from worker.l2d.member import Member, build_networks, member_steps
+from worker.l2d.propagation import signatures_of
 from worker.l2d.scoring import (
     SegmentScores,
     critic_scores,
@@ -36,7 +50,8 @@ from worker.l2d.scoring import (
     timelines,
 )
 
-FORMAT_VERSION = 2  # 2: an ensemble of members, each with its score offset and scale
+# 2: an ensemble of members, each with its score offset and scale; 3: cue weights, the labelled demos' styles
+FORMAT_VERSION = 3
 __all__ = ["L2D", "NotEnoughLabels", "check_labels", "resolve_device", "with_cpu_threads"]
 
 
@@ -87,6 +102,9 @@ class L2D:
         self.demo_gmm: QualityGMM | None = None  # the figure-2 variant only
         self.reference_scores: np.ndarray | None = None
         self.labels_seen: dict[str, int] = {}
+        self.cue_weights: CueWeights | None = None  # task_cues: the labels' weights of the task cues
+        self.labeled_styles: np.ndarray | None = None  # the labelled demos' style signatures (evidence.py)
+        self.labeled_labels: list[str] = []  # and their labels
         self.history: dict[str, list[float]] = {}
 
     # -- training
@@ -125,6 +143,11 @@ class L2D:
             ranks = rank_features(lines, self.reference_scores)
             self.demo_gmm = QualityGMM.fit(
                 {label: ranks[[d.label == label for d in labeled]] for label in self.labels_seen}, cfg.seed)
+        # 5. the departures on demo scores: the labels' weights of the task cues, the labelled demos' styles
+        # (kept whatever the config says: both are cheap, and SCORING_FIELDS may be changed after a fit)
+        labels, hand = [d.label for d in labeled], position_key(cfg.obs_keys)
+        self.cue_weights = CueWeights.fit(np.array([task_cues(d, hand) for d in labeled]), labels)
+        self.labeled_styles, self.labeled_labels = signatures_of(labeled, hand), labels
         report(total, "fitted the GMM")
         return self
 
@@ -147,10 +170,20 @@ class L2D:
             return []
         lines = self.timelines(demos)
         if self.config.scoring == "rank_gmm":
-            return rank_gmm_scores(lines, self.gmm, self.demo_gmm, self.reference_scores)
-        if self.config.scoring == "fraction_good":
-            return fraction_good_scores(lines, self.gmm)
-        return mean_critic_scores(lines, self.gmm)
+            scores = rank_gmm_scores(lines, self.gmm, self.demo_gmm, self.reference_scores)
+        elif self.config.scoring == "fraction_good":
+            scores = fraction_good_scores(lines, self.gmm)
+        else:
+            scores = mean_critic_scores(lines, self.gmm)
+        return self._with_departures(demos, scores)
+
+    def _with_departures(self, demos: Sequence[Demo], scores: list[DemoScore]) -> list[DemoScore]:
+        """The critic's demo scores joined by the weighted task cues and spread over style neighbours
+        (evidence.py). Both act on the demos scored together, so a demo's score depends on the company it is
+        ranked in, as the unlabelled demos of a dataset are ranked at once."""
+        combined = combine(self.config, demos, np.array([s.score for s in scores]), self.cue_weights,
+                           self.labeled_styles, self.labeled_labels)
+        return [dataclasses.replace(s, score=float(value)) for s, value in zip(scores, combined)]
 
     # -- persistence
     def save(self, directory: str | Path) -> Path:
@@ -168,6 +201,11 @@ class L2D:
         if self.demo_gmm is not None:
             arrays.update({f"demo_gmm_{k}": v for k, v in self.demo_gmm.to_arrays().items()})
             arrays["reference_scores"] = self.reference_scores
+        if self.cue_weights is not None:
+            arrays.update({f"cue_{k}": v for k, v in self.cue_weights.to_arrays().items()})
+        if self.labeled_styles is not None:
+            arrays["labeled_styles"] = self.labeled_styles
+            arrays["labeled_ranks"] = np.array([RANK[label] for label in self.labeled_labels])
         np.savez(directory / "arrays.npz", **arrays)
         import sklearn
 
@@ -203,12 +241,14 @@ class L2D:
         directory = Path(directory)
         meta = cls.read_meta(directory)
         version = meta.get("format_version")
-        if version not in (1, FORMAT_VERSION):
+        if version not in (1, 2, FORMAT_VERSION):
             raise ValueError(f"{directory}: model format {version} is not one this version reads "
                              f"(1 to {FORMAT_VERSION})")
-        # models saved before the derivative channels and the ensemble existed were trained without them
+        # models saved before the derivative channels, the ensemble, the task cues and propagation existed were
+        # trained without them
         config = L2DConfig.from_json({"use_velocities": False, "use_accelerations": False,
-                                      "gmm_assignment": "most_probable", "ensemble_size": 1, **meta["config"]})
+                                      "gmm_assignment": "most_probable", "ensemble_size": 1, "task_cues": False,
+                                      "propagation": 0.0, **meta["config"]})
         if device is not None:
             config = config.replace(device=device)
         model = cls(config)
@@ -229,6 +269,11 @@ class L2D:
             model.demo_gmm = QualityGMM.from_arrays(
                 {k[9:]: v for k, v in arrays.items() if k.startswith("demo_gmm_")})
             model.reference_scores = arrays["reference_scores"]
+        if "cue_weights" in arrays:
+            model.cue_weights = CueWeights.from_arrays({k[4:]: v for k, v in arrays.items() if k.startswith("cue_")})
+        if "labeled_styles" in arrays:
+            model.labeled_styles = arrays["labeled_styles"]
+            model.labeled_labels = [LABELS[int(rank)] for rank in arrays["labeled_ranks"]]
         model.labels_seen = meta["labels_seen"]
         return model
 

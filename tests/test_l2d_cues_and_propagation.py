@@ -1,0 +1,206 @@
+"""Task cues, style signatures and propagation over style neighbours: the two departures acting on demo scores.
+
+What a user relies on: a demo that backs off, regrasps, lifts and lowers or stops scores lower on its cue; the
+labels decide how much a cue counts and can switch it off; one person's demos end up together, a labelled
+person's unlabelled demos take on that person's label, and a saved model scores the same after loading.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from worker.l2d.config import L2DConfig
+from worker.l2d.cues import CUES, CueWeights, position_key, task_cues
+from worker.l2d.data import Demo
+from worker.l2d.evidence import (
+    FAMILIAR_NOVELTY,
+    NEW_NOVELTY,
+    combine,
+    critic_weight,
+    novelty,
+)
+from worker.l2d.pipeline import L2D
+from worker.l2d.propagation import neighbour_graph, propagate, signatures_of
+from worker.l2d.style import SIGNATURE_SIZE
+
+CUBE = np.array([0.0, 0.0, 0.82])
+
+
+def _pick(name: str, *, backtrack: float = 0.0, regrasp: bool = False, relift: bool = False, stop: int = 0,
+          speed: float = 1.0, hover: float = 0.1, shake: float = 0.0, rng=None, label=None) -> Demo:
+    """A hand that reaches a cube from 0.3 m away, closes, and lifts it 0.1 m, with the faults asked for."""
+    rng = rng or np.random.default_rng(0)
+    start = CUBE + np.array([-0.3, 0.0, hover])
+    reach_steps = max(int(40 / speed), 4)
+    reach = [start + (CUBE - start) * s for s in np.linspace(0, 1, reach_steps)]
+    if backtrack:  # back off along the way and come again
+        back = [reach[-1] + (start - CUBE) * backtrack * s for s in np.linspace(0, 1, 10)]
+        reach += back + back[::-1]
+    hand = list(reach) + [CUBE] * (stop + 5)
+    obj = [CUBE] * len(hand)
+    grip = [-1.0] * len(reach) + [1.0] * (stop + 5)
+    if regrasp:  # open and close again on the spot
+        hand += [CUBE] * 6
+        obj += [CUBE] * 6
+        grip += [-1.0] * 3 + [1.0] * 3
+    heights = list(np.linspace(0, 0.1, 20))
+    if relift:  # set it down and lift it again
+        heights += list(np.linspace(0.1, 0.0, 10)) + list(np.linspace(0.0, 0.1, 10))
+    for h in heights:
+        hand.append(CUBE + [0, 0, h])
+        obj.append(CUBE + [0, 0, h])
+        grip.append(1.0)
+    hand = np.array(hand) + shake * rng.normal(size=(len(hand), 3))
+    actions = np.zeros((len(hand), 7))
+    actions[:-1, :3] = np.clip(np.diff(hand, axis=0) * 20, -1, 1)
+    actions[:, -1] = grip
+    objects = np.concatenate([np.array(obj), np.zeros((len(obj), 7))], axis=1)
+    return Demo(name, {"robot0_eef_pos": hand, "object": objects}, actions, label)
+
+
+def _cue(demo: Demo, name: str) -> float:
+    return float(task_cues(demo)[CUES.index(name)])
+
+
+def test_each_fault_lowers_its_own_cue():
+    clean = _pick("clean")
+    assert _cue(_pick("b", backtrack=0.5), "reach_backtrack") < _cue(clean, "reach_backtrack")
+    assert _cue(_pick("b", backtrack=0.5), "path_ratio") < _cue(clean, "path_ratio")
+    assert _cue(_pick("r", regrasp=True), "regrasps") == _cue(clean, "regrasps") - 1 == -1
+    assert _cue(_pick("l", relift=True), "height_swings") == _cue(clean, "height_swings") - 2
+    assert _cue(_pick("s", stop=30), "long_stops") < _cue(_pick("s", stop=5), "long_stops") == 0
+    assert _cue(_pick("s", stop=30), "length") < _cue(clean, "length")
+
+
+def test_without_the_object_the_object_cues_are_zero_and_the_hand_key_may_be_another():
+    demo = _pick("clean", backtrack=0.5)
+    bare = Demo("bare", {"pos": demo.obs["robot0_eef_pos"]}, demo.actions)
+    assert position_key(("pos", "other")) == "pos" and position_key(("x", "robot0_eef_pos")) == "robot0_eef_pos"
+    cues = dict(zip(CUES, task_cues(bare, "pos")))
+    assert cues["reach_backtrack"] == cues["height_swings"] == cues["path_ratio"] == 0.0
+    assert cues["length"] == -bare.length
+    with pytest.raises(ValueError, match="robot0_eef_pos"):
+        task_cues(bare)
+
+
+def test_the_labels_weigh_the_cues_and_switch_off_one_that_contradicts_them():
+    """Known: good demos back off least but are the longest (slow and careful). Length then contradicts the
+    labels: it gets no weight, and backtracking ranks new demos whatever their length."""
+    known = ([_pick(f"g{i}", backtrack=0.0, speed=0.5 + 0.05 * i, label="good") for i in range(4)]
+             + [_pick(f"b{i}", backtrack=0.6 + 0.1 * i, speed=2.0, label="bad") for i in range(4)])
+    weights = CueWeights.fit(np.array([task_cues(d) for d in known]), [d.label for d in known])
+    by_name = dict(zip(CUES, weights.weights))
+    assert by_name["reach_backtrack"] > 0 and by_name["length"] == 0.0
+    assert np.all(weights.weights >= 0)
+    new = [_pick("fast_clean", speed=2.0), _pick("slow_faulty", backtrack=0.8, speed=0.5)]
+    fast_clean, slow_faulty = weights(np.array([task_cues(d) for d in new]))
+    assert fast_clean > slow_faulty
+
+
+def _person(prefix: str, count: int, rng, label=None, **style) -> list[Demo]:
+    return [_pick(f"{prefix}_{i}", rng=rng, label=label, **style) for i in range(count)]
+
+
+def test_one_persons_demos_are_each_others_style_neighbours():
+    rng = np.random.default_rng(1)
+    people = {"slow_high": {"speed": 0.6, "hover": 0.14}, "fast_low": {"speed": 1.8, "hover": 0.04},
+              "shaky": {"speed": 1.0, "hover": 0.09, "shake": 0.004}}
+    demos, owner = [], []
+    for name, style in people.items():
+        for i in range(6):
+            demos.append(_pick(f"{name}_{i}", rng=rng, backtrack=rng.uniform(0, 0.3), **style))
+            owner.append(name)
+    signatures = signatures_of(demos, "robot0_eef_pos")
+    assert signatures.shape == (18, SIGNATURE_SIZE) and np.isfinite(signatures).all()
+    graph = neighbour_graph(signatures, 3).toarray()
+    same = [owner[i] == owner[j] for i in range(18) for j in range(18) if graph[i, j] > 0]
+    assert np.mean(same) > 0.9
+    np.testing.assert_allclose(graph.sum(axis=1), 1.0)
+    assert np.all(np.diag(graph) == 0)
+
+
+def test_propagation_pools_a_persons_evidence():
+    """Two people, one better, each demo's own score noisy: pooled over style neighbours, every demo of the
+    better person comes first. Spreading 0 gives the standardised scores back."""
+    rng = np.random.default_rng(2)
+    centres = {"a": rng.normal(size=SIGNATURE_SIZE) * 3, "b": rng.normal(size=SIGNATURE_SIZE) * 3}
+    owner = ["a"] * 10 + ["b"] * 10
+    signatures = np.array([centres[o] + 0.1 * rng.normal(size=SIGNATURE_SIZE) for o in owner])
+    prior = np.array([0.5 if o == "a" else 0.0 for o in owner]) + rng.normal(0, 0.6, len(owner))
+    alone = propagate(prior, signatures, beta=0.0, neighbours=5)
+    np.testing.assert_allclose(alone, (prior - prior.mean()) / prior.std())
+    assert [owner[i] for i in np.argsort(-alone)] != ["a"] * 10 + ["b"] * 10  # the noisy scores alone mix them
+    spread = propagate(prior, signatures, beta=0.9, neighbours=5)
+    assert [owner[i] for i in np.argsort(-spread)] == ["a"] * 10 + ["b"] * 10
+
+
+def test_label_anchors_pull_a_labelled_persons_unlabelled_demos_to_the_label():
+    """A person labelled bad whose unlabelled demos score best on their own: anchored, they go to the bottom."""
+    rng = np.random.default_rng(2)
+    centres = {k: rng.normal(size=SIGNATURE_SIZE) * 3 for k in "abc"}
+    owner = ["a"] * 10 + ["b"] * 10 + ["c"] * 5
+    signatures = np.array([centres[o] + 0.1 * rng.normal(size=SIGNATURE_SIZE) for o in owner])
+    prior = np.array([0.5 if o == "a" else 0.0 if o == "b" else 2.0 for o in owner]) + rng.normal(0, 0.6, 25)
+    labeled = np.array([centres["c"] + 0.1 * rng.normal(size=SIGNATURE_SIZE) for _ in range(5)])
+    free = propagate(prior, signatures, beta=0.97, neighbours=5)
+    assert [owner[i] for i in np.argsort(-free)][:5] == ["c"] * 5
+    anchored = propagate(prior, signatures, beta=0.97, neighbours=5, anchors=(labeled, ["bad"] * 5))
+    assert [owner[i] for i in np.argsort(-anchored)] == ["a"] * 10 + ["b"] * 10 + ["c"] * 5
+
+
+def _config(**changes) -> L2DConfig:
+    return L2DConfig(obs_keys=("robot0_eef_pos", "object"), tremor_pairs=0.0, segment_length=16,
+                     contrastive_steps=5, critic_steps=20, num_segments=400, hidden_size=16, ensemble_size=1,
+                     device="cpu", **changes)
+
+
+def test_new_demos_of_the_labelled_people_rank_by_their_label_and_a_saved_model_scores_the_same(tmp_path):
+    rng = np.random.default_rng(3)
+    good_person = {"speed": 0.7, "hover": 0.13}
+    bad_person = {"speed": 1.6, "hover": 0.05, "shake": 0.003}
+    known = _person("good", 4, rng, "good", **good_person) + _person("bad", 4, rng, "bad", **bad_person)
+    new = _person("new_good", 4, rng, **good_person) + _person("new_bad", 4, rng, **bad_person)
+    model = L2D(_config()).fit(known)
+    scores = {s.demo: s.score for s in model.score(new)}
+    assert min(scores[f"new_good_{i}"] for i in range(4)) > max(scores[f"new_bad_{i}"] for i in range(4))
+    model.save(tmp_path / "model")
+    loaded = L2D.load(tmp_path / "model")
+    np.testing.assert_allclose([s.score for s in loaded.score(new)], [scores[d.name] for d in new])
+    # scoring-only fields may change after a fit: off, the demo scores are the critic's own again
+    model.config = model.config.replace(task_cues=False, propagation=0.0)
+    assert [s.score for s in model.score(new)] == [s.mean_critic for s in model.score(new)]
+
+
+def test_novelty_tells_labelled_people_from_new_ones_and_gates_the_critic():
+    """Ranked demos of the labelled people sit among them (novelty near 1, the critic counts); demos of new
+    people sit apart (the critic, which knows only the labelled people's style, counts for nothing)."""
+    rng = np.random.default_rng(4)
+    people = {name: rng.normal(size=SIGNATURE_SIZE) * 3 for name in "abcdef"}
+
+    def demos_of(names, count):
+        return np.array([people[n] + 0.3 * rng.normal(size=SIGNATURE_SIZE) for n in names for _ in range(count)])
+
+    labeled = demos_of("abc", 10)
+    familiar = novelty(demos_of("abc", 10), labeled)
+    new = novelty(demos_of("def", 10), labeled)
+    assert 0.8 < familiar < FAMILIAR_NOVELTY and new > NEW_NOVELTY
+    assert critic_weight(familiar) == 1.0 and critic_weight(new) == 0.0
+    assert 0.0 < critic_weight((FAMILIAR_NOVELTY + NEW_NOVELTY) / 2) < 1.0
+    assert novelty(labeled[:1], labeled) == 1.0  # one ranked demo: nothing to compare with
+
+
+def test_for_new_people_the_gated_score_follows_the_cues_not_the_critic():
+    rng = np.random.default_rng(5)
+    known = _person("good", 4, rng, "good", speed=0.7, hover=0.13) + _person("bad", 4, rng, "bad", speed=1.6,
+                                                                             hover=0.05, backtrack=0.5)
+    weights = CueWeights.fit(np.array([task_cues(d) for d in known]), [d.label for d in known])
+    new = [_pick(f"new_{i}", rng=rng, speed=1.1, hover=0.09, shake=0.002, backtrack=b)
+           for i, b in enumerate([0.0, 0.1, 0.6, 0.8])]
+    critic = np.array([-1.0, -0.5, 0.5, 1.0])  # a critic misled by style: the backtracking demos first
+    config = _config(propagation=0.0)
+    styles = signatures_of(known, "robot0_eef_pos")
+    gated = combine(config, new, critic, weights, styles, [d.label for d in known])
+    ungated = combine(config.replace(critic_gate=False), new, critic, weights, styles, [d.label for d in known])
+    assert list(np.argsort(-gated)[:2]) in ([0, 1], [1, 0])
+    assert set(np.argsort(-ungated)[:2]) != {0, 1}

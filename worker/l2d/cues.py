@@ -1,0 +1,136 @@
+"""Task cues: label-free, demo-level measures of how directly a demo does a pick-and-place task.
+
+Across operators drawn at random (the zoo, worker/sim/zoo.py), what tells the levels apart is task-level
+faults: a reach that backs off and comes again, a regrasp, an object lifted and set down, a long stop. How a
+person moves -- speed, path shape, tremor -- is style, and a critic trained on three labelled people learns their
+style as readily as their quality. These cues read the task instead, from the end effector, the object's
+position (the first three numbers of robomimic's `object` observation) and the gripper command (the last
+action), and each is oriented so that higher is better.
+
+`CueWeights` lets the user's labels decide how much each cue counts: non-negative weights fitted by a pairwise
+(Bradley-Terry) loss on the labelled demos. A cue that disagrees with the labels gets weight 0, so a cue may
+inform a ranking but never overrule the labels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize
+
+from worker.l2d.data import RANK, Demo
+from worker.motion import CONTROL_RATE_HZ, sparc, speed_profile
+
+CUES = ("length", "regrasps", "reach_backtrack", "carry_backtrack", "height_swings", "path_ratio", "long_stops",
+        "sparc")
+EEF_KEY = "robot0_eef_pos"
+OBJECT_KEY = "object"
+MOVED = 0.01  # m: the object has left its start once it is this far from it
+SWING = 0.01  # m: an object height swing smaller than this is noise, not a lift or a lowering
+STOP_SPEED = 0.01  # m/s: slower than this the hand has stopped
+LONG_STOP = 12  # frames (0.6 s at 20 Hz): a stop this long is a pause in the task, not a settle
+WEIGHT_PENALTY = 1.0  # L2 on the cue weights (per cue), against fitting the labelled people's accidents
+
+
+def _legs(values: np.ndarray, threshold: float) -> int:
+    """How many monotone rises and falls larger than `threshold` a series makes (hysteresis)."""
+    count, direction, low, high = 0, 0, values[0], values[0]
+    for value in values[1:]:
+        high, low = max(high, value), min(low, value)
+        if direction >= 0 and high - value > threshold:
+            count, direction, low = count + 1, -1, value
+        elif direction <= 0 and value - low > threshold:
+            count, direction, high = count + 1, 1, value
+    return count
+
+
+def _stop_frames(speed: np.ndarray) -> int:
+    """Frames spent in stops of at least LONG_STOP frames."""
+    total = run = 0
+    for still in speed < STOP_SPEED:
+        run = run + 1 if still else 0
+        total += (run == LONG_STOP) * LONG_STOP + (run > LONG_STOP)
+    return total
+
+
+def position_key(obs_keys: Sequence[str]) -> str:
+    """The obs key the cues read as the hand's position: robomimic's end effector, else the first key given."""
+    return EEF_KEY if EEF_KEY in obs_keys or not obs_keys else obs_keys[0]
+
+
+def task_cues(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTROL_RATE_HZ) -> np.ndarray:
+    """The demo's cues, in CUES order, each higher = better, with `hand_key` as the hand's position (its first
+    three columns). Cues that need the object are 0 without it."""
+    if hand_key not in demo.obs:
+        raise ValueError(f"{demo.name}: task cues need obs/{hand_key}, which it lacks")
+    eef = np.asarray(demo.obs[hand_key], dtype=float).reshape(demo.length, -1)[:, :3]
+    actions = np.asarray(demo.actions, dtype=float).reshape(demo.length, -1)
+    speed = speed_profile(eef, rate_hz)
+    closed = actions[:, -1] > 0
+    regrasps = max(int(closed[0]) + int(np.sum(np.diff(closed.astype(int)) == 1)) - 1, 0)
+    cues = dict.fromkeys(CUES, 0.0)
+    cues.update(length=-float(demo.length), regrasps=-float(regrasps), long_stops=-float(_stop_frames(speed)),
+                sparc=sparc(speed, rate_hz) if len(speed) > 1 else 0.0)
+    objects = demo.obs.get(OBJECT_KEY)
+    if objects is not None and np.asarray(objects).reshape(demo.length, -1).shape[1] >= 3:
+        obj = np.asarray(objects, dtype=float).reshape(demo.length, -1)[:, :3]
+        moved = np.linalg.norm(obj - obj[0], axis=1) > MOVED
+        start = int(np.argmax(moved)) if moved.any() else demo.length - 1
+        # before the object moves the hand should close in on it; after, the object on its final place
+        reach = np.linalg.norm(eef[: start + 1] - obj[: start + 1], axis=1)
+        carry = np.linalg.norm(obj[start:] - obj[-1], axis=1)
+        path = float(np.sum(np.linalg.norm(np.diff(eef, axis=0), axis=1)))
+        direct = float(reach[0] + carry[0])
+        cues.update(
+            reach_backtrack=-float(np.sum(np.maximum(np.diff(reach), 0))) / max(reach[0], 1e-3),
+            carry_backtrack=-float(np.sum(np.maximum(np.diff(carry), 0))) / max(carry[0], 1e-3),
+            height_swings=-float(_legs(obj[:, 2], SWING)),
+            path_ratio=-path / max(direct, 1e-3),
+        )
+    values = np.array([cues[name] for name in CUES], dtype=float)
+    return np.where(np.isfinite(values), values, 0.0)
+
+
+@dataclass
+class CueWeights:
+    """Non-negative weights of robustly standardised cues, fitted so labelled better demos score higher."""
+
+    center: np.ndarray
+    scale: np.ndarray
+    weights: np.ndarray
+
+    @classmethod
+    def fit(cls, cues: np.ndarray, labels: Sequence[str], penalty: float = WEIGHT_PENALTY) -> CueWeights:
+        cues = np.asarray(cues, dtype=float)
+        center = np.median(cues, axis=0)
+        scale = np.subtract(*np.percentile(cues, [75, 25], axis=0))
+        scale = np.where(scale > 0, scale, 1.0)
+        z = (cues - center) / scale
+        rank = np.array([RANK[label] for label in labels])
+        better, worse = np.nonzero(rank[:, None] < rank[None, :])
+        if not len(better):
+            return cls(center, scale, np.zeros(cues.shape[1]))
+        gaps = z[better] - z[worse]
+        width = cues.shape[1]
+
+        def loss(w: np.ndarray) -> tuple[float, np.ndarray]:
+            margin = gaps @ w
+            value = np.mean(np.logaddexp(0.0, -margin)) + penalty * float(w @ w) / width
+            grad = -(gaps * (0.5 * (1 - np.tanh(margin / 2)))[:, None]).mean(axis=0) + 2 * penalty * w / width
+            return value, grad
+
+        found = minimize(loss, np.full(width, 0.1), jac=True, method="L-BFGS-B", bounds=[(0.0, None)] * width)
+        return cls(center, scale, np.maximum(found.x, 0.0))
+
+    def __call__(self, cues: np.ndarray) -> np.ndarray:
+        """The weighted cue score of each row of `cues`."""
+        return ((np.asarray(cues, dtype=float) - self.center) / self.scale) @ self.weights
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {"center": self.center, "scale": self.scale, "weights": self.weights}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> CueWeights:
+        return cls(arrays["center"], arrays["scale"], arrays["weights"])
