@@ -145,6 +145,7 @@ def run_one(path: str, split: str, method_name: str, variants: dict[str, dict],
     fit_seconds = saved_critic["fit_seconds"] if saved_critic else time.monotonic() - started
     k = sum(truth[d.name] == "good" for d in unknown)
     purity = _style_purity(unknown, operator_of, config)
+    novelty = _novelty(known, unknown, config)
     results = {}
     for key, variant in configs.items():
         if saved_critic:
@@ -164,6 +165,7 @@ def run_one(path: str, split: str, method_name: str, variants: dict[str, dict],
         results[key] = {"k": k, "top_k": composition(ranking.selected, truth),
                         "roc_auc": roc_auc_good_vs_rest(scores, truth), "fit_seconds": round(fit_seconds, 1),
                         "chosen_by_operator": dict(sorted(chosen.items())), "style_purity": purity,
+                        "novelty": novelty,
                         "scores": {s.demo: round(s.score, 6) for s in scores}}
     return results
 
@@ -187,6 +189,16 @@ def _rescored(critic: dict[str, float], known: list, unknown: list, config) -> l
 def critic_only(config: dict) -> dict:
     """The config of the same fit with every scoring departure off: its scores are the critic's own."""
     return {**config, "task_cues": False, "critic_gate": False, "propagation": 0.0, "anchor_labels": False}
+
+
+def _novelty(known: list, unknown: list, config) -> float:
+    """How new the ranked people are to the labelled ones (worker/l2d/evidence.py), which gates the critic."""
+    from worker.l2d.cues import position_key
+    from worker.l2d.evidence import novelty
+    from worker.l2d.propagation import signatures_of
+
+    hand = position_key(config.obs_keys)
+    return round(novelty(signatures_of(unknown, hand), signatures_of(known, hand)), 4)
 
 
 def _fewest_faults(path: str, demos: list) -> list:
@@ -308,6 +320,12 @@ def markdown(task: str, worlds: list[int], per_operator: int, splits: list[str],
             lines += ["", (f"Style neighbours (the graph of `worker/l2d/propagation.py` over the ranked demos) "
                            f"that join two demos of one operator: {np.mean(purity):.1%} (lowest world "
                            f"{min(purity):.1%}).")]
+        novelty = sorted({(row["world"], row["novelty"]) for by_world in table.values() for row in by_world.values()
+                          if "novelty" in row and row["split"] == split})
+        if novelty:
+            lines += ["", "Novelty of the ranked people (`worker/l2d/evidence.py`; the critic counts fully below "
+                          "1.05, not at all above 1.25), per world: "
+                          + ", ".join(f"{value:.2f}" for _, value in novelty) + "."]
         lines.append("")
     return "\n".join(lines)
 

@@ -100,8 +100,9 @@ class L2DConfig:
     # stops, length, SPARC), weighted by non-negative weights fitted to the labels, join the critic's score
     # (each standardised over the demos ranked). False gives the critic's score alone.
     task_cues: bool = True
-    # With task cues, the critic's score counts fully for ranked demos of labelled people and not at all for
-    # new people, whom it ranks by the labelled person they move like (worker/l2d/evidence.py).
+    # The critic's score (with task cues) and the label anchors (below) count fully for ranked demos of labelled
+    # people and not at all for new people, whom the critic ranks by the labelled person they move like
+    # (worker/l2d/evidence.py).
     critic_gate: bool = True
     # Departure: propagation over style neighbours (worker/l2d/propagation.py). Each ranked demo's score is
     # pulled towards those of the `neighbours` demos ranked with it that are closest in style (style.py);
