@@ -173,16 +173,11 @@ def run_one(path: str, split: str, method_name: str, variants: dict[str, dict],
 def _rescored(critic: dict[str, float], known: list, unknown: list, config) -> list:
     """L2D's scores of `unknown` under `config`'s scoring fields, from saved critic scores (worker/l2d/evidence.py
     does what L2D.score does after the critic)."""
-    from worker.l2d.cues import CueWeights, position_key, task_cues
     from worker.l2d.data import DemoScore
-    from worker.l2d.evidence import combine
-    from worker.l2d.propagation import signatures_of
+    from worker.l2d.evidence import combine, fit_evidence
 
-    hand = position_key(config.obs_keys)
-    labels = [d.label for d in known]
-    weights = CueWeights.fit(np.array([task_cues(d, hand) for d in known]), labels)
-    final = combine(config, unknown, np.array([critic[d.name] for d in unknown]), weights,
-                    signatures_of(known, hand), labels)
+    weights, styles, labels = fit_evidence(known, config.obs_keys)
+    final = combine(config, unknown, np.array([critic[d.name] for d in unknown]), weights, styles, labels)
     return [DemoScore(d.name, float(v)) for d, v in zip(unknown, final)]
 
 

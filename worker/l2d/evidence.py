@@ -55,6 +55,12 @@ def critic_weight(novelty_value: float) -> float:
     return float(np.clip((NEW_NOVELTY - novelty_value) / (NEW_NOVELTY - FAMILIAR_NOVELTY), 0.0, 1.0))
 
 
+def fit_evidence(labeled: Sequence[Demo], obs_keys: Sequence[str]) -> tuple[CueWeights, np.ndarray, list[str]]:
+    """What scoring needs from the labelled demos: the labels' cue weights, their style signatures, their labels."""
+    hand, labels = position_key(obs_keys), [d.label for d in labeled]
+    return CueWeights.fit(np.array([task_cues(d, hand) for d in labeled]), labels), signatures_of(labeled, hand), labels
+
+
 def combine(config, demos: Sequence[Demo], critic: np.ndarray, cue_weights: CueWeights | None,
             labeled_styles: np.ndarray | None, labeled_labels: Sequence[str]) -> np.ndarray:
     """Final scores of `demos` (ranked together) from their critic scores, as `config`'s scoring fields ask."""

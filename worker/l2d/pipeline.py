@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from worker.l2d.config import L2DConfig
-from worker.l2d.cues import CueWeights, position_key, task_cues
+from worker.l2d.cues import CueWeights
 from worker.l2d.data import (
     LABELS,
     RANK,
@@ -34,11 +34,10 @@ from worker.l2d.data import (
     check_labels,
 )
 from worker.l2d.ensemble import train_members
-from worker.l2d.evidence import combine
+from worker.l2d.evidence import combine, fit_evidence
 from worker.l2d.features import FeatureSpec, Normalizer
 from worker.l2d.gmm import QualityGMM
 from worker.l2d.member import Member, build_networks, member_steps
-from worker.l2d.propagation import signatures_of
 from worker.l2d.scoring import (
     SegmentScores,
     critic_scores,
@@ -145,9 +144,7 @@ class L2D:
                 {label: ranks[[d.label == label for d in labeled]] for label in self.labels_seen}, cfg.seed)
         # 5. the departures on demo scores: the labels' weights of the task cues, the labelled demos' styles
         # (kept whatever the config says: both are cheap, and SCORING_FIELDS may be changed after a fit)
-        labels, hand = [d.label for d in labeled], position_key(cfg.obs_keys)
-        self.cue_weights = CueWeights.fit(np.array([task_cues(d, hand) for d in labeled]), labels)
-        self.labeled_styles, self.labeled_labels = signatures_of(labeled, hand), labels
+        self.cue_weights, self.labeled_styles, self.labeled_labels = fit_evidence(labeled, cfg.obs_keys)
         report(total, "fitted the GMM")
         return self
 
