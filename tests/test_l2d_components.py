@@ -298,7 +298,7 @@ def demo(i, label, shake):
     return Demo(f"demo_{i}", {"x": x}, rng.normal(size=(60, 2)), label)
 known = [demo(i, label, s) for i, (label, s) in enumerate([("good", 0.01), ("okay", 0.1), ("bad", 0.3)] * 3)]
 config = L2DConfig(obs_keys=("x",), tremor_key="x", tremor_pairs=0.5, segment_length=16, contrastive_steps=5,
-                   critic_steps=10, num_segments=500, hidden_size=16, device="cpu")
+                   critic_steps=10, num_segments=500, hidden_size=16, device="cpu", ensemble_size=1)
 print([round(s.score, 10) for s in L2D(config).fit(known).score(known)])
 """
 
@@ -326,7 +326,8 @@ def test_a_model_saved_before_the_derivative_channels_loads_without_them(tmp_pat
     demos = [Demo(f"demo_{i}", {"x": rng.normal(size=(30, 2)) * (1 + (i % 2))}, np.zeros((30, 2)),
                   "good" if i % 2 else "bad") for i in range(6)]
     tiny = L2DConfig(obs_keys=("x",), tremor_key="x", use_velocities=False, use_accelerations=False,
-                     contrastive_steps=2, critic_steps=2, num_segments=50, segment_length=8, device="cpu")
+                     contrastive_steps=2, critic_steps=2, num_segments=50, segment_length=8, device="cpu",
+                     ensemble_size=1)
     model = L2D(tiny).fit(demos)
     model.save(tmp_path)
     meta = json.loads((tmp_path / "model.json").read_text())

@@ -16,12 +16,13 @@ from worker.l2d.metrics import roc_auc_good_vs_rest
 from worker.l2d.pipeline import L2D
 
 pytestmark = pytest.mark.slow
-# An ensemble of two, so each fit is one round of member processes on CI's 2 cores (the default 3 takes two).
-SMALL = L2DConfig(contrastive_steps=200, critic_steps=300, num_segments=4000, seed=0, device="cpu", ensemble_size=2)
-# 18 unseen demos, 6 good: a model that learned nothing lands near 0.5. Measured (one-off script), with this
-# ensemble of 2: 0.806; with shuffled labels 0.472, reversed 0.444. The default ensemble of 3: 0.792, 0.528,
-# 0.472. One model (seed 0): 0.875, shuffled 0.444, reversed 0.403; one model without tremor pairs: 0.694 (seed 0)
-# and 0.528 (seed 1).
+# One model on torch's own threads: the ensemble has tests of its own (test_l2d_ensemble.py), and a fit here is
+# about 40 s on 2 cores.
+SMALL = L2DConfig(contrastive_steps=100, critic_steps=150, num_segments=4000, seed=0, device="cpu", ensemble_size=1,
+                  cpu_threads=None)
+# 18 unseen demos, 6 good: a model that learned nothing lands near 0.5. Measured with a one-off script on
+# this fixture's file:
+# seed 0: 1.0, with shuffled labels 0.097, reversed 0.139; seed 1: 1.0, 0.111, 0.361.
 BOUND = 0.75
 
 
@@ -59,11 +60,10 @@ def test_shuffled_or_reversed_labels_do_not_separate(split):
         assert auc < BOUND
 
 
-def test_same_seed_gives_the_same_ranking(trained, split):
+def test_same_seed_gives_the_same_ranking(split):
     known, unknown, _ = split
-    again = L2D(SMALL).fit(known)
-    first = Ranking.from_scores("l2d", trained.score(unknown))
-    second = Ranking.from_scores("l2d", again.score(unknown))
+    quick = SMALL.replace(contrastive_steps=20, critic_steps=20)  # any budget: the same seed must repeat itself
+    first, second = (Ranking.from_scores("l2d", L2D(quick).fit(known).score(unknown)) for _ in range(2))
     assert [s.demo for s in first.scores] == [s.demo for s in second.scores]
     np.testing.assert_array_equal([s.tiebreak for s in first.scores], [s.tiebreak for s in second.scores])
 

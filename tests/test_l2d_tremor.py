@@ -57,7 +57,8 @@ def test_the_critic_learns_that_a_trembling_copy_is_worse():
     unseen = [smooth_demo(f"new_{i}", 80, None, rng, offset=0.1 * (i % 3 - 1)) for i in range(9)]
     shaken = with_tremor(unseen, "pos", (1.0, 1.0), 0.8, np.random.default_rng(4))
     base = L2DConfig(obs_keys=("pos",), tremor_key="pos", tremor_pairs=0.5, segment_length=16, contrastive_steps=20,
-                     critic_steps=150, learning_rate=1e-3, num_segments=2000, hidden_size=16, device="cpu")
+                     critic_steps=150, learning_rate=1e-3, num_segments=2000, hidden_size=16, device="cpu",
+                     ensemble_size=1)
 
     def tremor_penalty(config: L2DConfig) -> float:
         model = L2D(config).fit(labeled)
@@ -73,7 +74,7 @@ def test_tremor_on_a_key_the_model_does_not_learn_from_is_refused():
     rng = np.random.default_rng(0)
     demos = [smooth_demo(f"demo_{i}", 40, label, rng) for i, label in enumerate(["good", "bad"] * 2)]
     config = L2DConfig(obs_keys=("pos",), tremor_pairs=0.5, segment_length=8, contrastive_steps=1, critic_steps=1,
-                       device="cpu")
+                       device="cpu", ensemble_size=1)
     with pytest.raises(ValueError, match="tremor_key 'robot0_eef_pos' is not one of the obs keys"):
         L2D(config).fit(demos)
     L2D(config.replace(tremor_pairs=0.0)).fit(demos)  # without tremor pairs it trains

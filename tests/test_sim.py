@@ -47,9 +47,10 @@ def test_every_demo_succeeds_and_ends_done(lift_file):
             assert dones[-1] == 1 and dones[:-1].sum() == 0
 
 
-def test_replay_reproduces_every_demo(lift_file):
+def test_replay_reproduces_a_demo_of_every_operator(lift_file):
+    # one demo per operator (each replay is ~10 s of simulation): every style of hand, not every repeat of it
     with DemoFile(lift_file) as f:
-        demos = f.demo_names
+        demos = [f.masks[op.name][-1] for op in OPERATORS]
     for demo in demos:
         report = replay_states(lift_file, demo)
         assert report.reproduced, (demo, report.max_error)
@@ -94,11 +95,10 @@ def test_operators_are_interleaved(lift_file):
     assert len(first_round) == len(OPERATORS)
 
 
-def test_same_seed_gives_the_same_demos_whatever_the_worker_count(tmp_path):
+def test_same_seed_gives_the_same_demos_whatever_the_worker_count(tmp_path, lift_file):
     one = generate("lift", 1, seed=11, out=tmp_path / "one.hdf5", workers=1)
     two = generate("lift", 1, seed=11, out=tmp_path / "two.hdf5", workers=2)
-    other = generate("lift", 1, seed=12, out=tmp_path / "other.hdf5", workers=2)
-    with DemoFile(one.path) as a, DemoFile(two.path) as b, DemoFile(other.path) as c:
+    with DemoFile(one.path) as a, DemoFile(two.path) as b, DemoFile(lift_file) as c:  # c: seed 3
         assert a.demo_names == b.demo_names
         assert a.masks == b.masks
         for demo in a.demo_names:

@@ -21,7 +21,7 @@ sync_api = pytest.importorskip("playwright.sync_api")
 expect = sync_api.expect
 
 # A few seconds of training on 10 labeled demos: enough to watch the progress, far too little to rank well.
-TRAINING = {"contrastive_steps": "10", "critic_steps": "200", "num_segments": "400"}
+TRAINING = {"contrastive_steps": "10", "critic_steps": "200", "num_segments": "400", "ensemble_size": "1"}
 LABEL_KEYS = "1111222333"  # demo_0..demo_9: four good, three okay, three bad
 
 
