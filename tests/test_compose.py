@@ -1,4 +1,4 @@
-"""docker-compose.yml describes the production shape, and it agrees with the code and the README.
+"""docker-compose.yml describes the production shape, and it agrees with the code and the docs (README.md, docs/).
 
 No Docker engine is needed: the file is read as YAML and checked against the CLI (its commands must parse) and
 the settings (every variable it sets is one, and every setting is documented). Where `docker compose` works,
@@ -60,14 +60,14 @@ def test_commands_are_real_cli_commands(service: str) -> None:
 
 
 def test_every_setting_is_a_documented_setting() -> None:
-    readme = (ROOT / "README.md").read_text()
+    readme = "\n".join(path.read_text() for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))])
     fields = {f"DISCERN_{name.upper()}" for name in Settings.model_fields}
     undocumented = sorted(v for v in fields if v not in readme)
-    assert not undocumented, f"settings missing from the README: {undocumented}"
+    assert not undocumented, f"settings missing from the README and docs/: {undocumented}"
     used = {v for name in ("migrate", "api", "worker") for v in _env(name)}
     assert used <= fields, used - fields
     for variable in re.findall(r"\$\{([A-Z_]+)", (ROOT / "docker-compose.yml").read_text()):
-        assert variable in readme, f"compose variable {variable} is not documented in the README"
+        assert variable in readme, f"compose variable {variable} is not documented in the README or docs/"
 
 
 def test_the_image_installs_every_package() -> None:

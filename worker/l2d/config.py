@@ -65,7 +65,7 @@ class L2DConfig:
     # `tremor_scale` times the labelled demos' own frame-to-frame acceleration. 0 gives the paper's critic.
     # bench/l2d_split.py with and without them on generated Lift and Square, unseen operators and the same
     # split swapped (`--swap`: the other style at every level), 9 runs over seeds 0-2: 45.3 good demos in the
-    # top 50 against 42.0, more in 6 runs, fewer in 2; see the README for each.
+    # top 50 against 42.0, more in 6 runs, fewer in 2; see docs/method.md for each.
     tremor_pairs: float = 0.5
     tremor_key: str = "robot0_eef_pos"
     tremor_scale: tuple[float, float] = (0.3, 1.5)
@@ -81,7 +81,7 @@ class L2DConfig:
     # from `seed`), scoring a segment by their mean standardised critic score. bench/l2d_ensemble.py, seed 0,
     # mean good demos in the top 50 over every subset of its 4 members, one model against three: generated Lift
     # unseen 45.75 against 48.25, the same split swapped 40.75 against 43.75, familiar 44.25 against 46.5; see
-    # the README for Square and the rest. On CPU, `ensemble_processes` members train at once, each in a process
+    # docs/method.md for Square and the rest. On CPU, `ensemble_processes` members train at once, each in a process
     # of its own (None: as many as there are usable cores).
     ensemble_size: int = 3
     ensemble_processes: int | None = None
