@@ -333,7 +333,7 @@ def model_dir(lift_file, tmp_path_factory):
 
 @pytest.mark.slow
 def test_discern_record_writes_the_models_scores(lift_file, model_dir, tmp_path):
-    from worker.l2d.pipeline import L2D
+    from worker.methods import load_saved_model
 
     out = tmp_path / "cli.rrd"
     result = CliRunner().invoke(app, ["record", str(lift_file), "--model", str(model_dir), "--demo", "demo_1",
@@ -341,7 +341,7 @@ def test_discern_record_writes_the_models_scores(lift_file, model_dir, tmp_path)
     assert result.exit_code == 0, result.output
     assert "wrote" in result.stderr
     verify(out)
-    model = L2D.load_any(model_dir)
+    model = load_saved_model(model_dir)
     demos = load_demos(lift_file, demos=["demo_1", "demo_30"], obs_keys=model.config.obs_keys)
     expected = {r.name: r for r in records_from(model.timelines(demos), model.score(demos))}
     data = read_rrd(out)

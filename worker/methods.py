@@ -35,6 +35,15 @@ def savable_class(name: str):
     raise ValueError(f"method {name!r} keeps no saved model; these do: {', '.join(SAVABLE)}")
 
 
+def load_saved_model(directory, device: str | None = None):
+    """A saved model of any savable method (L2D or the preference baseline), by the method its model.json names.
+
+    The registry, not L2D, knows the savable classes: L2D loading its subclasses would import them back."""
+    from worker.l2d.pipeline import L2D
+
+    return savable_class(L2D.read_meta(directory).get("method")).load(directory, device=device)
+
+
 def make_method(name: str, config: L2DConfig | None = None, *, control_rate_hz: float | None = None
                 ) -> RankingMethod:
     """The method `name`; `control_rate_hz` (the file's, for the smoothness methods) defaults to robomimic's."""

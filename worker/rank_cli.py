@@ -18,7 +18,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from worker.demofile import DemoFile, DemoFileError
 from worker.l2d.config import L2DConfig
 from worker.l2d.data import Demo, Ranking, labels_from_masks, load_demos
-from worker.methods import LABEL_FREE, METHODS, SAVABLE, make_method, obs_keys_of
+from worker.methods import LABEL_FREE, METHODS, SAVABLE, load_saved_model, make_method, obs_keys_of
 
 err = Console(stderr=True)
 
@@ -128,7 +128,7 @@ def rank(
 ) -> None:
     """Rank the demos of a filter key (or all), best first, and select the top K."""
     from worker.baselines.smoothness import file_control_rate  # scipy, like torch: only when a command runs
-    from worker.l2d.pipeline import L2D, NotEnoughLabels
+    from worker.l2d.pipeline import NotEnoughLabels
 
     if method not in METHODS:
         _fail(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
@@ -141,7 +141,7 @@ def rank(
               f"{', '.join(LABEL_FREE)})")
     try:
         if model_dir is not None:
-            model = L2D.load_any(model_dir, device=device)
+            model = load_saved_model(model_dir, device=device)
         elif label_free:
             if obs_key:
                 err.print(f"--obs-key applies to the learned methods; {method} reads what it needs by itself")

@@ -43,7 +43,7 @@ def record(
     """Write a Rerun recording (.rrd) of how a saved model scores demos: segment scores, labels, channels, frames."""
     from worker.demofile import DemoFileError
     from worker.l2d.data import load_demos
-    from worker.l2d.pipeline import L2D
+    from worker.methods import load_saved_model
     from worker.recording import RenderUnavailable, records_from, write_recording
 
     if filter_key is not None and demo:
@@ -51,7 +51,7 @@ def record(
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[message]}"),
                TimeElapsedColumn(), TimeRemainingColumn())
     try:
-        model = L2D.load_any(model_dir, device=device)
+        model = load_saved_model(model_dir, device=device)
         demos = load_demos(data, filter_key=filter_key, demos=demo or None, obs_keys=model.config.obs_keys)
         records = records_from(model.timelines(demos), model.score(demos))
         with Progress(*columns, console=err, transient=False) as progress:

@@ -237,13 +237,13 @@ class JobRunner:
         self._rank_and_store(claim, beat, work, method, ranked_key, metrics, save_model=False)
 
     def _score(self, claim: Claim, beat: Heartbeat, work: Path) -> None:
-        from worker.l2d.pipeline import L2D
+        from worker.methods import load_saved_model
 
         params = claim.parameters
         inputs = store.load_claimed_inputs(self.database, claim)
         beat.report(0.0, "loading the model")
         model_dir = _unpack(self.blobs.local_path(params["model_key"]), work / "model")
-        method = L2D.load_any(model_dir, device="auto")  # this worker's device, whatever trained the model
+        method = load_saved_model(model_dir, device="auto")  # this worker's device, whatever trained the model
         self._rank_and_store(claim, beat, work, method, inputs["ranked"]["blob_key"], {"skipped_demos": {}},
                              save_model=False)
 

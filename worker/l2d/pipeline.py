@@ -226,14 +226,6 @@ class L2D:
         return json.loads(meta_path.read_text())
 
     @classmethod
-    def load_any(cls, directory: str | Path, device: str | None = None) -> L2D:
-        """Load a saved L2D-family model (L2D itself or the preference baseline) by the method it records."""
-        from worker.methods import savable_class
-
-        method = cls.read_meta(directory).get("method")
-        return savable_class(method).load(directory, device=device)
-
-    @classmethod
     def load(cls, directory: str | Path, device: str | None = None) -> L2D:
         directory = Path(directory)
         meta = cls.read_meta(directory)
