@@ -20,7 +20,7 @@ from pathlib import Path
 from upload_service import Service, require_curl
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository, for the tests' file makers
-from tests.security.hostile_files import compression_bomb  # noqa: E402
+from tests.security.hostile_files import compression_bomb
 
 RESULTS = Path(__file__).parent / "results"
 MiB = 2**20
@@ -83,7 +83,7 @@ def main() -> None:
         subprocess.run(["rm", "-rf", str(service_dir)], check=True)
 
     commit = subprocess.run(["git", "-C", str(args.repo or Path(__file__).parent), "rev-parse", "--short", "HEAD"],
-                            capture_output=True, text=True).stdout.strip()
+                            capture_output=True, text=True, check=False).stdout.strip()  # "" outside git
     lines = [f"# Requests on a compression bomb ({args.gib} GiB of zeros in {bomb.stat().st_size / MiB:.1f} MiB)", "",
              f"`python bench/hostile_reads.py --gib {args.gib}`, server at commit {commit}, 2 cores.", "",
              "| request | status | seconds | server peak memory above before (MiB) |", "| --- | --- | --- | --- |"]

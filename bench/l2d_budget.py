@@ -45,15 +45,15 @@ def main() -> None:
             rows.append(row)
             print(json.dumps(row), flush=True)
     lines = [f"# L2D step budget on {args.data.name}", "",
-             f"Seeds {args.seeds}; budget B = B critic steps + B/2 contrastive steps; other settings: "
+             (f"Seeds {args.seeds}; budget B = B critic steps + B/2 contrastive steps; other settings: "
              f"{json.dumps(json.loads(args.config)) if args.config != '{}' else 'L2DConfig defaults'}; "
              f"CPU, {base.cpu_threads or torch.get_num_threads()} torch thread(s) on {os.cpu_count()} cores, "
              f"load average {os.getloadavg()[0]:.1f} at the end (fit seconds grow with the load). "
-             "Mean (min-max) over seeds.",
+             "Mean (min-max) over seeds."),
              "", "| budget | split | ROC-AUC good vs rest | good in top 50 | final critic loss | fit seconds |",
              "| ---: | --- | --- | --- | --- | ---: |"]
     for row in rows:
-        cell = lambda v, f: f"{np.mean(v):{f}} ({min(v):{f}}-{max(v):{f}})"  # noqa: E731
+        cell = lambda v, f: f"{np.mean(v):{f}} ({min(v):{f}}-{max(v):{f}})"
         lines.append(f"| {row['budget']} | {row['split']} | {cell(row['auc'], '.3f')} | {cell(row['good'], '.1f')} "
                      f"| {cell(row['loss'], '.3f')} | {np.mean(row['seconds']):.0f} |")
     out = HERE / "results" / f"l2d_budget_{args.data.stem}.md"

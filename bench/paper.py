@@ -204,14 +204,14 @@ def _selection(model, demos: list[Demo], truth: dict[str, str]) -> dict:
 
 
 def markdown(title: str, result: dict, seeds: list[int], base: L2DConfig) -> str:
-    lines = [f"# {title}", "", f"Seeds {seeds}; top {TOP_K}; steps: contrastive {base.contrastive_steps}, "
+    lines = [f"# {title}", "", (f"Seeds {seeds}; top {TOP_K}; steps: contrastive {base.contrastive_steps}, "
              f"critic {base.critic_steps}; features: {', '.join(base.obs_keys)}"
              f"{' + velocities' if base.use_velocities else ''}{' + accelerations' if base.use_accelerations else ''}"
              f"{' + actions' if base.use_actions else ''}; "
              f"encoder {'fine-tuned with' if base.train_encoder_with_critic else 'frozen for'} the critic; "
              f"synthetic tremor pairs: {f'{base.tremor_pairs:g} per labelled pair' if base.tremor_pairs else 'none'}; "
              f"ensemble of {base.ensemble_size}; "
-             "mean ± standard deviation over seeds. Paper's figures (robomimic Square MH) in brackets.", "",
+             "mean ± standard deviation over seeds. Paper's figures (robomimic Square MH) in brackets."), "",
              "## Table 1: ablation, unseen demonstrators (Wasserstein distances, standardised scores)", "",
              "| method | good vs okay | good vs bad | okay vs bad | total | good of 50 | fit seconds |",
              "| --- | --- | --- | --- | --- | --- | ---: |"]

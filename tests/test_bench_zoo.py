@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-import bench.zoo as zoo
+from bench import zoo
 from worker.l2d.config import L2DConfig
 
 

@@ -272,7 +272,7 @@ def test_validate_truncated_file(tmp_path):
     ids=[
         "no-data", "no-demos", "bad-name", "demo-not-group", "no-obs", "empty-obs",
         "no-actions", "num-samples", "bad-json", "json-not-object", "mask-unknown-demo",
-    ],  # fmt: skip
+    ],
 )
 def test_validate_structural_errors(tmp_path, change, message):
     with pytest.raises(DemoFileError, match=message):
@@ -397,18 +397,16 @@ def test_writer_set_mask_unknown_demo(tmp_path):
 def test_writer_is_atomic_on_exception(tmp_path):
     path = tmp_path / "sim.hdf5"
     path.write_bytes(b"previous contents")
-    with pytest.raises(RuntimeError, match="simulator crashed"):
-        with DemoWriter(path, ENV_ARGS) as w:
-            w.add_demo({"x": np.zeros((3, 2))}, np.zeros((3, 2)))
-            raise RuntimeError("simulator crashed")
+    with pytest.raises(RuntimeError, match="simulator crashed"), DemoWriter(path, ENV_ARGS) as w:
+        w.add_demo({"x": np.zeros((3, 2))}, np.zeros((3, 2)))
+        raise RuntimeError("simulator crashed")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sim.hdf5"]
     assert path.read_bytes() == b"previous contents"
 
 
 def test_writer_refuses_empty_file(tmp_path):
-    with pytest.raises(DemoFileError, match="no demos were added"):
-        with DemoWriter(tmp_path / "w.hdf5", ENV_ARGS):
-            pass
+    with pytest.raises(DemoFileError, match="no demos were added"), DemoWriter(tmp_path / "w.hdf5", ENV_ARGS):
+        pass
     assert list(tmp_path.iterdir()) == []
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -11,7 +12,7 @@ import torch
 from worker.l2d.config import L2DConfig
 from worker.l2d.contrastive import SegmentPool, TripletSampler
 from worker.l2d.critic import QualityCritic, bradley_terry_loss
-from worker.l2d.data import Demo, Ranking, DemoScore, labels_from_masks
+from worker.l2d.data import Demo, DemoScore, Ranking, labels_from_masks
 from worker.l2d.encoder import SegmentEncoder
 from worker.l2d.features import FeatureSpec, Normalizer, position_encoding
 from worker.l2d.gmm import QualityGMM, map_components_by_mean
@@ -87,7 +88,7 @@ def test_a_demo_shorter_than_a_segment_is_padded_with_its_last_frame():
 def test_random_starts_cover_every_full_segment_and_never_run_past_the_end():
     bank = bank_of([12])
     starts = bank.random_starts(np.zeros(2000, dtype=np.int64), np.random.default_rng(0))
-    assert set(starts.tolist()) == set(range(0, 12 - 8 + 1))
+    assert set(starts.tolist()) == set(range(12 - 8 + 1))
 
 
 def test_s2_windows_pick_initial_and_final_segments():
@@ -216,7 +217,7 @@ def test_monotone_assignment_never_gives_a_higher_score_a_worse_label():
     grid = np.linspace(-6, 6, 1201)
     rank = {"bad": 0, "okay": 1, "good": 2}
     labels = gmm.assign(grid)
-    assert all(rank[a] <= rank[b] for a, b in zip(labels, labels[1:]))
+    assert all(rank[a] <= rank[b] for a, b in itertools.pairwise(labels))
     assert gmm.assign(np.array([2.0, 3.5, -3.5, 0.0])) == ["good", "good", "bad", "okay"]
     # Between neighbouring means the boundaries are the GMM's own: where the most probable component changes.
     order, edges = gmm.boundaries()

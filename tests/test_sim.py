@@ -9,14 +9,13 @@ import h5py
 import numpy as np
 import pytest
 
+from tests.conftest import SMALL_PER_OPERATOR as PER_OPERATOR
 from worker.demo_statistics import file_statistics, separability
 from worker.demofile import DemoFile, validate
 from worker.sim.env import OBS_KEYS
 from worker.sim.generate import generate
 from worker.sim.operators import OPERATORS
 from worker.sim.replay import replay_states
-
-from tests.conftest import SMALL_PER_OPERATOR as PER_OPERATOR
 
 pytestmark = pytest.mark.slow
 

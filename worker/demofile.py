@@ -561,8 +561,8 @@ def _validate_open(f: DemoFile, limits: FileLimits) -> list[DemoInfo]:
     if len(names) > limits.max_demos:
         raise DemoFileError(f"the file has {len(names)} demos, more than the limit of {limits.max_demos} "
                             "(DISCERN_MAX_DEMOS)")
-    f.env_args  # parses, raising on bad JSON
-    f.total  # must be an integer when present
+    _ = f.env_args  # parses, raising on bad JSON
+    _ = f.total  # must be an integer when present
     infos = [_check_demo(f, name, limits) for name in names]
     for key, obj in f._mask_datasets().items():  # sizes first: a mask may declare millions of names
         if obj.shape[0] > limits.max_demos:
@@ -633,7 +633,7 @@ def write_subset(
             raise DemoFileError(f"demos chosen more than once: {', '.join(duplicates)}")
         for demo in chosen:
             f._demo(demo)  # unknown demo -> DemoFileError
-        f.env_args  # refuse to copy a broken env_args
+        _ = f.env_args  # refuse to copy a broken env_args
         length = f.length if validated else (lambda demo: _check_demo(f, demo, FileLimits()).length)
         total = sum(length(demo) for demo in chosen)
 

@@ -19,11 +19,11 @@ from server.jobs import store
 from server.models import Dataset, Job, JobKind, RankedDemo, SegmentScore, utcnow
 from tests.api.conftest import Api, make_settings, start_api
 from tests.api.jobtools import (
-    ScoreRow,
-    TimelineRow,
     SMALL_FILE_KEYS,
     TINY,
     Background,
+    ScoreRow,
+    TimelineRow,
     check_mask_export,
     check_subset_export,
     wait_for,

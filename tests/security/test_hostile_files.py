@@ -26,6 +26,7 @@ from tests.security.hostile_files import (
 )
 from worker.demofile import DemoFile, DemoFileError, DemoWriter, write_subset
 
+
 def _within(seconds: float, call: Any) -> Any:
     """call() in another thread; fails if it has not returned within `seconds` (a held lock, a blocked loop)."""
     result: dict[str, Any] = {}
@@ -80,7 +81,7 @@ def test_the_nine_files_that_froze_the_api_leave_it_answering(loaded, tmp_path, 
         make, _ = HOSTILE[case]
         path = tmp_path / f"{case}.hdf5"
         make(path, secret)
-        response = _within(5.0, lambda p=path: api.upload_response(p, f"{case}.hdf5"))
+        response = _within(5.0, lambda p=path, case=case: api.upload_response(p, f"{case}.hdf5"))
         assert response.status_code == 422, (case, response.text)
         _responsive(api, secret)
     # and it still does real work afterwards

@@ -15,6 +15,7 @@ their means, and labels every score above a boundary at least as well as the com
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -71,7 +72,7 @@ class QualityGMM:
             return log_density(hi) - log_density(lo)
 
         edges = []
-        for lo, hi in zip(order[:-1], order[1:]):
+        for lo, hi in itertools.pairwise(order):
             a, b = float(means[lo]), float(means[hi])
             if advantage(a, lo, hi) >= 0:
                 edge = a

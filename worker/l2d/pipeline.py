@@ -18,6 +18,7 @@ import json
 import platform
 from collections.abc import Sequence
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -270,7 +271,7 @@ class L2D:
 class _NoGMM:
     """Stands in before the GMM is fitted: every segment unlabelled."""
 
-    component_labels: list[str] = []
+    component_labels: ClassVar[list[str]] = []
 
     def assign(self, values):
         return [""] * len(values)

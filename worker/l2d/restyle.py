@@ -35,7 +35,7 @@ def resample(values: np.ndarray, length: int) -> np.ndarray:
 def restyle(demo: Demo, speed: float, tremor: float, tremor_key: str, tremor_unit: np.ndarray,
             correlation: float, rng: np.random.Generator) -> Demo:
     """`demo` done `speed` times as fast, with an AR(1) tremor of `tremor` units added to obs `tremor_key`."""
-    length = max(2, int(round(demo.length / speed)))
+    length = max(2, round(demo.length / speed))
     obs = {}
     for key, values in demo.obs.items():
         moved = resample(values, length)

@@ -207,7 +207,7 @@ class Demonstrator:
     def travel(self, target: Target, *, yaw: float | Callable[[], float] | None, grip: float) -> Actions:
         """A long move the way this operator makes it: arcs, detours, overshoots, pauses."""
         style, rng = self.style, self.rng
-        goal = lambda: np.asarray(target() if callable(target) else target, dtype=float)  # noqa: E731
+        goal = lambda: np.asarray(target() if callable(target) else target, dtype=float)
         start = self.eef_pos()
         path = goal() - start
         side = np.array([-path[1], path[0], 0.0])
@@ -249,5 +249,5 @@ class Demonstrator:
                 offset = np.array([0.0, sign * style.wave_amp, 0.0]) if cycle % 2 == 0 else np.array(
                     [sign * style.wave_amp, 0.0, 0.0]
                 )
-                point = lambda o=offset: np.asarray(center() if callable(center) else center) + o  # noqa: E731
+                point = lambda o=offset: np.asarray(center() if callable(center) else center) + o
                 yield from self.move(point, yaw=yaw, grip=grip, tolerance=0.015, max_steps=40)

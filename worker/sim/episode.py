@@ -11,7 +11,6 @@ from worker.sim.env import OBS_KEYS, flat_state, observation
 from worker.sim.operators import OperatorStyle
 from worker.sim.tasks import Task
 
-
 # Steps an operator waits after finishing the script for the success to register (a dropped nut to settle).
 SETTLE_AFTER_SCRIPT = 40
 

@@ -47,8 +47,8 @@ def _pick(hand: Demonstrator, env, grasp_point: Callable[[], np.ndarray], yaw: C
     for attempt in range(GRASP_ATTEMPTS):
         miss = _missed_by(hand, attempt)
         wrist = yaw()
-        point = lambda: grasp_point() + miss  # noqa: E731
-        above = lambda: point() + np.array([0.0, 0.0, style.hover])  # noqa: E731
+        point = lambda miss=miss: grasp_point() + miss
+        above = lambda point=point: point() + np.array([0.0, 0.0, style.hover])
         yield from hand.travel(above, yaw=wrist, grip=OPEN)
         if style.recenter_prob > 0 and rng.random() < style.recenter_prob:
             yield from _recenter(hand, above, wrist)
@@ -116,9 +116,9 @@ def _place(hand: Demonstrator, held: Callable[[], np.ndarray], place_at: np.ndar
 def lift_script(hand: Demonstrator, env) -> Iterator[np.ndarray]:
     """Lift: grasp the cube and raise it."""
     body = env.cube_body_id
-    cube = lambda: np.array(env.sim.data.body_xpos[body])  # noqa: E731
-    yaw = lambda: hand.nearest_yaw(yaw_of_quat_wxyz(env.sim.data.body_xquat[body]), np.pi / 2)  # noqa: E731
-    lift_to = lambda: cube() * np.array([1, 1, 0]) + np.array([0, 0, 0.9 + hand.style.carry])  # noqa: E731
+    cube = lambda: np.array(env.sim.data.body_xpos[body])
+    yaw = lambda: hand.nearest_yaw(yaw_of_quat_wxyz(env.sim.data.body_xquat[body]), np.pi / 2)
+    lift_to = lambda: cube() * np.array([1, 1, 0]) + np.array([0, 0, 0.9 + hand.style.carry])
     if not (yield from _pick(hand, env, lambda: cube() + np.array([0.0, 0.0, -0.002]), yaw, env.cube, lift_to)):
         return
     yield from hand.move(lift_to, yaw=None, grip=CLOSED, tolerance=0.02)
@@ -127,9 +127,9 @@ def lift_script(hand: Demonstrator, env) -> Iterator[np.ndarray]:
 def can_script(hand: Demonstrator, env) -> Iterator[np.ndarray]:
     """PickPlaceCan: take the can from the left bin to its quarter of the right bin."""
     body = env.obj_body_id["Can"]
-    can = lambda: np.array(env.sim.data.body_xpos[body])  # noqa: E731
-    yaw = lambda: hand.eef_yaw() + hand.style.yaw_bias * 0.3  # noqa: E731
-    lift_to = lambda: can() * np.array([1, 1, 0]) + np.array([0, 0, 1.0 + hand.style.carry])  # noqa: E731
+    can = lambda: np.array(env.sim.data.body_xpos[body])
+    yaw = lambda: hand.eef_yaw() + hand.style.yaw_bias * 0.3
+    lift_to = lambda: can() * np.array([1, 1, 0]) + np.array([0, 0, 1.0 + hand.style.carry])
     model = next(obj for obj in env.objects if obj.name == "Can")
     if not (yield from _pick(hand, env, lambda: can() + np.array([0.0, 0.0, 0.005]), yaw, model, lift_to)):
         return
@@ -143,8 +143,8 @@ def square_script(hand: Demonstrator, env) -> Iterator[np.ndarray]:
     nut_model = env.nuts[0]
     body = env.obj_body_id[nut_model.name]
     handle_site = env.sim.model.site_name2id(nut_model.important_sites["handle"])
-    nut = lambda: np.array(env.sim.data.body_xpos[body])  # noqa: E731
-    handle = lambda: np.array(env.sim.data.site_xpos[handle_site])  # noqa: E731
+    nut = lambda: np.array(env.sim.data.body_xpos[body])
+    handle = lambda: np.array(env.sim.data.site_xpos[handle_site])
 
     def grasp_point() -> np.ndarray:
         along = handle() - nut()
@@ -156,11 +156,11 @@ def square_script(hand: Demonstrator, env) -> Iterator[np.ndarray]:
         along = handle() - nut()
         return hand.nearest_yaw(float(np.arctan2(along[1], along[0])), np.pi)
 
-    lift_to = lambda: hand.eef_pos() * np.array([1, 1, 0]) + np.array([0, 0, 1.0 + hand.style.carry])  # noqa: E731
+    lift_to = lambda: hand.eef_pos() * np.array([1, 1, 0]) + np.array([0, 0, 1.0 + hand.style.carry])
     if not (yield from _pick(hand, env, grasp_point, grasp_yaw, nut_model, lift_to)):
         return
     # Line the nut's square hole up with the peg: turn the wrist by the nut's yaw error (mod 90 degrees).
-    aligned = lambda: hand.eef_yaw() + wrap(-yaw_of_quat_wxyz(env.sim.data.body_xquat[body]), np.pi / 2)  # noqa: E731
+    aligned = lambda: hand.eef_yaw() + wrap(-yaw_of_quat_wxyz(env.sim.data.body_xquat[body]), np.pi / 2)
     peg = np.array(env.sim.data.body_xpos[env.peg1_body_id], dtype=float)
     peg_top = peg + np.array([0.0, 0.0, 0.1 + 0.012])
     yield from _place(hand, nut, peg_top, yaw=aligned, clearance=0.03)
