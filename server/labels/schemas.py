@@ -4,7 +4,6 @@ from datetime import datetime
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.labels.service import DEFAULT_MAPPING
 from server.models import Label
 
 
@@ -41,9 +40,10 @@ class LabelCounts(BaseModel):
 class LabelImport(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    mapping: dict[str, Label] = Field(
-        default_factory=lambda: dict(DEFAULT_MAPPING),
-        description="Filter key -> label. Default: better -> good, okay -> okay, worse -> bad.",
+    mapping: dict[str, Label] | None = Field(
+        default=None,
+        description="Filter key -> label. Default: each of the file's quality keys, as the CLI reads them: "
+                    "better or good -> good, okay -> okay, worse or bad -> bad.",
     )
     filter_key: str | None = Field(default=None, description="Only label demos in this filter key, "
                                                              "e.g. familiar_known.")

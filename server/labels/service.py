@@ -17,9 +17,9 @@ from server.datasets.service import get_dataset, label_counts_of
 from server.demos.service import filter_key_id, get_demo
 from server.errors import Unprocessable
 from server.models import Demo, FilterKeyDemo, Label, LabelEvent, utcnow
+from worker.l2d.data import MASK_LABELS
 
 API = "api"
-DEFAULT_MAPPING = {"better": Label.good, "okay": Label.okay, "worse": Label.bad}
 
 
 def set_label(session: Session, dataset_id: int, demo_name: str, label: Label | None,
@@ -56,14 +56,24 @@ class ImportResult:
     cleared: int  # demos outside the import whose label was removed (clear_others)
 
 
-def import_from_masks(session: Session, dataset_id: int, mapping: dict[str, Label], filter_key: str | None,
+def default_mapping(filter_keys: set[str]) -> dict[str, Label]:
+    """Every quality filter key among `filter_keys` with its label, as the CLI reads a file (MASK_LABELS)."""
+    return {key: Label(label) for key, label in MASK_LABELS.items() if key in filter_keys}
+
+
+def import_from_masks(session: Session, dataset_id: int, mapping: dict[str, Label] | None, filter_key: str | None,
                       clear_others: bool, principal: Principal) -> ImportResult:
-    """Label demos by the file's filter keys (default better->good, okay->okay, worse->bad).
+    """Label demos by the file's filter keys (by default its quality keys: `default_mapping`).
 
     With filter_key, only demos in that key are labeled (the paper's known/unknown splits); with
     clear_others, every demo this import does not label ends up unlabeled.
     """
     dataset = get_dataset(session, dataset_id)
+    if mapping is None:
+        mapping = default_mapping({key.name for key in dataset.filter_keys})
+        if not mapping:
+            raise Unprocessable(f"dataset {dataset_id} has none of the quality filter keys "
+                                f"({', '.join(MASK_LABELS)}); name the keys to import and their labels in mapping")
     if not mapping:
         raise Unprocessable("mapping is empty: name at least one filter key and the label it stands for")
     key_ids = {name: filter_key_id(session, dataset, name) for name in mapping}

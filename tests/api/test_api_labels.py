@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import shutil
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime, timedelta
+from pathlib import Path
 
+import h5py
 import pytest
 from fastapi.testclient import TestClient
 
 from tests.api.conftest import Api
+from worker.demofile import DemoFile
+from worker.l2d.data import labels_from_masks
 
 
 @pytest.fixture
@@ -86,6 +91,36 @@ def test_import_from_masks_with_the_default_mapping(api: Api, dataset) -> None:
     again = api.client.post(url, json={}, headers=api.admin).json()
     assert (again["labeled"], again["unchanged"]) == (0, 12)
     assert len(api.client.get(f"{_url(dataset, 'demo_9')}/labels", headers=api.labeler).json()) == 1
+
+
+def test_the_default_import_reads_good_and_bad_keys_as_the_cli_does(api: Api, demo_file: Path,
+                                                                       tmp_path: Path) -> None:
+    """A file whose quality keys are spelled good / okay / bad: the API labels it as `discern fit` reads it; a file
+    with no quality key at all is refused, naming the keys it looks for."""
+    plain = tmp_path / "plain_names.hdf5"
+    shutil.copy(demo_file, plain)
+    with h5py.File(plain, "r+") as f:
+        f.move("mask/better", "mask/good")
+        f.move("mask/worse", "mask/bad")
+    dataset = api.upload(plain)
+    response = api.client.post(f"/api/v1/datasets/{dataset['id']}/label-imports", json={}, headers=api.admin)
+    assert response.status_code == 200, response.text
+    assert response.json()["counts"] == {"good": 4, "okay": 4, "bad": 4, "unlabeled": 0, "total": 12}
+    with DemoFile(plain) as f:
+        cli = labels_from_masks(f.masks)
+    demos = api.client.get(f"/api/v1/datasets/{dataset['id']}/demos", params={"limit": 100},
+                           headers=api.labeler).json()["items"]
+    assert {d["name"]: d["label"] for d in demos} == cli
+
+    bare = tmp_path / "no_quality_keys.hdf5"
+    shutil.copy(demo_file, bare)
+    with h5py.File(bare, "r+") as f:
+        for key in ("better", "okay", "worse"):
+            del f[f"mask/{key}"]
+    dataset = api.upload(bare)
+    response = api.client.post(f"/api/v1/datasets/{dataset['id']}/label-imports", json={}, headers=api.admin)
+    assert response.status_code == 422
+    assert "has none of the quality filter keys (better, okay, worse, good, bad)" in response.text
 
 
 def test_import_sets_up_a_known_unknown_split(api: Api, dataset) -> None:

@@ -5,7 +5,7 @@ import { api } from './api.js';
 import { h } from './dom.js';
 import { showError } from './toast.js';
 
-// The server's default mapping, then the plain names some files use.
+// The quality keys of the server's default mapping (worker/l2d/data.py MASK_LABELS), per level.
 const GUESSES = { good: ['better', 'good'], okay: ['okay'], bad: ['worse', 'bad'] };
 
 /** Resolves to the API's answer ({labeled, unchanged, cleared, counts}), or null if cancelled. */

@@ -17,6 +17,7 @@ from worker.demofile import DemoFile, DemoFileError
 
 LABELS = ("good", "okay", "bad")  # best first
 RANK = {label: i for i, label in enumerate(LABELS)}  # 0 is best
+# The quality filter keys and the label each stands for: the one table the CLI, the API and the UI read files by.
 MASK_LABELS = {"better": "good", "okay": "okay", "worse": "bad", "good": "good", "bad": "bad"}
 DEFAULT_OBS_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
 
