@@ -6,13 +6,14 @@ from fastapi import APIRouter, Path, Query, Response
 from fastapi.responses import JSONResponse
 
 from server.auth.deps import PrincipalDep
-from server.bounds import Id, Index, Limit, Offset
+from server.bounds import Id, Index
 from server.datasets.service import get_dataset
 from server.db import SessionDep
 from server.demos import service
 from server.demos.schemas import DemoDetail, DemoOut, DemoPage, Trajectory
 from server.deps import BlobsDep, SettingsDep
 from server.models import Label
+from server.paging import PageDep
 
 router = APIRouter(prefix="/datasets/{dataset_id}/demos", tags=["demos"])
 
@@ -24,8 +25,7 @@ def list_demos(
     dataset_id: Id,
     session: SessionDep,
     _: PrincipalDep,
-    offset: Offset = 0,
-    limit: Limit = 100,
+    page: PageDep,
     sort: Annotated[str, Query(pattern=_SORT, description="name (numeric), length, label or source; "
                                                           "'-' in front for descending.")] = "name",
     label: Annotated[list[Label] | None, Query(description="Only demos with these labels (repeatable).")] = None,
@@ -34,10 +34,10 @@ def list_demos(
     source: Annotated[str | None, Query(max_length=255)] = None,
     filter_key: Annotated[str | None, Query(max_length=255, description="Only demos in this filter key.")] = None,
 ) -> DemoPage:
-    items, total = service.list_demos(session, dataset_id, offset=offset, limit=limit, sort=sort,
+    items, total = service.list_demos(session, dataset_id, offset=page.offset, limit=page.limit, sort=sort,
                                       labels=label or [], unlabeled=unlabeled, source=source,
                                       filter_key=filter_key)
-    return DemoPage(items=[DemoOut.model_validate(d) for d in items], total=total, offset=offset, limit=limit)
+    return page.answer(DemoPage, [DemoOut.model_validate(d) for d in items], total)
 
 
 @router.get("/{demo}", response_model=DemoDetail)

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.responses import StreamingResponse
 
 from server.auth.deps import AdminDep, PrincipalDep
-from server.bounds import Id, Limit, Offset
+from server.bounds import Id
 from server.db import SessionDep
 from server.deps import API_PREFIX, BlobsDep, QueueDep
 from server.downloads import blob_response
@@ -15,6 +15,7 @@ from server.exports.schemas import ExportCreate, ExportOut, ExportPage
 from server.jobs.schemas import JobOut
 from server.jobs.service import cancel
 from server.models import JobKind
+from server.paging import PageDep
 
 router = APIRouter(prefix="/exports", tags=["exports"])
 
@@ -31,13 +32,11 @@ def create_export(body: ExportCreate, session: SessionDep, queue: QueueDep, prin
 def list_exports(
     session: SessionDep,
     _: PrincipalDep,
-    offset: Offset = 0,
-    limit: Limit = 100,
+    page: PageDep,
     job_id: Annotated[Id | None, Query(description="Only exports of this ranking job.")] = None,
 ) -> ExportPage:
-    items, total = service.list_exports(session, offset=offset, limit=limit, job_id=job_id)
-    return ExportPage(items=[ExportOut.build(j, API_PREFIX) for j in items], total=total, offset=offset,
-                      limit=limit)
+    items, total = service.list_exports(session, offset=page.offset, limit=page.limit, job_id=job_id)
+    return page.answer(ExportPage, [ExportOut.build(j, API_PREFIX) for j in items], total)
 
 
 @router.get("/{export_id}", response_model=ExportOut)

@@ -11,7 +11,7 @@ from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from server.auth.deps import AdminDep, PrincipalDep
-from server.bounds import Id, Limit, Offset
+from server.bounds import Id
 from server.db import Database, DatabaseDep, SessionDep
 from server.deps import QueueDep
 from server.errors import NotFound
@@ -27,6 +27,7 @@ from server.jobs.schemas import (
     SegmentTimeline,
 )
 from server.models import JobKind, JobStatus
+from server.paging import PageDep
 from worker.l2d.config import L2DConfig
 from worker.methods import LABEL_FREE
 
@@ -59,16 +60,15 @@ def hyperparameter_defaults(_: PrincipalDep) -> HyperparameterDefaults:
 def list_jobs(
     session: SessionDep,
     _: PrincipalDep,
-    offset: Offset = 0,
-    limit: Limit = 100,
+    page: PageDep,
     dataset_id: Annotated[Id | None, Query(description="Jobs that read this dataset.")] = None,
     kind: Annotated[list[JobKind] | None, Query(description="Only these kinds (repeatable).")] = None,
     status_: Annotated[list[JobStatus] | None, Query(alias="status", description="Only these (repeatable).")] = None,
 ) -> JobPage:
     """Jobs, newest first."""
-    items, total = service.list_jobs(session, offset=offset, limit=limit, dataset_id=dataset_id,
+    items, total = service.list_jobs(session, offset=page.offset, limit=page.limit, dataset_id=dataset_id,
                                      kinds=kind or [], statuses=status_ or [])
-    return JobPage(items=[JobOut.build(j) for j in items], total=total, offset=offset, limit=limit)
+    return page.answer(JobPage, [JobOut.build(j) for j in items], total)
 
 
 @router.get("/{job_id}", response_model=JobOut)
@@ -136,19 +136,18 @@ def get_ranking(
     job_id: Id,
     session: SessionDep,
     _: PrincipalDep,
-    offset: Offset = 0,
-    limit: Limit = 100,
+    page: PageDep,
     sort: Annotated[str, Query(pattern=_RANKING_SORT, description="rank (default: best first), score, "
                                                                   "fraction_good, name (numeric) or length; "
                                                                   "'-' in front for descending.")] = "rank",
 ) -> RankingPage:
     """The job's ranked demos: score, share of good segments, predicted label, rank."""
-    job, rows, total = service.ranking(session, job_id, offset=offset, limit=limit, sort=sort)
+    job, rows, total = service.ranking(session, job_id, offset=page.offset, limit=page.limit, sort=sort)
     items = [RankedDemoOut(rank=r.rank, demo=d.name, score=r.score, fraction_good=r.fraction_good,
                            predicted_label=r.label, label=d.label, source=d.source, length=d.length)
              for r, d in rows]
-    return RankingPage(job_id=job.id, dataset_id=service.ranked_dataset_id(job), method=job.method, items=items,
-                       total=total, offset=offset, limit=limit)
+    return page.answer(RankingPage, items, total, job_id=job.id, dataset_id=service.ranked_dataset_id(job),
+                       method=job.method)
 
 
 @router.get("/{job_id}/demos/{demo}/segments", response_model=SegmentTimeline)

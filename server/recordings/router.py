@@ -6,12 +6,13 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Request, Response, status
 
 from server.auth.deps import PrincipalDep
-from server.bounds import Id, Limit, Offset
+from server.bounds import Id
 from server.db import SessionDep
 from server.deps import API_PREFIX, BlobsDep, QueueDep, SettingsDep
 from server.downloads import blob_response
 from server.jobs.schemas import JobOut
 from server.models import Job
+from server.paging import PageDep
 from server.recordings import service
 from server.recordings.schemas import RecordingCreate, RecordingOut, RecordingPage
 
@@ -43,13 +44,11 @@ def create_recording(body: RecordingCreate, session: SessionDep, queue: QueueDep
 def list_recordings(
     session: SessionDep,
     _: PrincipalDep,
-    offset: Offset = 0,
-    limit: Limit = 100,
+    page: PageDep,
     job_id: Annotated[Id | None, Query(description="Only recordings of this ranking job.")] = None,
 ) -> RecordingPage:
-    items, total = service.list_recordings(session, offset=offset, limit=limit, job_id=job_id)
-    return RecordingPage(items=[RecordingOut.build(j, API_PREFIX) for j in items], total=total, offset=offset,
-                         limit=limit)
+    items, total = service.list_recordings(session, offset=page.offset, limit=page.limit, job_id=job_id)
+    return page.answer(RecordingPage, [RecordingOut.build(j, API_PREFIX) for j in items], total)
 
 
 @router.get("/recordings/{recording_id}", response_model=RecordingOut)

@@ -5,11 +5,12 @@ from typing import Annotated
 from fastapi import APIRouter, Query
 
 from server.auth.deps import PrincipalDep
-from server.bounds import Id, Limit, Offset
+from server.bounds import Id
 from server.db import DatabaseDep
 from server.demos.schemas import DemoOut
 from server.deps import BlobsDep, SettingsDep
 from server.models import Label
+from server.paging import PageDep
 from server.suggestions import service
 from server.suggestions.schemas import SuggestedDemoOut, SuggestedOrderPage, SuggestMethod
 from worker.suggested_order import DESCRIPTIONS
@@ -26,10 +27,9 @@ def get_suggested_order(
     blobs: BlobsDep,
     settings: SettingsDep,
     _: PrincipalDep,
+    page: PageDep,
     method: Annotated[SuggestMethod, Query(description="A label-free method; sparc (default): smoothest "
                                                        "end-effector motion first.")] = "sparc",
-    offset: Offset = 0,
-    limit: Limit = 100,
     label: Annotated[list[Label] | None, Query(description="Only demos with these labels (repeatable).")] = None,
     unlabeled: Annotated[bool | None, Query(description="true: unlabeled demos (besides `label`); "
                                                         "false: labeled ones.")] = None,
@@ -40,9 +40,9 @@ def get_suggested_order(
     listing's filters. The first request computes the order from the stored file (in a worker thread, so the
     server keeps answering) and keeps it; later pages and filters read it back."""
     filters = service.Filters(labels=label or [], unlabeled=unlabeled, source=source, filter_key=filter_key)
-    rows, total = service.suggested_order(database, blobs, dataset_id, method, filters, offset=offset, limit=limit,
-                                          max_values=settings.max_suggested_order_values)
+    rows, total = service.suggested_order(database, blobs, dataset_id, method, filters, offset=page.offset,
+                                          limit=page.limit, max_values=settings.max_suggested_order_values)
     items = [SuggestedDemoOut.model_validate({**DemoOut.model_validate(d).model_dump(), "rank": s.rank,
                                               "score": s.score, "problem": s.problem}) for s, d in rows]
-    return SuggestedOrderPage(dataset_id=dataset_id, method=method, description=DESCRIPTIONS[method], items=items,
-                              total=total, offset=offset, limit=limit)
+    return page.answer(SuggestedOrderPage, items, total, dataset_id=dataset_id, method=method,
+                       description=DESCRIPTIONS[method])
