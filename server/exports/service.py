@@ -17,20 +17,19 @@ from sqlalchemy.orm import Session
 
 from server.auth.service import Principal
 from server.db import after_commit
-from server.errors import Conflict, Unprocessable
+from server.errors import Unprocessable
 from server.exports.schemas import ExportCreate
 from server.jobs import store
 from server.jobs.service import (
-    RANKING_KINDS,
-    a_kind,
     abbreviated,
     get_job,
     list_children,
     ranked_dataset_id,
+    ranking_job,
     stored_output,
 )
 from server.jobs.store import SELECTED_KEY
-from server.models import Dataset, Demo, Job, JobKind, JobStatus, RankedDemo
+from server.models import Dataset, Demo, Job, JobKind, RankedDemo
 from worker.queue import JobQueue
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
@@ -38,15 +37,9 @@ _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
 
 
 def _source_job(session: Session, job_id: int) -> Job:
-    job = session.get(Job, job_id)
-    if job is None:
-        raise Unprocessable(f"job_id: no job with id {job_id}")
-    if job.kind not in RANKING_KINDS:
-        raise Unprocessable(f"job_id: job {job_id} is {a_kind(job.kind.value)} job; exports select from the ranking "
-                            "of a train or score job")
-    if job.status != JobStatus.succeeded:
-        raise Conflict(f"job {job_id} is {job.status.value}: export from its ranking once it has succeeded")
-    return job
+    return ranking_job(session, job_id, error=Unprocessable, field="job_id: ",
+                       wrong_kind="; exports select from the ranking of a train or score job",
+                       then="export from its ranking", show_progress=False)
 
 
 def _select(session: Session, job: Job, dataset: Dataset, body: ExportCreate) -> tuple[list[str], dict[str, Any]]:

@@ -16,7 +16,7 @@ from server.auth.service import Principal
 from server.blobstore import BlobStore
 from server.datasets.service import get_dataset
 from server.db import after_commit
-from server.errors import Conflict, NotFound, Unprocessable
+from server.errors import Conflict, NotFound, ServiceError, Unprocessable
 from server.jobs import store
 from server.jobs.hyperparameters import build_config
 from server.jobs.schemas import JobCreate
@@ -239,13 +239,22 @@ def stored_output(job: Job, what: str, then: str) -> tuple[str, int]:
     return job.output_key, job.output_bytes
 
 
-def _ranking_job(session: Session, job_id: int) -> Job:
-    job = get_job(session, job_id)
+def ranking_job(session: Session, job_id: int, *, error: type[ServiceError] = NotFound, field: str = "",
+                wrong_kind: str = " and has no ranking", then: str = "its ranking is there",
+                show_progress: bool = True) -> Job:
+    """The succeeded train or score job `job_id`, for a caller that reads its ranking (the ranking and segment
+    routes, exports, recordings). No such job, or one of another kind, is `error`: a 404 by default, a 422 where the
+    id came in a request body, with `field` ("job_id: ") in front naming it; `wrong_kind` ends that message. A job
+    not succeeded yet is a 409 saying `then` ... "once it has succeeded", with a running job's progress unless
+    `show_progress` is False."""
+    job = session.get(Job, job_id)
+    if job is None:
+        raise error(f"{field}no job with id {job_id}")
     if job.kind not in RANKING_KINDS:
-        raise NotFound(f"job {job_id} is {a_kind(job.kind.value)} job and has no ranking")
+        raise error(f"{field}job {job_id} is {a_kind(job.kind.value)} job{wrong_kind}")
     if job.status != JobStatus.succeeded:
-        done = f" ({job.progress:.0%})" if job.status == JobStatus.running else ""
-        raise Conflict(f"job {job_id} is {job.status.value}{done}: its ranking is there once it has succeeded")
+        done = f" ({job.progress:.0%})" if show_progress and job.status == JobStatus.running else ""
+        raise Conflict(f"job {job_id} is {job.status.value}{done}: {then} once it has succeeded")
     return job
 
 
@@ -255,7 +264,7 @@ def ranked_dataset_id(job: Job) -> int:
 
 def ranking(session: Session, job_id: int, *, offset: int, limit: int, sort: str
             ) -> tuple[Job, list[tuple[RankedDemo, Demo]], int]:
-    job = _ranking_job(session, job_id)
+    job = ranking_job(session, job_id)
     total = session.scalar(select(func.count()).select_from(RankedDemo).where(RankedDemo.job_id == job_id)) or 0
     descending = sort.startswith("-")
     column = RANKING_SORT[sort.lstrip("-")]
@@ -268,7 +277,7 @@ def ranking(session: Session, job_id: int, *, offset: int, limit: int, sort: str
 
 
 def segments(session: Session, job_id: int, demo_name: str) -> tuple[RankedDemo, Demo, list[SegmentScore]]:
-    job = _ranking_job(session, job_id)
+    job = ranking_job(session, job_id)
     row = session.execute(
         select(RankedDemo, Demo).join(Demo, Demo.id == RankedDemo.demo_id)
         .where(RankedDemo.job_id == job_id, Demo.name == demo_name)

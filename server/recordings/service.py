@@ -23,17 +23,16 @@ from sqlalchemy.orm import Session
 
 from server.auth.service import Principal
 from server.db import Database, after_commit
-from server.errors import Conflict, Forbidden, NotFound, TooManyRequests, Unprocessable
+from server.errors import Forbidden, NotFound, ServiceError, TooManyRequests, Unprocessable
 from server.jobs import store
 from server.jobs.service import (
     ACTIVE,
-    RANKING_KINDS,
-    a_kind,
     abbreviated,
     cancel,
     get_job,
     list_children,
     ranked_dataset_id,
+    ranking_job,
     stored_output,
 )
 from server.models import Demo, Job, JobKind, JobStatus, RankedDemo, SegmentScore
@@ -47,17 +46,11 @@ AUTOMATIC = "automatic"
 """The parameter that marks the recording the system queues after a ranking: it counts against no one."""
 
 
-def _ranking_job(session: Session, job_id: int, error: type[Exception] = Unprocessable, field: str = "job_id: "
+def _ranking_job(session: Session, job_id: int, error: type[ServiceError] = Unprocessable, field: str = "job_id: "
                  ) -> Job:
-    job = session.get(Job, job_id)
-    if job is None:
-        raise error(f"{field}no job with id {job_id}")
-    if job.kind not in RANKING_KINDS:
-        raise error(f"{field}job {job_id} is {a_kind(job.kind.value)} job; recordings show the ranking of a train "
-                    "or score job")
-    if job.status != JobStatus.succeeded:
-        raise Conflict(f"job {job_id} is {job.status.value}: record its ranking once it has succeeded")
-    return job
+    return ranking_job(session, job_id, error=error, field=field,
+                       wrong_kind="; recordings show the ranking of a train or score job",
+                       then="record its ranking", show_progress=False)
 
 
 def _has_segments(session: Session, job_id: int) -> bool:
