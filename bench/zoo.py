@@ -51,7 +51,6 @@ PUBLISHED = {"use_velocities": False, "use_accelerations": False, "train_encoder
 DEPARTURES_OFF = {
     "l2d - velocity channels": {"use_velocities": False},
     "l2d - acceleration channels": {"use_accelerations": False},
-    "l2d - encoder fine-tuning": {"train_encoder_with_critic": False},
     "l2d - tremor pairs": {"tremor_pairs": 0.0},
     "l2d - mean-critic scoring": {"scoring": "fraction_good"},
     "l2d - task cues": {"task_cues": False},
@@ -63,6 +62,7 @@ DEPARTURES_OFF = {
 
 # Departures under trial, switched on one at a time over the default.
 CANDIDATES = {
+    "l2d + encoder fine-tuning": {"train_encoder_with_critic": True},
     "l2d, propagation 0.8": {"propagation": 0.8},
     "l2d, propagation 0.9": {"propagation": 0.9},
     "l2d, 10 style neighbours": {"neighbours": 10},

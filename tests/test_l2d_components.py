@@ -340,7 +340,7 @@ def test_a_model_saved_before_the_derivative_channels_loads_without_them(tmp_pat
     assert [s.score for s in loaded.score(demos)] == [s.score for s in model.score(demos)]
 
 
-def test_the_critic_stage_fine_tunes_the_encoder_unless_told_to_freeze_it():
+def test_the_critic_stage_freezes_the_encoder_unless_told_to_fine_tune_it():
     from worker.l2d.pipeline import L2D
 
     rng = np.random.default_rng(0)
@@ -359,5 +359,5 @@ def test_the_critic_stage_fine_tunes_the_encoder_unless_told_to_freeze_it():
         return any(not torch.equal(a, b) for a, b in zip(model.members[0].encoder.state_dict().values(),
                                                           untouched.state_dict().values()))
 
-    assert encoder_moved(no_contrastive)  # the default: the critic's gradients reach the encoder
-    assert not encoder_moved(no_contrastive.replace(train_encoder_with_critic=False))
+    assert not encoder_moved(no_contrastive)  # the default, as published: the critic trains on a frozen encoder
+    assert encoder_moved(no_contrastive.replace(train_encoder_with_critic=True))

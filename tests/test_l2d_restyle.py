@@ -80,7 +80,8 @@ def test_restyled_copies_stop_the_labelled_peoples_speed_standing_in_for_quality
     base = L2DConfig(obs_keys=("pos",), tremor_key="pos", tremor_pairs=0.0, segment_length=16,
                      contrastive_steps=20, critic_steps=100, learning_rate=2e-3, num_segments=1000, hidden_size=16,
                      ensemble_size=1, device="cpu", position_encoding=False, style_speed=(0.4, 2.5),
-                     style_tremor=(0.0, 0.0), task_cues=False, propagation=0.0)  # the critic's own ranking
+                     style_tremor=(0.0, 0.0), task_cues=False, propagation=0.0,  # the critic's own ranking
+                     train_encoder_with_critic=True)  # 20 contrastive steps shape no encoder to freeze
     plain = roc_auc_good_vs_rest(L2D(base).fit(known).score(unseen), truth)
     restyled = roc_auc_good_vs_rest(L2D(base.replace(style_copies=4)).fit(known).score(unseen), truth)
     assert restyled > plain + 0.2, (plain, restyled)

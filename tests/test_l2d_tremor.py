@@ -58,7 +58,8 @@ def test_the_critic_learns_that_a_trembling_copy_is_worse():
     shaken = with_tremor(unseen, "pos", (1.0, 1.0), 0.8, np.random.default_rng(4))
     base = L2DConfig(obs_keys=("pos",), tremor_key="pos", tremor_pairs=0.5, segment_length=16, contrastive_steps=20,
                      critic_steps=150, learning_rate=1e-3, num_segments=2000, hidden_size=16, device="cpu",
-                     ensemble_size=1)
+                     ensemble_size=1, train_encoder_with_critic=True)  # the pairs reach the encoder: 20
+    # contrastive steps on labels that follow the offset shape an encoder that carries no tremor to freeze
 
     def tremor_penalty(config: L2DConfig) -> float:
         model = L2D(config).fit(labeled)

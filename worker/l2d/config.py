@@ -5,7 +5,7 @@ contrastive + 1000 critic steps) was measured with `bench/l2d_budget.py` on gene
 demonstrators, seeds 0-2, encoder fine-tuned: budgets 250 / 500 / 1000 / 2000 critic steps reached ROC-AUC
 0.880 / 0.947 / 0.961 / 0.973 (34.0 / 40.3 / 41.7 / 43.7 good demos in the top 50) in 37 / 71 / 124 / 233 s
 per fit of 150 demos on one thread; 1000 keeps a fit near two minutes. Besides the budget, the derivative
-channels, the fine-tuned encoder, the synthetic tremor pairs, the ensemble, the scoring, the task cues and the
+channels, the synthetic tremor pairs, the ensemble, the scoring, the task cues and the
 propagation over style neighbours, everything is as published.
 """
 
@@ -55,11 +55,10 @@ class L2DConfig:
     learning_rate: float = 1e-4  # discriminator_learning_rate
     batch_size: int = 128  # discriminator_batch_size
     label_noise: float = 0.1  # label_noise_for_Q, after T-REX
-    # Departure: the critic stage fine-tunes the contrastively trained encoder (at the critic's learning rate)
-    # rather than freezing it. On generated Lift and Square, unseen demonstrators, seeds 0-2 (bench/l2d_split.py
-    # with and without it), good demos in the top 50 went from 38.3 to 41.7 on Lift and 41.0 to 43.0 on Square:
-    # more on 4 of the 6 seeds, one fewer on the other two. The preference baseline trains both end to end anyway.
-    train_encoder_with_critic: bool = True
+    # As published, the critic stage trains on a frozen contrastive encoder. True fine-tunes the encoder at the
+    # critic's learning rate too: on the operator zoo it chose no more good demos and made a fit 2.5-4.7 times
+    # slower (docs/method.md), so it is an option, not the default. The preference baseline trains end to end.
+    train_encoder_with_critic: bool = False
     # Departure: synthetic tremor pairs (worker/l2d/tremor.py). Each critic batch also ranks `tremor_pairs` x
     # batch_size pooled segments above copies of themselves with an AR(1) tremor added to `tremor_key`, sized
     # `tremor_scale` times the labelled demos' own frame-to-frame acceleration. 0 gives the paper's critic.
