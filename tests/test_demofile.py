@@ -15,6 +15,7 @@ from worker.demofile import (
     DemoFile,
     DemoFileError,
     DemoWriter,
+    abbreviated,
     add_masks,
     demo_sort_key,
     validate,
@@ -557,3 +558,12 @@ def test_write_subset_of_a_validated_file_skips_the_checks_not_the_result(quirky
     with pytest.raises(DemoFileError, match="demo_0: obs/eef_pos has 2 steps but actions has 5"):
         write_subset(src, tmp_path / "refused.hdf5", ["demo_0"])
     assert not (tmp_path / "refused.hdf5").exists()
+
+
+def test_abbreviated_names_the_first_ten_and_how_many_in_all():
+    """The one spelling of a list of demo names in an error message, here's and the server's."""
+    names = [f"demo_{i}" for i in range(12)]
+    assert abbreviated(names[:10]) == ", ".join(names[:10])
+    assert abbreviated(names) == ", ".join(names[:10]) + ", ... (12 in all)"
+    assert abbreviated(names, limit=2) == "demo_0, demo_1, ... (12 in all)"
+    assert abbreviated([]) == ""

@@ -156,7 +156,9 @@ def _array_info(obj: h5py.Dataset, where: str) -> ArrayInfo:
     return ArrayInfo(shape=tuple(int(n) for n in obj.shape[1:]), dtype=str(obj.dtype))
 
 
-def _abbreviated(names: Sequence[str], limit: int = 10) -> str:
+def abbreviated(names: Sequence[str], limit: int = 10) -> str:
+    """Demo names for an error message: the first `limit`, then how many in all ("a, b, ... (12 in all)"). The one
+    spelling of such a list, for this module's errors and the server's (labels, exports, recordings)."""
     shown = ", ".join(names[:limit])
     return shown + (f", ... ({len(names)} in all)" if len(names) > limit else "")
 
@@ -359,7 +361,7 @@ class DemoFile:
         if group is None:
             names = self._names
             raise DemoFileError(
-                f"unknown demo {demo!r}; the file has {len(names)} demos: {_abbreviated(names)}"
+                f"unknown demo {demo!r}; the file has {len(names)} demos: {abbreviated(names)}"
             )
         if not isinstance(group, h5py.Group):
             raise DemoFileError(f"data/{demo} is not a group")
@@ -572,7 +574,7 @@ def _validate_open(f: DemoFile, limits: FileLimits) -> list[DemoInfo]:
     for key, members in f.masks.items():
         unknown = [m for m in members if m not in known]
         if unknown:
-            raise DemoFileError(f"mask {key!r} names demos not in the file: {_abbreviated(unknown)}")
+            raise DemoFileError(f"mask {key!r} names demos not in the file: {abbreviated(unknown)}")
     return infos
 
 
@@ -649,7 +651,7 @@ def write_subset(
             missing = [m for m in members if m not in renamed]
             if missing:
                 raise DemoFileError(
-                    f"extra mask {key!r} names demos that are not being copied: {_abbreviated(missing)}"
+                    f"extra mask {key!r} names demos that are not being copied: {abbreviated(missing)}"
                 )
             _check_member_name(key, "filter key")
             masks[key] = [renamed[m] for m in members]
@@ -689,7 +691,7 @@ def add_masks(path: str | os.PathLike[str], masks: Mapping[str, Sequence[str]]) 
         _check_member_name(key, "filter key")
         unknown = [m for m in members if m not in known]
         if unknown:
-            raise DemoFileError(f"mask {key!r} names demos not in the file: {_abbreviated(unknown)}")
+            raise DemoFileError(f"mask {key!r} names demos not in the file: {abbreviated(unknown)}")
     with h5py.File(path, "r+") as h5:
         _write_masks(h5, masks)
 
@@ -843,7 +845,7 @@ class DemoWriter:
         known = set(self._names)
         unknown = [d for d in members if d not in known]
         if unknown:
-            raise DemoFileError(f"mask {key!r} names demos not written yet: {_abbreviated(unknown)}")
+            raise DemoFileError(f"mask {key!r} names demos not written yet: {abbreviated(unknown)}")
         if len(set(members)) != len(members):
             raise DemoFileError(f"mask {key!r} names a demo more than once")
         self._masks[key] = members

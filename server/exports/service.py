@@ -21,7 +21,6 @@ from server.errors import Unprocessable
 from server.exports.schemas import ExportCreate
 from server.jobs import store
 from server.jobs.service import (
-    abbreviated,
     get_job,
     list_children,
     ranked_dataset_id,
@@ -30,6 +29,7 @@ from server.jobs.service import (
 )
 from server.jobs.store import SELECTED_KEY
 from server.models import Dataset, Demo, Job, JobKind, RankedDemo
+from worker.demofile import abbreviated
 from worker.queue import JobQueue
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")

@@ -51,11 +51,6 @@ def a_kind(word: str) -> str:
     return f"{'an' if word[0] in 'aeiou' else 'a'} {word}"
 
 
-def abbreviated(names: list[str], limit: int = 10) -> str:
-    """Names for an error message: the first few, and how many in all."""
-    return ", ".join(names[:limit]) + (f", ... ({len(names)} in all)" if len(names) > limit else "")
-
-
 def _referenced_dataset(session: Session, dataset_id: int, field: str) -> Dataset:
     dataset = session.get(Dataset, dataset_id)
     if dataset is None:

@@ -17,6 +17,7 @@ from server.datasets.service import get_dataset, label_counts_of
 from server.demos.service import filter_key_id, get_demo
 from server.errors import Unprocessable
 from server.models import Demo, FilterKeyDemo, Label, LabelEvent, utcnow
+from worker.demofile import abbreviated
 from worker.l2d.data import MASK_LABELS
 
 API = "api"
@@ -100,8 +101,7 @@ def import_from_masks(session: Session, dataset_id: int, mapping: dict[str, Labe
     ))
     if conflicts:
         names = sorted((d.name for d in demos if d.id in set(conflicts)), key=lambda n: (len(n), n))
-        shown = ", ".join(names[:10]) + (f", ... ({len(names)} in all)" if len(names) > 10 else "")
-        raise Unprocessable(f"the mapping gives these demos two different labels: {shown}")
+        raise Unprocessable(f"the mapping gives these demos two different labels: {abbreviated(names)}")
 
     now = utcnow()
     events = []

@@ -27,7 +27,6 @@ from server.errors import Forbidden, NotFound, ServiceError, TooManyRequests, Un
 from server.jobs import store
 from server.jobs.service import (
     ACTIVE,
-    abbreviated,
     cancel,
     get_job,
     list_children,
@@ -38,6 +37,7 @@ from server.jobs.service import (
 from server.models import Demo, Job, JobKind, JobStatus, RankedDemo, SegmentScore
 from server.recordings.schemas import RecordingCreate
 from server.settings import Settings
+from worker.demofile import abbreviated
 from worker.queue import JobQueue
 
 KINDS = (JobKind.recording,)
