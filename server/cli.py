@@ -124,6 +124,9 @@ def worker_command(
             _say(f"no worker touched {settings.worker_alive_file} in the last {3 * settings.sweep_seconds + 5:g} s")
             raise typer.Exit(1)
         return
+    from worker.sim.env import default_mujoco_gl
+
+    default_mujoco_gl()  # before robosuite loads: recording jobs render frames from states
     from worker.consumer import run_worker
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")

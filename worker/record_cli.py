@@ -41,6 +41,9 @@ def record(
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
 ) -> None:
     """Write a Rerun recording (.rrd) of how a saved model scores demos: segment scores, labels, channels, frames."""
+    from worker.sim.env import default_mujoco_gl
+
+    default_mujoco_gl()  # before robosuite loads: frames may be rendered from states
     from worker.demofile import DemoFileError
     from worker.l2d.data import load_demos
     from worker.methods import load_saved_model

@@ -10,13 +10,23 @@ from __future__ import annotations
 import os
 import re
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, MutableMapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+DEFAULT_MUJOCO_GL = "egl"  # headless rendering: no display needed
+
+
+def default_mujoco_gl(environ: MutableMapping[str, str] = os.environ) -> str:
+    """Give MuJoCo's rendering a headless backend (EGL) unless the user chose one in MUJOCO_GL; the backend in effect.
+
+    Called where a program that renders starts (`discern record`, `discern worker`), before robosuite or mujoco
+    is imported: both read MUJOCO_GL once, at import. Importing this module changes no environment variable.
+    (robosuite, with its default macros, itself forces egl at import unless MUJOCO_GL is osmesa or glx.)
+    """
+    return environ.setdefault("MUJOCO_GL", DEFAULT_MUJOCO_GL)
 
 # robomimic's EnvType.ROBOSUITE_TYPE: the `type` field of `env_args`.
 ROBOSUITE_ENV_TYPE = 1
