@@ -4,7 +4,7 @@ from datetime import datetime
 
 from pydantic import BaseModel, Field
 
-from server.models import Dataset
+from server.models import Dataset, Label
 
 
 class ArrayShape(BaseModel):
@@ -29,11 +29,15 @@ class DatasetOut(BaseModel):
     filter_keys: list[FilterKeyOut]
     sources: list[str] = Field(description="Demo sources found in the file's `*_operator_N` filter keys.")
     label_counts: dict[str, int] = Field(description="Demos per label now, `unlabeled` and `total`.")
+    default_label_mapping: dict[str, Label] = Field(description=(
+        "The file's quality filter keys (better/okay/worse, good/bad), each with the label it stands for: what "
+        "`POST /datasets/{id}/label-imports` imports when given no mapping; empty when the file has none."))
     created_at: datetime
     created_by: str
 
     @classmethod
-    def build(cls, dataset: Dataset, sources: list[str], label_counts: dict[str, int]) -> DatasetOut:
+    def build(cls, dataset: Dataset, sources: list[str], label_counts: dict[str, int],
+              default_label_mapping: dict[str, Label]) -> DatasetOut:
         return cls(
             id=dataset.id,
             name=dataset.name,
@@ -46,6 +50,7 @@ class DatasetOut(BaseModel):
             filter_keys=[FilterKeyOut(name=k.name, size=k.size) for k in dataset.filter_keys],
             sources=sources,
             label_counts=label_counts,
+            default_label_mapping=default_label_mapping,
             created_at=dataset.created_at,
             created_by=dataset.created_by,
         )

@@ -79,6 +79,11 @@ def test_counts(api: Api, dataset) -> None:
 
 
 def test_import_from_masks_with_the_default_mapping(api: Api, dataset) -> None:
+    """The dataset says which mapping the default is (the UI's import dialog starts from it), and imports by it."""
+    default = {"better": "good", "okay": "okay", "worse": "bad"}
+    assert dataset["default_label_mapping"] == default
+    listed = api.client.get("/api/v1/datasets", headers=api.labeler).json()
+    assert [d["default_label_mapping"] for d in listed] == [default]
     url = f"/api/v1/datasets/{dataset['id']}/label-imports"
     api.client.put(f"{_url(dataset, 'demo_0')}/label", json={"label": "good"}, headers=api.labeler)
     response = api.client.post(url, json={}, headers=api.admin)
@@ -103,6 +108,8 @@ def test_the_default_import_reads_good_and_bad_keys_as_the_cli_does(api: Api, de
         f.move("mask/better", "mask/good")
         f.move("mask/worse", "mask/bad")
     dataset = api.upload(plain)
+    shown = api.client.get(f"/api/v1/datasets/{dataset['id']}", headers=api.labeler).json()
+    assert shown["default_label_mapping"] == {"good": "good", "okay": "okay", "bad": "bad"}
     response = api.client.post(f"/api/v1/datasets/{dataset['id']}/label-imports", json={}, headers=api.admin)
     assert response.status_code == 200, response.text
     assert response.json()["counts"] == {"good": 4, "okay": 4, "bad": 4, "unlabeled": 0, "total": 12}
@@ -118,6 +125,7 @@ def test_the_default_import_reads_good_and_bad_keys_as_the_cli_does(api: Api, de
         for key in ("better", "okay", "worse"):
             del f[f"mask/{key}"]
     dataset = api.upload(bare)
+    assert dataset["default_label_mapping"] == {}
     response = api.client.post(f"/api/v1/datasets/{dataset['id']}/label-imports", json={}, headers=api.admin)
     assert response.status_code == 422
     assert "has none of the quality filter keys (better, okay, worse, good, bad)" in response.text

@@ -368,7 +368,9 @@ def test_import_labels_from_masks_then_train_and_cancel(page, site: Site, tmp_pa
     page.goto(f"{site.url}/#/datasets/{dataset['id']}")
     page.get_by_role("button", name="Import labels from masks…").click()
     dialog = page.get_by_role("dialog", name="Import labels from the file’s masks")
+    # Each level starts at the server's default mapping (the dataset's default_label_mapping).
     expect(dialog.get_by_label("good ←")).to_have_value("better")
+    expect(dialog.get_by_label("okay ←")).to_have_value("okay")
     expect(dialog.get_by_label("bad ←")).to_have_value("worse")
     dialog.get_by_role("button", name="Import labels").click()
     expect(page.locator(".toast-success")).to_contain_text("9 demos labeled")

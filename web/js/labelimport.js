@@ -5,16 +5,16 @@ import { api } from './api.js';
 import { h } from './dom.js';
 import { showError } from './toast.js';
 
-// The quality keys of the server's default mapping (worker/l2d/data.py MASK_LABELS), per level.
-const GUESSES = { good: ['better', 'good'], okay: ['okay'], bad: ['worse', 'bad'] };
-
 /** Resolves to the API's answer ({labeled, unchanged, cleared, counts}), or null if cancelled. */
 export function importLabelsDialog(dataset) {
   const keys = dataset.filter_keys.map((k) => k.name);
   const sizes = Object.fromEntries(dataset.filter_keys.map((k) => [k.name, k.size]));
   const keyOption = (name) => h('option', { value: name }, `${name} (${sizes[name]})`);
+  // Each level starts at the file's first quality key for it, from the server's default mapping (the one
+  // table, worker/l2d/data.py MASK_LABELS: what the API imports when given no mapping).
+  const defaults = Object.entries(dataset.default_label_mapping || {});
   const levelSelect = (level) => {
-    const guess = GUESSES[level].find((name) => keys.includes(name)) || '';
+    const guess = defaults.find(([name, label]) => label === level && keys.includes(name))?.[0] || '';
     return h('select', { id: `import-${level}`, name: level },
       h('option', { value: '' }, '— none —'),
       keys.map((name) => {
