@@ -9,7 +9,6 @@ import h5py
 import numpy as np
 import pytest
 
-from worker import demofile
 from worker.demofile import (
     ArrayInfo,
     DemoFile,
@@ -21,6 +20,7 @@ from worker.demofile import (
     validate,
     write_subset,
 )
+from worker.demofile import writing as demofile_writing
 
 ENV_ARGS = {"env_name": "Lift", "type": 1, "env_kwargs": {"robots": ["Panda"], "control_freq": 20}}
 MODEL_XML = "<mujoco model='lift'><worldbody/></mujoco>"
@@ -521,7 +521,7 @@ def test_write_subset_is_atomic(quirky, tmp_path, monkeypatch):
     def failing(*args, **kwargs):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(demofile, "_write_masks", failing)
+    monkeypatch.setattr(demofile_writing, "_write_masks", failing)  # where write_subset looks it up
     with pytest.raises(RuntimeError, match="disk full"):
         write_subset(src, dst, ["demo_0"])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.hdf5", "quirky.hdf5"]
