@@ -53,7 +53,7 @@ def test_velocity_and_acceleration_channels_are_the_per_frame_changes_of_the_obs
     demo = Demo("demo_0", {"x": np.array([[0.0], [1.0], [3.0], [6.0]])}, np.full((4, 2), 7.0), None)
     spec = FeatureSpec(("x",), use_actions=True, position_encoding=False, use_velocities=True)
     np.testing.assert_array_equal(spec.raw(demo), [[0, 0, 7, 7], [1, 1, 7, 7], [3, 2, 7, 7], [6, 3, 7, 7]])
-    both = FeatureSpec.of(L2DConfig(obs_keys=("x",), use_velocities=True, use_accelerations=True))
+    both = FeatureSpec.of(L2DConfig(obs_keys=("x",), tremor_key="x", use_velocities=True, use_accelerations=True))
     np.testing.assert_array_equal(both.raw(demo), [[0, 0, 0], [1, 1, 1], [3, 2, 1], [6, 3, 1]])
 
 
@@ -61,9 +61,9 @@ def test_per_demo_derivatives_take_out_an_operators_pace_but_keep_a_stop():
     """The same path at twice the speed has the same per-demo velocity channel; a pause still shows as a dip."""
     path = np.cumsum(np.random.default_rng(0).uniform(0.5, 1.5, (40, 2)), axis=0)
     slow, fast = Demo("slow", {"x": path}, np.zeros((40, 1))), Demo("fast", {"x": 2 * path}, np.zeros((40, 1)))
-    spec = FeatureSpec.of(L2DConfig(obs_keys=("x",), derivative_scale="per_demo"))
+    spec = FeatureSpec.of(L2DConfig(obs_keys=("x",), tremor_key="x", derivative_scale="per_demo"))
     np.testing.assert_allclose(spec.raw(slow)[:, 2:], spec.raw(fast)[:, 2:])
-    plain = FeatureSpec.of(L2DConfig(obs_keys=("x",)))
+    plain = FeatureSpec.of(L2DConfig(obs_keys=("x",), tremor_key="x"))
     np.testing.assert_allclose(plain.raw(fast)[:, 2:4], 2 * plain.raw(slow)[:, 2:4])
     paused = Demo("paused", {"x": np.concatenate([path[:20], np.repeat(path[19:20], 10, axis=0), path[20:]])},
                   np.zeros((50, 1)))

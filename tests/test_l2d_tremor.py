@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from worker.l2d.config import L2DConfig
+from worker.l2d.config import ConfigError, L2DConfig
 from worker.l2d.data import Demo
 from worker.l2d.pipeline import L2D
 from worker.l2d.tremor import acceleration_rms, ar1_noise, second_difference_std, with_tremor
@@ -74,8 +74,8 @@ def test_the_critic_learns_that_a_trembling_copy_is_worse():
 def test_tremor_on_a_key_the_model_does_not_learn_from_is_refused():
     rng = np.random.default_rng(0)
     demos = [smooth_demo(f"demo_{i}", 40, label, rng) for i, label in enumerate(["good", "bad"] * 2)]
-    config = L2DConfig(obs_keys=("pos",), tremor_pairs=0.5, segment_length=8, contrastive_steps=1, critic_steps=1,
-                       device="cpu", ensemble_size=1)
-    with pytest.raises(ValueError, match="tremor_key 'robot0_eef_pos' is not one of the obs keys"):
-        L2D(config).fit(demos)
-    L2D(config.replace(tremor_pairs=0.0)).fit(demos)  # without tremor pairs it trains
+    small = dict(obs_keys=("pos",), segment_length=8, contrastive_steps=1, critic_steps=1, device="cpu",
+                 ensemble_size=1)
+    with pytest.raises(ConfigError, match=r"tremor_key 'robot0_eef_pos' must be one of obs_keys \(pos\)"):
+        L2DConfig(tremor_pairs=0.5, **small)  # the config refuses it, before any training
+    L2D(L2DConfig(tremor_pairs=0.0, **small)).fit(demos)  # without tremor pairs it trains

@@ -121,3 +121,21 @@ def test_ensemble_size_sets_how_many_models_fit_trains(lift_file, tmp_path):
     refused = run("fit", lift_file, "--filter", "familiar_known", "--out", tmp_path / "n", "--ensemble-size", 0)
     assert refused.exit_code == 2 and "--ensemble-size" in refused.stderr
     assert not (tmp_path / "n").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--seed", -1], "seed: must not be negative, got -1 (from --seed)"),
+    (["--device", "gpu"], "device: must be one of 'auto', 'cpu', 'cuda', got 'gpu' (from --device)"),
+    (["--steps", 10**9], "critic_steps: must be at most 100000000, got 1000000000 (from --steps)"),
+    (["--ensemble-size", 1000], "ensemble_size: must be at most 100, got 1000 (from --ensemble-size)"),
+])
+def test_a_value_the_config_refuses_is_one_line_naming_the_option(tmp_path, args, message):
+    """L2DConfig checks itself; fit and rank say which option it refused, before reading the file."""
+    data = tmp_path / "unread.hdf5"
+    for command in (["rank", data, "--train-filter", "familiar_known"],
+                    ["fit", data, "--filter", "familiar_known", "--out", tmp_path / "m"]):
+        result = run(*command, *args)
+        assert result.exit_code == 2, result.output
+        assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1, result.stderr
+        assert result.stdout == ""
+    assert not (tmp_path / "m").exists()

@@ -16,7 +16,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from worker.demofile import DemoFile, DemoFileError
-from worker.l2d.config import L2DConfig
+from worker.l2d.config import ConfigError, L2DConfig, check_field
 from worker.l2d.data import Demo, Ranking, labels_from_masks, load_demos
 from worker.methods import LABEL_FREE, METHODS, SAVABLE, load_saved_model, make_method, obs_keys_of
 
@@ -36,21 +36,35 @@ EnsembleSize = Annotated[int | None, typer.Option(
     min=1, help="Models trained from different seeds, their scores averaged (default 3; 1 is fastest).")]
 
 
+# The option that sets each config field the commands set.
+OPTIONS = {"seed": "--seed", "device": "--device", "obs_keys": "--obs-key", "ensemble_size": "--ensemble-size",
+           "critic_steps": "--steps", "contrastive_steps": "--steps"}
+
+
+def _config_failure(e: ConfigError) -> None:
+    """A value the config refuses, as one line naming the option that set it."""
+    option = OPTIONS.get(e.field)
+    _fail(f"{e} (from {option})" if option else str(e))
+
+
 def _config(steps: int | None, seed: int, device: str, obs_keys: list[str] | None = None,
             ensemble_size: int | None = None, method: str = "l2d") -> L2DConfig:
-    config = L2DConfig(seed=seed, device=device)
+    """The config the options ask for, built once: the config checks itself (ConfigError)."""
+    values: dict = {"seed": seed, "device": device}
     if ensemble_size is not None:
         if method != "l2d" and ensemble_size > 1:
             err.print(f"--ensemble-size applies to l2d only: {method} trains one model")
-        config = config.replace(ensemble_size=ensemble_size)
+        values["ensemble_size"] = ensemble_size
     if obs_keys:
-        config = config.replace(obs_keys=tuple(obs_keys))
-        if config.tremor_key not in config.obs_keys:  # the CLI has no flag for it: say so, and train without
-            err.print(f"no synthetic tremor pairs: {config.tremor_key} is not among the obs keys")
-            config = config.replace(tremor_pairs=0.0)
+        values["obs_keys"] = tuple(obs_keys)
+        tremor_key = L2DConfig.tremor_key  # the default: the CLI has no flag for it
+        if tremor_key not in obs_keys:  # the config refuses tremor pairs on it: say so, and train without
+            err.print(f"no synthetic tremor pairs: {tremor_key} is not among the obs keys")
+            values["tremor_pairs"] = 0.0
     if steps is not None:
-        config = config.replace(critic_steps=steps, contrastive_steps=max(1, steps // 2))
-    return config
+        check_field("critic_steps", steps)  # before its half: a refusal then names the steps asked for
+        values.update(critic_steps=steps, contrastive_steps=max(1, steps // 2))
+    return L2DConfig(**values)
 
 
 def _labeled(path: Path, filter_key: str, obs_keys: tuple[str, ...]) -> list[Demo]:
@@ -104,6 +118,8 @@ def fit(
     try:
         model = make_method(method, _config(steps, seed, device, obs_key, ensemble_size, method))
         _train(model, _labeled(data, filter_key, model.config.obs_keys))
+    except ConfigError as e:
+        _config_failure(e)
     except (DemoFileError, NotEnoughLabels, ValueError) as e:
         _fail(str(e))
     model.save(out)
@@ -159,6 +175,8 @@ def rank(
                 true_labels = labels_from_masks(f.masks)
         demos = load_demos(data, filter_key=filter_key, obs_keys=obs_keys_of(model), labels=true_labels)
         ranking = Ranking.from_scores(model.name, model.score(demos), top_k=top_k)
+    except ConfigError as e:
+        _config_failure(e)
     except (DemoFileError, NotEnoughLabels, FileNotFoundError, ValueError) as e:
         _fail(str(e))
     _emit(ranking, as_json)

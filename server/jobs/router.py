@@ -28,7 +28,7 @@ from server.jobs.schemas import (
 )
 from server.models import JobKind, JobStatus
 from server.paging import PageDep
-from worker.l2d.config import L2DConfig
+from worker.l2d.config import L2DConfig, limits_json
 from worker.methods import LABEL_FREE
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
@@ -50,10 +50,10 @@ def create_job(body: JobCreate, session: SessionDep, queue: QueueDep, principal:
 
 @router.get("/hyperparameters", response_model=HyperparameterDefaults)
 def hyperparameter_defaults(_: PrincipalDep) -> HyperparameterDefaults:
-    """What a train job uses for every hyperparameter it is not given, and the methods it can train; a form
-    shows these rather than a copy that could go stale."""
-    return HyperparameterDefaults(defaults=L2DConfig().to_json(), methods=list(service.TRAINABLE),
-                                  label_free=list(LABEL_FREE))
+    """What a train job uses for every hyperparameter it is not given, the limits each must keep, and the
+    methods it can train; a form shows these rather than a copy that could go stale."""
+    return HyperparameterDefaults(defaults=L2DConfig().to_json(), limits=limits_json(),
+                                  methods=list(service.TRAINABLE), label_free=list(LABEL_FREE))
 
 
 @router.get("", response_model=JobPage)

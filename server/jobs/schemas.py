@@ -39,6 +39,11 @@ class JobCreate(BaseModel):
 
 class HyperparameterDefaults(BaseModel):
     defaults: dict[str, Any] = Field(description="Every L2DConfig field with its default value.")
+    limits: dict[str, dict[str, Any]] = Field(
+        description="Every L2DConfig field's type and limits, as the config checks them (worker/l2d/config.LIMITS): "
+                    "`type` (integer, number, boolean, string, array), `nullable`, `minimum`, `exclusive_minimum`, "
+                    "`maximum`, `choices`; an array's `items`, `min_items`, `max_items`, and `ordered` for a "
+                    "(low, high) pair, whose bounds hold for both.")
     methods: list[str] = Field(description="The methods a train job can train, the first one the default.")
     label_free: list[str] = Field(description="Those of `methods` that need no labels, take no hyperparameters "
                                               "and keep no model (a score job cannot reuse them).")

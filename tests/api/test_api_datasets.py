@@ -99,12 +99,15 @@ def test_list_and_get(api: Api, demo_file, other_demo_file) -> None:
 
 
 def test_hyperparameter_defaults_are_l2d_configs(api: Api) -> None:
-    from worker.l2d.config import L2DConfig
+    from worker.l2d.config import L2DConfig, limits_json
 
     found = api.client.get("/api/v1/jobs/hyperparameters", headers=api.labeler).json()
     assert found["methods"] == ["l2d", "preference", "sparc", "jerk", "psd", "length", "action_variance"]
     assert found["label_free"] == ["sparc", "jerk", "psd", "length", "action_variance"]
     assert L2DConfig.from_json(found["defaults"]) == L2DConfig()
+    # the limits the config checks, for the form: every field's
+    assert found["limits"] == limits_json() and set(found["limits"]) == set(found["defaults"])
+    assert found["limits"]["batch_size"] == {"type": "integer", "minimum": 1, "maximum": 65_536}
 
 
 def test_delete_removes_rows_and_blob(api: Api, demo_file, other_demo_file) -> None:

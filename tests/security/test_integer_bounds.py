@@ -18,10 +18,9 @@ import pytest
 from server.auth.service import create_token
 from server.bounds import INT32_MAX, INT64_MAX
 from server.errors import Unprocessable
-from server.jobs.hyperparameters import _AT_MOST
 from server.models import Role
 from tests.api.conftest import Api
-from worker.l2d.config import L2DConfig
+from worker.l2d.config import LIMITS, L2DConfig
 
 # 2**31: the first id PostgreSQL's INTEGER cannot hold; 2**63: the first int SQLite cannot bind; 10**30: far past.
 HUGE = [2**31, 2**63, 10**30]
@@ -131,7 +130,7 @@ def test_every_other_integer_parameter_is_bounded(loaded) -> None:
 def test_every_integer_hyperparameter_has_an_upper_bound() -> None:
     hints = typing.get_type_hints(L2DConfig)
     ints = {f.name for f in dataclasses.fields(L2DConfig) if hints[f.name] in (int, int | None)}
-    assert ints - set(_AT_MOST) == set()
+    assert {name for name in ints if name not in LIMITS or LIMITS[name].maximum is None} == set()
 
 
 def test_a_token_name_longer_than_its_column_is_422(loaded) -> None:

@@ -7,17 +7,87 @@ demonstrators, seeds 0-2, encoder fine-tuned: budgets 250 / 500 / 1000 / 2000 cr
 per fit of 150 demos on one thread; 1000 keeps a fit near two minutes. Besides the budget, the derivative
 channels, the synthetic tremor pairs, the ensemble, the scoring, the task cues and the
 propagation over style neighbours, everything is as published.
+
+The config checks itself: every value's type (where a JSON client could send the wrong one), its range or
+choices (LIMITS, a table other layers read: the service's 422s and its form's limits come from it) and the rules
+between fields; a bad one is a ConfigError naming the field. A saved model's config is read back with
+`from_saved`, as it was trained.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
+import numbers
+import typing
 from dataclasses import dataclass
+from typing import Any
 
 from worker.l2d.data import DEFAULT_OBS_KEYS
 
 # Fields read only when scoring: a fitted model may score under other values of them (config.replace).
 SCORING_FIELDS = ("task_cues", "critic_gate", "propagation", "neighbours", "anchor_labels")
+
+
+class ConfigError(ValueError):
+    """A value L2DConfig refuses; `field` names the field, the message the field and the rule it breaks."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+@dataclass(frozen=True)
+class Limits:
+    """The range or the choices of one field, in JSON Schema's words. Numbers: `minimum` and `maximum` are
+    inclusive, `exclusive_minimum` is not. For a pair (low, high), they bound both and low <= high."""
+
+    minimum: float | None = None
+    exclusive_minimum: float | None = None
+    maximum: float | None = None
+    choices: tuple[str, ...] | None = None
+
+
+# Every int must be >= 0 (numpy refuses negative seeds), counts and sizes >= 1. The upper bounds keep any value
+# from sizing an allocation or a loop beyond reason or overflowing a seed (scikit-learn's GMM takes a
+# random_state of at most 2**32 - 1); they are far above the defaults and the paper's 500k steps. Every int
+# field has one (tests/security/test_integer_bounds.py checks that).
+LIMITS: dict[str, Limits] = {
+    "derivative_scale": Limits(choices=("global", "per_demo")),
+    "segment_length": Limits(2, maximum=10_000),  # a segment bank cuts segments of 2 frames or more
+    "num_segments": Limits(1, maximum=10_000_000),
+    "initial_segment_length": Limits(1, maximum=10_000),
+    "final_segment_length": Limits(1, maximum=10_000),
+    "embedding_size": Limits(1, maximum=4096),
+    "hidden_size": Limits(1, maximum=4096),
+    "attention_heads": Limits(1, maximum=256),
+    "time_warp": Limits(0.0, maximum=1.0),
+    "triplet_margin": Limits(0.0),
+    "contrastive_steps": Limits(0, maximum=100_000_000),
+    "contrastive_learning_rate": Limits(exclusive_minimum=0.0),
+    "critic_steps": Limits(1, maximum=100_000_000),
+    "learning_rate": Limits(exclusive_minimum=0.0),
+    "batch_size": Limits(1, maximum=65_536),
+    "label_noise": Limits(0.0, maximum=0.5),
+    "tremor_pairs": Limits(0.0, maximum=100.0),  # tremor rows per critic batch, times batch_size
+    "tremor_scale": Limits(exclusive_minimum=0.0),
+    "tremor_correlation": Limits(0.0, maximum=0.99),
+    "style_copies": Limits(0, maximum=64),
+    "style_speed": Limits(0.1, maximum=10.0),  # a copy's length is T / speed
+    "style_tremor": Limits(0.0, maximum=100.0),
+    "ensemble_size": Limits(1, maximum=100),
+    "ensemble_processes": Limits(1, maximum=1024),
+    "gmm_segments_factor": Limits(exclusive_minimum=0.0, maximum=1000.0),  # GMM components, times demo length
+    "gmm_assignment": Limits(choices=("monotone", "most_probable")),
+    "scoring": Limits(choices=("mean_critic", "fraction_good", "rank_gmm")),
+    "propagation": Limits(0.0, maximum=0.999),
+    "neighbours": Limits(1, maximum=1000),
+    "min_demos_per_level": Limits(1, maximum=1_000_000),
+    "seed": Limits(0, maximum=2**32 - 1),
+    "device": Limits(choices=("auto", "cpu", "cuda")),
+    "cpu_threads": Limits(1, maximum=1024),
+}
 
 
 @dataclass(frozen=True)
@@ -117,19 +187,166 @@ class L2DConfig:
     device: str = "auto"  # "auto", "cpu", "cuda"
     cpu_threads: int | None = 1  # torch intra-op threads while fitting/scoring; None leaves torch's setting
 
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, check_field(f.name, getattr(self, f.name)))
+        check_fields_together(self)
+
     def replace(self, **changes) -> L2DConfig:
-        return dataclasses.replace(self, **changes)
+        if not self.__dict__.get("_saved"):
+            return dataclasses.replace(self, **changes)
+        # a saved model's config: the fields changed are checked, the others stay as trained
+        checked = {name: check_field(name, value) for name, value in changes.items()}
+        return L2DConfig.from_saved({**{f.name: getattr(self, f.name) for f in dataclasses.fields(self)}, **checked})
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
 
     @classmethod
     def from_json(cls, data: dict) -> L2DConfig:
+        """A config from JSON (lists for tuples), checked; names that are not fields are ignored."""
         known = {f.name for f in dataclasses.fields(cls)}
-        values = {k: v for k, v in data.items() if k in known}
-        for name in ("obs_keys", "tremor_scale", "style_speed", "style_tremor"):  # JSON lists, config tuples
-            if name in values:
-                values[name] = tuple(values[name])
-        return cls(**values)
+        return cls(**{k: v for k, v in data.items() if k in known})
+
+    @classmethod
+    def from_saved(cls, data: dict) -> L2DConfig:
+        """The config a saved model was trained with, not checked: it was good enough to train that model, and
+        a rule added or tightened since must not lock the model out. `replace` checks the fields it changes."""
+        config = object.__new__(cls)
+        for f in dataclasses.fields(cls):
+            value = data.get(f.name, f.default if f.default is not dataclasses.MISSING else dataclasses.MISSING)
+            if value is dataclasses.MISSING:
+                value = f.default_factory()  # type: ignore[misc]
+            object.__setattr__(config, f.name, tuple(value) if isinstance(value, list) else value)
+        object.__setattr__(config, "_saved", True)
+        return config
+
+
+_NAMES = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+
+
+@functools.cache
+def _types() -> dict[str, Any]:
+    hints = typing.get_type_hints(L2DConfig)
+    return {f.name: hints[f.name] for f in dataclasses.fields(L2DConfig)}
+
+
+def _describe(hint: Any) -> str:
+    """A type as a JSON client thinks of it."""
+    if hint in _NAMES:
+        return _NAMES[hint]
+    args = typing.get_args(hint)
+    if typing.get_origin(hint) is tuple:
+        return "a list of strings" if args[-1] is Ellipsis else "a list of two numbers"
+    return " or ".join(_NAMES[a] for a in args if a is not type(None)) + " or null"
+
+
+def _number(name: str, value: Any, kind: type, shown: Any) -> float:
+    """`value` as an int or a float (`kind`) field holds it (an int is a number too; true and false are neither),
+    else a ConfigError naming the field's type and showing `shown`, the value as given."""
+    if not isinstance(value, bool):
+        if kind is int and isinstance(value, numbers.Integral):  # numpy's ints too
+            return int(value)
+        if kind is float and isinstance(value, numbers.Real):
+            try:
+                return float(value)
+            except OverflowError:
+                raise ConfigError(name, f"{name}: must be a finite number, got {shown!r}") from None
+    raise ConfigError(name, f"{name}: expected {_describe(_types()[name])}, got {shown!r}")
+
+
+def _range_problem(value: float, limits: Limits) -> str | None:
+    if isinstance(value, float) and not math.isfinite(value):
+        return "must be a finite number"
+    low, high = limits.minimum, limits.maximum
+    if limits.exclusive_minimum is not None and value <= limits.exclusive_minimum:
+        return f"must be greater than {limits.exclusive_minimum:g}"
+    if isinstance(value, float) and low is not None and high is not None:
+        return None if low <= value <= high else f"must be between {low:g} and {high:g}"
+    if low is not None and value < low:
+        return "must not be negative" if low == 0 else f"must be at least {low:g}"
+    if high is not None and value > high:
+        return f"must be at most {high:g}" if isinstance(high, float) else f"must be at most {high}"
+    return None
+
+
+def _pair_rule(limits: Limits) -> str:
+    left = (f"{limits.minimum:g} <= " if limits.minimum is not None
+            else f"{limits.exclusive_minimum:g} < " if limits.exclusive_minimum is not None else "")
+    right = f" <= {limits.maximum:g}" if limits.maximum is not None else ""
+    return f"must be two numbers, low and high, with {left}low <= high{right}"
+
+
+def check_field(name: str, value: Any) -> Any:
+    """`value` as field `name` holds it (a list as a tuple, an int as a float where a number is wanted), or a
+    ConfigError saying which rule it breaks. The rules between fields are `check_fields_together`'s."""
+    types = _types()
+    if name not in types:
+        raise ConfigError(name, f"{name}: not a field of L2DConfig")
+    hint, limits = types[name], LIMITS.get(name, Limits())
+    args = typing.get_args(hint)
+    if hint is bool or hint is str:
+        if not isinstance(value, hint):
+            raise ConfigError(name, f"{name}: expected {_describe(hint)}, got {value!r}")
+        if limits.choices is not None and value not in limits.choices:
+            raise ConfigError(name, f"{name}: must be one of {', '.join(map(repr, limits.choices))}, got {value!r}")
+        return value
+    if typing.get_origin(hint) is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(name, f"{name}: expected {_describe(hint)}, got {value!r}")
+        if args[-1] is Ellipsis:  # obs_keys
+            if not all(isinstance(v, str) for v in value):
+                raise ConfigError(name, f"{name}: expected {_describe(hint)}, got {value!r}")
+            if not value:
+                raise ConfigError(name, f"{name}: must name at least one observation key, got {value!r}")
+            return tuple(value)
+        if len(value) != 2:
+            raise ConfigError(name, f"{name}: expected {_describe(hint)}, got {value!r}")
+        low, high = (_number(name, v, float, value) for v in value)
+        if _range_problem(low, limits) or _range_problem(high, limits) or low > high:
+            raise ConfigError(name, f"{name}: {_pair_rule(limits)}, got {value!r}")
+        return (low, high)
+    if value is None and type(None) in args:
+        return None
+    number = _number(name, value, next((a for a in args if a is not type(None)), hint), value)
+    problem = _range_problem(number, limits)
+    if problem:
+        raise ConfigError(name, f"{name}: {problem}, got {value!r}")
+    return number
+
+
+def check_fields_together(config: L2DConfig) -> None:
+    """The rules between fields, a ConfigError naming the first field of a broken one."""
+    if config.tremor_pairs > 0 and config.tremor_key not in config.obs_keys:
+        raise ConfigError("tremor_key", f"tremor_key {config.tremor_key!r} must be one of obs_keys "
+                                        f"({', '.join(config.obs_keys)}) while tremor_pairs is above 0; add it, "
+                                        "name another, or set tremor_pairs to 0")
+    if config.hidden_size % config.attention_heads:
+        raise ConfigError("hidden_size", f"hidden_size ({config.hidden_size}) must be a multiple of "
+                                         f"attention_heads ({config.attention_heads})")
+
+
+def limits_json() -> dict[str, dict[str, Any]]:
+    """Every field's type and limits as JSON, for a client (a form) to offer and check values the same way:
+    {"type": "integer" | "number" | "boolean" | "string" | "array", "nullable", "items" (an array's: "string" or
+    "number"), "min_items", "max_items", "ordered" (a pair: low <= high), and Limits' fields where set}."""
+    out: dict[str, dict[str, Any]] = {}
+    for name, hint in _types().items():
+        args = typing.get_args(hint)
+        nullable = type(None) in args
+        base = next((a for a in args if a is not type(None)), hint) if nullable else hint
+        if typing.get_origin(base) is tuple:
+            entry: dict[str, Any] = ({"type": "array", "items": "string", "min_items": 1} if args[-1] is Ellipsis
+                                     else {"type": "array", "items": "number", "min_items": 2, "max_items": 2,
+                                           "ordered": True})
+        else:
+            entry = {"type": {int: "integer", float: "number", bool: "boolean", str: "string"}[base]}
+        if nullable:
+            entry["nullable"] = True
+        limits = LIMITS.get(name, Limits())
+        entry.update({k: list(v) if isinstance(v, tuple) else v
+                      for k, v in dataclasses.asdict(limits).items() if v is not None})
+        out[name] = entry
+    return out
 
 

@@ -112,9 +112,6 @@ class L2D:
     def fit(self, labeled: Sequence[Demo], *, progress: ProgressFn | None = None) -> L2D:
         cfg = self.config
         self.labels_seen = check_labels(labeled, cfg.min_demos_per_level)
-        if cfg.tremor_pairs > 0 and cfg.tremor_key not in cfg.obs_keys:
-            raise ValueError(f"tremor_key {cfg.tremor_key!r} is not one of the obs keys learned from "
-                             f"({', '.join(cfg.obs_keys)}): add it, name another, or set tremor_pairs to 0")
         total = cfg.ensemble_size * member_steps(cfg) + 1
 
         def report(done: int, message: str) -> None:
@@ -234,11 +231,11 @@ class L2D:
         if version not in (1, 2, FORMAT_VERSION):
             raise ValueError(f"{directory}: model format {version} is not one this version reads "
                              f"(1 to {FORMAT_VERSION})")
-        # models saved before the derivative channels, the ensemble, the task cues and propagation existed were
-        # trained without them
-        config = L2DConfig.from_json({"use_velocities": False, "use_accelerations": False,
-                                      "gmm_assignment": "most_probable", "ensemble_size": 1, "task_cues": False,
-                                      "propagation": 0.0, **meta["config"]})
+        # models saved before the derivative channels, the tremor pairs, the ensemble, the task cues and
+        # propagation existed were trained without them; from_saved: as trained, not refused by a rule added since
+        config = L2DConfig.from_saved({"use_velocities": False, "use_accelerations": False, "tremor_pairs": 0.0,
+                                       "gmm_assignment": "most_probable", "ensemble_size": 1, "task_cues": False,
+                                       "propagation": 0.0, **meta["config"]})
         if device is not None:
             config = config.replace(device=device)
         model = cls(config)
