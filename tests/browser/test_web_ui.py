@@ -170,6 +170,24 @@ def test_training_with_too_few_labels_shows_the_refusal(page, site: Site, other_
     assert site.api.get("/api/v1/jobs", params={"dataset_id": dataset["id"]}).json()["total"] == 0
 
 
+def test_the_advanced_panel_takes_its_limits_from_the_server(page, site: Site, other_file: Path) -> None:
+    """Each number field's step, min and max are L2DConfig's limits as GET /jobs/hyperparameters serves them."""
+    dataset = upload(site, other_file)
+    limits = site.api.get("/api/v1/jobs/hyperparameters").json()["limits"]
+    sign_in(page, site)
+    page.goto(f"{site.url}/#/datasets/{dataset['id']}/train")
+    page.locator("summary", has_text="Advanced").click()
+    for name in ("seed", "segment_length", "critic_steps", "ensemble_size", "neighbours"):
+        field = page.locator(f"#hp-{name}")
+        expect(field).to_have_attribute("step", "1")
+        expect(field).to_have_attribute("min", str(limits[name]["minimum"]))
+        expect(field).to_have_attribute("max", str(limits[name]["maximum"]))
+    expect(page.locator("#hp-segment_length")).to_have_attribute("min", "2")
+    expect(page.locator("#hp-propagation")).to_have_attribute("max", "0.999")
+    expect(page.locator("#hp-learning_rate")).to_have_attribute("step", "any")
+    expect(page.locator("#hp-learning_rate")).to_have_attribute("min", "0")  # above 0: the server says so
+
+
 # --------------------------------------------------------------------------- the whole flow
 
 

@@ -1,20 +1,21 @@
-// The training hyperparameters the form offers, with the words it shows for them. Their defaults come from
-// the server (GET /api/v1/jobs/hyperparameters, L2DConfig's own), so this file never holds a copy that could
-// go stale. Only the fields a user changes are sent; the server fills in the rest and checks every value.
+// The training hyperparameters the form offers, with the words it shows for them. Their defaults and limits
+// (type, minimum, maximum) come from the server (GET /api/v1/jobs/hyperparameters, L2DConfig's own), so this
+// file never holds a copy that could go stale. Only the fields a user changes are sent; the server fills in the
+// rest and checks every value.
 
 export const NUMBER_FIELDS = [
-  { name: 'seed', label: 'Seed', step: 1, min: 0, help: 'the same seed and labels give the same model' },
-  { name: 'contrastive_steps', label: 'Contrastive steps', step: 1, min: 0, help: 'triplet-loss training of the encoder (S1, S2)' },
-  { name: 'critic_steps', label: 'Critic steps', step: 1, min: 1, help: 'Bradley-Terry training of the quality critic' },
-  { name: 'num_segments', label: 'Segments in the pool', step: 1, min: 1, help: 'segments training batches are drawn from' },
-  { name: 'segment_length', label: 'Segment length', step: 1, min: 1, help: 'frames per segment' },
-  { name: 'batch_size', label: 'Batch size', step: 1, min: 1 },
-  { name: 'learning_rate', label: 'Critic learning rate', step: 'any', min: 0 },
-  { name: 'tremor_pairs', label: 'Tremor pairs', step: 'any', min: 0, help: 'per labelled pair in a critic batch, a segment ranked above its copy with a hand tremor added; 0 turns them off' },
-  { name: 'ensemble_size', label: 'Ensemble size', step: 1, min: 1, help: 'models trained from different seeds, their scores averaged for a steadier ranking; they train side by side, one per CPU core' },
-  { name: 'propagation', label: 'Style propagation', step: 'any', min: 0, help: 'how far scores spread between ranked demos that move alike (most likely one person\'s); below 1, 0 scores each demo alone' },
-  { name: 'neighbours', label: 'Style neighbours', step: 1, min: 1, help: 'the demos closest in style that each demo\'s score spreads to' },
-  { name: 'min_demos_per_level', label: 'Minimum demos per level', step: 1, min: 1, help: 'fewer labels in a level refuse the job' },
+  { name: 'seed', label: 'Seed', help: 'the same seed and labels give the same model' },
+  { name: 'contrastive_steps', label: 'Contrastive steps', help: 'triplet-loss training of the encoder (S1, S2)' },
+  { name: 'critic_steps', label: 'Critic steps', help: 'Bradley-Terry training of the quality critic' },
+  { name: 'num_segments', label: 'Segments in the pool', help: 'segments training batches are drawn from' },
+  { name: 'segment_length', label: 'Segment length', help: 'frames per segment' },
+  { name: 'batch_size', label: 'Batch size' },
+  { name: 'learning_rate', label: 'Critic learning rate' },
+  { name: 'tremor_pairs', label: 'Tremor pairs', help: 'per labelled pair in a critic batch, a segment ranked above its copy with a hand tremor added; 0 turns them off' },
+  { name: 'ensemble_size', label: 'Ensemble size', help: 'models trained from different seeds, their scores averaged for a steadier ranking; they train side by side, one per CPU core' },
+  { name: 'propagation', label: 'Style propagation', help: 'how far scores spread between ranked demos that move alike (most likely one person\'s); below 1, 0 scores each demo alone' },
+  { name: 'neighbours', label: 'Style neighbours', help: 'the demos closest in style that each demo\'s score spreads to' },
+  { name: 'min_demos_per_level', label: 'Minimum demos per level', help: 'fewer labels in a level refuse the job' },
 ];
 
 export const BOOLEAN_FIELDS = [

@@ -17,7 +17,16 @@ function learnableKeys(dataset) {
   return Object.entries(dataset.obs_keys).filter(([, info]) => info.shape.length <= 1).map(([key]) => key);
 }
 
-function trainForm(dataset, datasets, { defaults, methods, label_free: labelFree = [] }, onSubmitted) {
+/** A number input's step, min and max, from the limits the server serves for its field (L2DConfig's). */
+function numberLimits(limits = {}) {
+  return {
+    step: limits.type === 'integer' ? 1 : 'any',
+    min: limits.minimum ?? limits.exclusive_minimum, // above an exclusive minimum (> 0): the server says so
+    max: limits.maximum,
+  };
+}
+
+function trainForm(dataset, datasets, { defaults, limits = {}, methods, label_free: labelFree = [] }, onSubmitted) {
   const learnable = learnableKeys(dataset);
   // L2D's default keys where the file has them; without any, every low-dimensional key.
   const defaultKeys = defaults.obs_keys;
@@ -34,7 +43,7 @@ function trainForm(dataset, datasets, { defaults, methods, label_free: labelFree
   const numbers = NUMBER_FIELDS.map((field) => ({
     field,
     input: h('input', {
-      id: `hp-${field.name}`, name: field.name, type: 'number', step: field.step, min: field.min,
+      id: `hp-${field.name}`, name: field.name, type: 'number', ...numberLimits(limits[field.name]),
       placeholder: String(defaults[field.name]), inputmode: 'decimal',
     }),
   }));
