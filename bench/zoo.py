@@ -63,6 +63,7 @@ DEPARTURES_OFF = {
 # Departures under trial, switched on one at a time over the default.
 CANDIDATES = {
     "l2d + encoder fine-tuning": {"train_encoder_with_critic": True},
+    "l2d + cue spread": {"cue_spread": True},
     "l2d, propagation 0.8": {"propagation": 0.8},
     "l2d, propagation 0.9": {"propagation": 0.9},
     "l2d, 10 style neighbours": {"neighbours": 10},
@@ -176,14 +177,14 @@ def _rescored(critic: dict[str, float], known: list, unknown: list, config) -> l
     from worker.l2d.data import DemoScore
     from worker.l2d.evidence import combine, fit_evidence
 
-    weights, styles, labels = fit_evidence(known, config.obs_keys)
-    final = combine(config, unknown, np.array([critic[d.name] for d in unknown]), weights, styles, labels)
+    final = combine(config, unknown, np.array([critic[d.name] for d in unknown]), fit_evidence(known, config.obs_keys))
     return [DemoScore(d.name, float(v)) for d, v in zip(unknown, final)]
 
 
 def critic_only(config: dict) -> dict:
     """The config of the same fit with every scoring departure off: its scores are the critic's own."""
-    return {**config, "task_cues": False, "critic_gate": False, "propagation": 0.0, "anchor_labels": False}
+    return {**config, "task_cues": False, "cue_spread": False, "critic_gate": False, "propagation": 0.0,
+            "anchor_labels": False}
 
 
 def _novelty(known: list, unknown: list, config) -> float:

@@ -18,6 +18,7 @@ from worker.l2d.evidence import (
     NEW_NOVELTY,
     combine,
     critic_weight,
+    fit_evidence,
     novelty,
 )
 from worker.l2d.pipeline import L2D
@@ -167,6 +168,9 @@ def test_new_demos_of_the_labelled_people_rank_by_their_label_and_a_saved_model_
     model.save(tmp_path / "model")
     loaded = L2D.load(tmp_path / "model")
     np.testing.assert_allclose([s.score for s in loaded.score(new)], [scores[d.name] for d in new])
+    spread = model.config.replace(cue_spread=True)  # the spread cues' weights are saved too
+    model.config, loaded.config = spread, spread
+    np.testing.assert_allclose([s.score for s in loaded.score(new)], [s.score for s in model.score(new)])
     # scoring-only fields may change after a fit: off, the demo scores are the critic's own again
     model.config = model.config.replace(task_cues=False, propagation=0.0)
     assert [s.score for s in model.score(new)] == [s.mean_critic for s in model.score(new)]
@@ -194,13 +198,35 @@ def test_for_new_people_the_gated_score_follows_the_cues_not_the_critic():
     rng = np.random.default_rng(5)
     known = _person("good", 4, rng, "good", speed=0.7, hover=0.13) + _person("bad", 4, rng, "bad", speed=1.6,
                                                                              hover=0.05, backtrack=0.5)
-    weights = CueWeights.fit(np.array([task_cues(d) for d in known]), [d.label for d in known])
+    evidence = fit_evidence(known, ("robot0_eef_pos", "object"))
     new = [_pick(f"new_{i}", rng=rng, speed=1.1, hover=0.09, shake=0.002, backtrack=b)
            for i, b in enumerate([0.0, 0.1, 0.6, 0.8])]
     critic = np.array([-1.0, -0.5, 0.5, 1.0])  # a critic misled by style: the backtracking demos first
     config = _config(propagation=0.0)
-    styles = signatures_of(known, "robot0_eef_pos")
-    gated = combine(config, new, critic, weights, styles, [d.label for d in known])
-    ungated = combine(config.replace(critic_gate=False), new, critic, weights, styles, [d.label for d in known])
+    gated = combine(config, new, critic, evidence)
+    ungated = combine(config.replace(critic_gate=False), new, critic, evidence)
     assert list(np.argsort(-gated)[:2]) in ([0, 1], [1, 0])
     assert set(np.argsort(-ungated)[:2]) != {0, 1}
+
+
+def test_the_spread_of_a_persons_cues_tells_skill_from_style():
+    """Length is style here: the labelled good person is slow and steady, the bad one fast but now and then
+    much slower. New people: a fast steady one (good) and a slow unsteady one (bad). The labels switch length's
+    level off (it contradicts them), and its spread over a person's demos, which the labels agree with, ranks
+    every demo of the steady new person first."""
+    rng = np.random.default_rng(6)
+
+    def person(prefix, speeds, label=None):
+        return [_pick(f"{prefix}_{i}", rng=rng, label=label, speed=speed, hover=0.1)
+                for i, speed in enumerate(speeds)]
+
+    known = person("steady", [0.6] * 10, "good") + person("unsteady", [2.0, 0.8] * 5, "bad")
+    new = person("new_steady", [1.5] * 10) + person("new_unsteady", [0.5, 0.25] * 5)
+    evidence = fit_evidence(known, ("robot0_eef_pos", "object"))
+    assert dict(zip(CUES, evidence.cue_weights.weights))["length"] == 0.0
+    config = _config(propagation=0.0, cue_spread=True)
+    spread = combine(config, new, np.zeros(len(new)), evidence)
+    plain = combine(config.replace(cue_spread=False), new, np.zeros(len(new)), evidence)
+    steady = slice(0, 10)
+    assert spread[steady].min() > np.delete(spread, steady).max()
+    assert not plain[steady].min() > np.delete(plain, steady).max()

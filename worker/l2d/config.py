@@ -27,7 +27,7 @@ from typing import Any
 from worker.l2d.data import DEFAULT_OBS_KEYS
 
 # Fields read only when scoring: a fitted model may score under other values of them (config.replace).
-SCORING_FIELDS = ("task_cues", "critic_gate", "propagation", "neighbours", "anchor_labels")
+SCORING_FIELDS = ("task_cues", "cue_spread", "critic_gate", "propagation", "neighbours", "anchor_labels")
 
 
 class ConfigError(ValueError):
@@ -169,6 +169,9 @@ class L2DConfig:
     # stops, length, SPARC), weighted by non-negative weights fitted to the labels, join the critic's score
     # (each standardised over the demos ranked). False gives the critic's score alone.
     task_cues: bool = True
+    # Under trial: each cue's spread over a demo's style neighbours (evidence.cue_spread) joins the cues, weighted
+    # by the labels like them. A person's style sets the level of a cue, their skill how often their faults come.
+    cue_spread: bool = False
     # The critic's score (with task cues) and the label anchors (below) count fully for ranked demos of labelled
     # people and not at all for new people, whom the critic ranks by the labelled person they move like
     # (worker/l2d/evidence.py).

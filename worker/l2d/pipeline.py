@@ -24,10 +24,7 @@ import numpy as np
 import torch
 
 from worker.l2d.config import L2DConfig
-from worker.l2d.cues import CueWeights
 from worker.l2d.data import (
-    LABELS,
-    RANK,
     Demo,
     DemoScore,
     NotEnoughLabels,
@@ -35,7 +32,7 @@ from worker.l2d.data import (
     check_labels,
 )
 from worker.l2d.ensemble import train_members
-from worker.l2d.evidence import combine, fit_evidence
+from worker.l2d.evidence import LabelledEvidence, combine, fit_evidence
 from worker.l2d.features import FeatureSpec, Normalizer
 from worker.l2d.gmm import QualityGMM
 from worker.l2d.member import Member, build_networks, member_steps
@@ -102,9 +99,7 @@ class L2D:
         self.demo_gmm: QualityGMM | None = None  # the figure-2 variant only
         self.reference_scores: np.ndarray | None = None
         self.labels_seen: dict[str, int] = {}
-        self.cue_weights: CueWeights | None = None  # task_cues: the labels' weights of the task cues
-        self.labeled_styles: np.ndarray | None = None  # the labelled demos' style signatures (evidence.py)
-        self.labeled_labels: list[str] = []  # and their labels
+        self.evidence: LabelledEvidence | None = None  # the labels' cue weights, styles (evidence.py)
         self.history: dict[str, list[float]] = {}
 
     # -- training
@@ -142,7 +137,7 @@ class L2D:
                 {label: ranks[[d.label == label for d in labeled]] for label in self.labels_seen}, cfg.seed)
         # 5. the departures on demo scores: the labels' weights of the task cues, the labelled demos' styles
         # (kept whatever the config says: both are cheap, and SCORING_FIELDS may be changed after a fit)
-        self.cue_weights, self.labeled_styles, self.labeled_labels = fit_evidence(labeled, cfg.obs_keys)
+        self.evidence = fit_evidence(labeled, cfg.obs_keys)
         report(total, "fitted the GMM")
         return self
 
@@ -176,8 +171,7 @@ class L2D:
         """The critic's demo scores joined by the weighted task cues and spread over style neighbours
         (evidence.py). Both act on the demos scored together, so a demo's score depends on the company it is
         ranked in, as the unlabelled demos of a dataset are ranked at once."""
-        combined = combine(self.config, demos, np.array([s.score for s in scores]), self.cue_weights,
-                           self.labeled_styles, self.labeled_labels)
+        combined = combine(self.config, demos, np.array([s.score for s in scores]), self.evidence)
         return [dataclasses.replace(s, score=float(value)) for s, value in zip(scores, combined)]
 
     # -- persistence
@@ -196,11 +190,8 @@ class L2D:
         if self.demo_gmm is not None:
             arrays.update({f"demo_gmm_{k}": v for k, v in self.demo_gmm.to_arrays().items()})
             arrays["reference_scores"] = self.reference_scores
-        if self.cue_weights is not None:
-            arrays.update({f"cue_{k}": v for k, v in self.cue_weights.to_arrays().items()})
-        if self.labeled_styles is not None:
-            arrays["labeled_styles"] = self.labeled_styles
-            arrays["labeled_ranks"] = np.array([RANK[label] for label in self.labeled_labels])
+        if self.evidence is not None:
+            arrays.update(self.evidence.to_arrays())
         np.savez(directory / "arrays.npz", **arrays)
         import sklearn
 
@@ -256,11 +247,7 @@ class L2D:
             model.demo_gmm = QualityGMM.from_arrays(
                 {k[9:]: v for k, v in arrays.items() if k.startswith("demo_gmm_")})
             model.reference_scores = arrays["reference_scores"]
-        if "cue_weights" in arrays:
-            model.cue_weights = CueWeights.from_arrays({k[4:]: v for k, v in arrays.items() if k.startswith("cue_")})
-        if "labeled_styles" in arrays:
-            model.labeled_styles = arrays["labeled_styles"]
-            model.labeled_labels = [LABELS[int(rank)] for rank in arrays["labeled_ranks"]]
+        model.evidence = LabelledEvidence.from_arrays(arrays)
         model.labels_seen = meta["labels_seen"]
         return model
 

@@ -38,12 +38,17 @@ def standardised(values: np.ndarray) -> np.ndarray:
     return (values - values.mean()) / spread if spread > 0 else values - values.mean()
 
 
+def standardised_columns(values: np.ndarray) -> np.ndarray:
+    """Each column at mean 0 and standard deviation 1 (a constant column at 0): signatures made scale-free."""
+    spread = values.std(axis=0)
+    return (values - values.mean(axis=0)) / np.where(spread > 0, spread, 1.0)
+
+
 def neighbour_graph(signatures: np.ndarray, neighbours: int) -> sparse.csr_matrix:
     """Row-normalised adjacency of the symmetric k-nearest-neighbour graph of standardised signatures (sparse:
     a dataset of 10,000 demos holds about 10 entries a row, not 10,000)."""
     count = len(signatures)
-    spread = signatures.std(axis=0)
-    z = (signatures - signatures.mean(axis=0)) / np.where(spread > 0, spread, 1.0)
+    z = standardised_columns(signatures)
     k = min(neighbours, count - 1)
     if k < 1:
         return sparse.csr_matrix((count, count))
