@@ -63,7 +63,8 @@ DEPARTURES_OFF = {
 # Departures under trial, switched on one at a time over the default.
 CANDIDATES = {
     "l2d + encoder fine-tuning": {"train_encoder_with_critic": True},
-    "l2d + cue spread": {"cue_spread": True},
+    "l2d + cue spread": {"cue_view": "spread"},
+    "l2d, cues against a person's best": {"cue_view": "shortfall"},
     "l2d, propagation 0.8": {"propagation": 0.8},
     "l2d, propagation 0.9": {"propagation": 0.9},
     "l2d, 10 style neighbours": {"neighbours": 10},
@@ -183,7 +184,7 @@ def _rescored(critic: dict[str, float], known: list, unknown: list, config) -> l
 
 def critic_only(config: dict) -> dict:
     """The config of the same fit with every scoring departure off: its scores are the critic's own."""
-    return {**config, "task_cues": False, "cue_spread": False, "critic_gate": False, "propagation": 0.0,
+    return {**config, "task_cues": False, "cue_view": "level", "critic_gate": False, "propagation": 0.0,
             "anchor_labels": False}
 
 

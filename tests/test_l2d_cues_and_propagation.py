@@ -168,7 +168,7 @@ def test_new_demos_of_the_labelled_people_rank_by_their_label_and_a_saved_model_
     model.save(tmp_path / "model")
     loaded = L2D.load(tmp_path / "model")
     np.testing.assert_allclose([s.score for s in loaded.score(new)], [scores[d.name] for d in new])
-    spread = model.config.replace(cue_spread=True)  # the spread cues' weights are saved too
+    spread = model.config.replace(cue_view="shortfall")  # every view's cue weights are saved
     model.config, loaded.config = spread, spread
     np.testing.assert_allclose([s.score for s in loaded.score(new)], [s.score for s in model.score(new)])
     # scoring-only fields may change after a fit: off, the demo scores are the critic's own again
@@ -209,11 +209,14 @@ def test_for_new_people_the_gated_score_follows_the_cues_not_the_critic():
     assert set(np.argsort(-ungated)[:2]) != {0, 1}
 
 
-def test_the_spread_of_a_persons_cues_tells_skill_from_style():
+@pytest.mark.parametrize("view", ["spread", "shortfall"])
+def test_cues_read_against_a_persons_other_demos_tell_skill_from_style(view):
     """Length is style here: the labelled good person is slow and steady, the bad one fast but now and then
     much slower. New people: a fast steady one (good) and a slow unsteady one (bad). The labels switch length's
-    level off (it contradicts them), and its spread over a person's demos, which the labels agree with, ranks
-    every demo of the steady new person first."""
+    level off (it contradicts them); read against each person's other demos (its spread, or each demo's
+    shortfall from the person's better ones), length agrees with the labels and ranks every demo of the steady
+    new person first (a clean demo of the unsteady person falls short of nothing: pooled over the person's
+    demos, as the default propagation does, its shortfall shows)."""
     rng = np.random.default_rng(6)
 
     def person(prefix, speeds, label=None):
@@ -223,10 +226,10 @@ def test_the_spread_of_a_persons_cues_tells_skill_from_style():
     known = person("steady", [0.6] * 10, "good") + person("unsteady", [2.0, 0.8] * 5, "bad")
     new = person("new_steady", [1.5] * 10) + person("new_unsteady", [0.5, 0.25] * 5)
     evidence = fit_evidence(known, ("robot0_eef_pos", "object"))
-    assert dict(zip(CUES, evidence.cue_weights.weights))["length"] == 0.0
-    config = _config(propagation=0.0, cue_spread=True)
+    assert dict(zip(CUES, evidence.cue_weights["level"].weights))["length"] == 0.0
+    config = _config(cue_view=view)
     spread = combine(config, new, np.zeros(len(new)), evidence)
-    plain = combine(config.replace(cue_spread=False), new, np.zeros(len(new)), evidence)
+    plain = combine(config.replace(cue_view="level"), new, np.zeros(len(new)), evidence)
     steady = slice(0, 10)
     assert spread[steady].min() > np.delete(spread, steady).max()
     assert not plain[steady].min() > np.delete(plain, steady).max()

@@ -27,7 +27,7 @@ from typing import Any
 from worker.l2d.data import DEFAULT_OBS_KEYS
 
 # Fields read only when scoring: a fitted model may score under other values of them (config.replace).
-SCORING_FIELDS = ("task_cues", "cue_spread", "critic_gate", "propagation", "neighbours", "anchor_labels")
+SCORING_FIELDS = ("task_cues", "cue_view", "critic_gate", "propagation", "neighbours", "anchor_labels")
 
 
 class ConfigError(ValueError):
@@ -55,6 +55,7 @@ class Limits:
 # field has one (tests/security/test_integer_bounds.py checks that).
 LIMITS: dict[str, Limits] = {
     "derivative_scale": Limits(choices=("global", "per_demo")),
+    "cue_view": Limits(choices=("level", "spread", "shortfall")),
     "segment_length": Limits(2, maximum=10_000),  # a segment bank cuts segments of 2 frames or more
     "num_segments": Limits(1, maximum=10_000_000),
     "initial_segment_length": Limits(1, maximum=10_000),
@@ -169,9 +170,11 @@ class L2DConfig:
     # stops, length, SPARC), weighted by non-negative weights fitted to the labels, join the critic's score
     # (each standardised over the demos ranked). False gives the critic's score alone.
     task_cues: bool = True
-    # Under trial: each cue's spread over a demo's style neighbours (evidence.cue_spread) joins the cues, weighted
-    # by the labels like them. A person's style sets the level of a cue, their skill how often their faults come.
-    cue_spread: bool = False
+    # Under trial: how the cues enter (worker/l2d/evidence.py, CUE_VIEWS): "level", as measured; "spread", with
+    # their spread over a demo's style neighbours beside them; "shortfall", each against the 80th percentile of
+    # its style neighbours, that is the same person's better demos. Style sets a cue's level, skill how often
+    # a person's faults come.
+    cue_view: str = "level"
     # The critic's score (with task cues) and the label anchors (below) count fully for ranked demos of labelled
     # people and not at all for new people, whom the critic ranks by the labelled person they move like
     # (worker/l2d/evidence.py).

@@ -2,8 +2,7 @@
 
 Three steps, each a departure from the paper switched by a scoring field of L2DConfig (SCORING_FIELDS):
 1. `task_cues`: the label-weighted task cues (cues.py) join the critic's score, each standardised over the
-   demos ranked. With `cue_spread`, each cue's spread over a demo's style neighbours joins the cues
-   (`cue_spread`): skill shows in how often a person's faults come, style in the level of their cues.
+   demos ranked, as measured or read against the same person's other demos (`cue_view`, CUE_VIEWS).
 2. `critic_gate`: the critic (and, in step 3, the labels) count only as far as the ranked demos resemble the
    labelled ones. The critic learns the labelled people's style as readily as their quality (with one person
    per level nothing in the labels tells the two apart), so it ranks people it has seen well and new people by
@@ -28,8 +27,8 @@ from worker.l2d.data import LABELS, RANK, Demo
 from worker.l2d.propagation import propagate, signatures_of, standardised, standardised_columns
 
 NOVELTY_NEIGHBOURS = 3
-# A demo's spread cues are read over it and this many style neighbours: under half of one person's demos in a
-# zoo world (20 each), so the neighbourhood stays within one person.
+# A demo's cues are read against it and this many style neighbours (`cue_view`): under half of one person's
+# demos in a zoo world (20 each), so the neighbourhood stays within one person.
 SPREAD_NEIGHBOURS = 8
 # The critic's weight falls from 1 at this novelty to 0 at the next: between the zoo's familiar split (ranked
 # demos of labelled people) and its unseen one (bench/zoo.py prints both splits' novelty).
@@ -58,40 +57,58 @@ def critic_weight(novelty_value: float) -> float:
     return float(np.clip((NEW_NOVELTY - novelty_value) / (NEW_NOVELTY - FAMILIAR_NOVELTY), 0.0, 1.0))
 
 
-def cue_spread(cues: np.ndarray, signatures: np.ndarray, neighbours: int = SPREAD_NEIGHBOURS) -> np.ndarray:
-    """Minus the interquartile range of each cue over a demo and its `neighbours` nearest in style (among the
-    demos given): how much what the cue measures varies among that person's demos. Higher is better.
+def _style_neighbourhoods(cues: np.ndarray, signatures: np.ndarray) -> np.ndarray:
+    """(demos, 1 + k, cues): each demo's cues and those of its k = SPREAD_NEIGHBOURS nearest in style among
+    the demos given (standardised signatures)."""
+    k = min(SPREAD_NEIGHBOURS, len(cues) - 1)
+    _, nearest = NearestNeighbors(n_neighbors=k + 1).fit(standardised_columns(signatures)).kneighbors(
+        standardised_columns(signatures))
+    return cues[nearest]
 
-    Why: a person's style sets the level of many cues (a slow person's demos are long, a meandering one's paths
-    roundabout), but their style is the same in every demo, while faults come and go from demo to demo at a rate
-    that is the person's skill. So the spread of a cue over one person's demos tells their skill apart from
-    their style; its level alone does not."""
-    cues = np.asarray(cues, dtype=float)
+
+def cue_spread(cues: np.ndarray, signatures: np.ndarray) -> np.ndarray:
+    """Minus the interquartile range of each cue over a demo's style neighbourhood: how much what the cue
+    measures varies among that person's demos. Higher is better."""
     if len(cues) < 2:
         return np.zeros_like(cues)
-    k = min(neighbours, len(cues) - 1)
-    z = standardised_columns(signatures)
-    _, nearest = NearestNeighbors(n_neighbors=k + 1).fit(z).kneighbors(z)  # each demo first, then its neighbours
-    upper, lower = np.percentile(cues[nearest], [75, 25], axis=1)
+    upper, lower = np.percentile(_style_neighbourhoods(cues, signatures), [75, 25], axis=1)
     return lower - upper
+
+
+def cue_shortfall(cues: np.ndarray, signatures: np.ndarray) -> np.ndarray:
+    """Each cue against the 80th percentile of its style neighbourhood: how far a demo falls short of that
+    person's better demos (0 or below; higher is better)."""
+    if len(cues) < 2:
+        return np.zeros_like(cues)
+    return cues - np.percentile(_style_neighbourhoods(cues, signatures), 80, axis=1)
+
+
+# How the task cues enter the score (L2DConfig.cue_view). A person's style sets the level of many cues (a slow
+# person's demos are long, a meandering one's paths roundabout) and is the same in all their demos, while
+# faults come and go from demo to demo at a rate that is the person's skill. So the cues read against the
+# same person's other demos (their style neighbours) tell skill from style where their level alone does not.
+CUE_VIEWS = {
+    "level": lambda cues, styles: cues,  # the cues as measured
+    "spread": lambda cues, styles: np.c_[cues, cue_spread(cues, styles)],  # and their spread beside them
+    "shortfall": cue_shortfall,  # against the person's better demos, instead of as measured
+}
+_PREFIXES = {"level": "cue_", "spread": "spread_", "shortfall": "shortfall_"}  # saved-array names
 
 
 @dataclass
 class LabelledEvidence:
-    """What scoring needs from the labelled demos: the labels' weights of the task cues (alone, and with each
-    cue's spread over style neighbours beside it), the labelled demos' style signatures and their labels. Models
-    saved before a part existed load without it (None), and scoring does without."""
+    """What scoring needs from the labelled demos: the labels' cue weights for each view of the cues
+    (CUE_VIEWS), the labelled demos' style signatures and their labels. Models saved before a part existed load
+    without it, and scoring does without."""
 
-    cue_weights: CueWeights | None
-    spread_weights: CueWeights | None
+    cue_weights: dict[str, CueWeights]
     styles: np.ndarray | None
     labels: list[str]
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         arrays = {}
-        for prefix, weights in (("cue_", self.cue_weights), ("spread_", self.spread_weights)):
-            if weights is not None:
-                arrays.update({prefix + k: v for k, v in weights.to_arrays().items()})
+        for view, weights in self.cue_weights.items():
+            arrays.update({_PREFIXES[view] + k: v for k, v in weights.to_arrays().items()})
         if self.styles is not None:
             arrays["labeled_styles"] = self.styles
             arrays["labeled_ranks"] = np.array([RANK[label] for label in self.labels])
@@ -99,29 +116,26 @@ class LabelledEvidence:
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> LabelledEvidence:
-        def weights(prefix: str) -> CueWeights | None:
-            if prefix + "weights" not in arrays:
-                return None
-            return CueWeights.from_arrays({k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)})
-
+        weights = {view: CueWeights.from_arrays({k[len(prefix):]: v for k, v in arrays.items()
+                                                 if k.startswith(prefix)})
+                   for view, prefix in _PREFIXES.items() if prefix + "weights" in arrays}
         styles = arrays.get("labeled_styles")
         labels = [LABELS[int(rank)] for rank in arrays["labeled_ranks"]] if styles is not None else []
-        return cls(weights("cue_"), weights("spread_"), styles, labels)
+        return cls(weights, styles, labels)
 
 
 def fit_evidence(labeled: Sequence[Demo], obs_keys: Sequence[str]) -> LabelledEvidence:
     hand, labels = position_key(obs_keys), [d.label for d in labeled]
     cues, styles = np.array([task_cues(d, hand) for d in labeled]), signatures_of(labeled, hand)
-    return LabelledEvidence(CueWeights.fit(cues, labels), CueWeights.fit(np.c_[cues, cue_spread(cues, styles)], labels),
+    return LabelledEvidence({view: CueWeights.fit(form(cues, styles), labels) for view, form in CUE_VIEWS.items()},
                             styles, labels)
 
 
 def combine(config, demos: Sequence[Demo], critic: np.ndarray, evidence: LabelledEvidence | None) -> np.ndarray:
     """Final scores of `demos` (ranked together) from their critic scores, as `config`'s scoring fields ask."""
     critic = np.asarray(critic, dtype=float)
-    evidence = evidence or LabelledEvidence(None, None, None, [])
-    spread = config.cue_spread and evidence.spread_weights is not None
-    weights = evidence.spread_weights if spread else evidence.cue_weights
+    evidence = evidence or LabelledEvidence({}, None, [])
+    weights = evidence.cue_weights.get(config.cue_view)
     cues = config.task_cues and weights is not None and bool(weights.weights.any())
     if not (cues or config.propagation > 0):
         return critic
@@ -133,9 +147,7 @@ def combine(config, demos: Sequence[Demo], critic: np.ndarray, evidence: Labelle
     if config.critic_gate and labeled_styles is not None:
         familiar = critic_weight(novelty(styles, labeled_styles))
     if cues:
-        values = np.array([task_cues(d, hand) for d in demos])
-        if spread:
-            values = np.c_[values, cue_spread(values, styles)]
+        values = CUE_VIEWS[config.cue_view](np.array([task_cues(d, hand) for d in demos]), styles)
         combined = familiar * combined + standardised(weights(values))
     if config.propagation > 0:
         anchored = config.anchor_labels and labeled_styles is not None and familiar > 0
