@@ -25,6 +25,7 @@ from server.deps import API_PREFIX
 from server.errors import install_handlers
 from server.exports.router import router as exports_router
 from server.jobs import service as jobs_service
+from server.jobs.queue import JobQueue, make_queue
 from server.jobs.router import router as jobs_router
 from server.labels.router import router as labels_router
 from server.limits import BodyLimitMiddleware, NulInUrlMiddleware
@@ -34,7 +35,6 @@ from server.rerun_viewer import ViewerFiles, viewer_router
 from server.settings import Settings, get_settings
 from server.suggestions.router import router as suggestions_router
 from server.web import web_files
-from worker.queue import JobQueue, make_queue
 
 UPLOAD_ROUTE = ("POST", f"{API_PREFIX}/datasets")
 log = logging.getLogger(__name__)

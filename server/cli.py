@@ -64,7 +64,7 @@ def serve(
     from server.access_log import uvicorn_server
     from server.app import BindRefused, check_bind, create_app
     from server.auth.service import ensure_first_admin
-    from worker.consumer import EmbeddedWorker
+    from server.jobs.consumer import EmbeddedWorker
 
     settings = get_settings()
     updates = {k: v for k, v in (("host", host), ("port", port)) if v is not None}
@@ -116,7 +116,7 @@ def worker_command(
 
     settings = get_settings()
     if check:
-        from worker.consumer import alive_file_fresh
+        from server.jobs.consumer import alive_file_fresh
 
         if settings.worker_alive_file is None:
             _fail("DISCERN_WORKER_ALIVE_FILE is not set, so there is nothing to check")
@@ -127,7 +127,7 @@ def worker_command(
     from worker.sim.env import default_mujoco_gl
 
     default_mujoco_gl()  # before robosuite loads: recording jobs render frames from states
-    from worker.consumer import run_worker
+    from server.jobs.consumer import run_worker
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("alembic").setLevel(logging.WARNING)  # the embedded default migrates at every start

@@ -8,8 +8,8 @@ from fastapi import Depends, Request
 
 from server.blobstore import BlobStore
 from server.datasets.service import DeleteHook, UsageCheck
+from server.jobs.queue import JobQueue
 from server.settings import Settings
-from worker.queue import JobQueue
 
 API_PREFIX = "/api/v1"
 

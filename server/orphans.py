@@ -6,7 +6,7 @@ ever remove. A young unnamed blob may be another live process's, a moment from i
 than `DISCERN_ORPHAN_BLOB_GRACE_SECONDS` go, and only under the key layouts the service itself writes:
 
 - `datasets/<32 hex>.hdf5`, named by `datasets.blob_key`;
-- `jobs/<job id>/<claim token>/<file>` (models, exports, recordings; worker/tasks.py `output_prefix`), named by
+- `jobs/<job id>/<claim token>/<file>` (models, exports, recordings; server/jobs/runner.py `output_prefix`), named by
   `jobs.output_key`. Blobs of a claim that is still running are left to the job's own recovery (a stale claim's
   leftovers are removed when it is reclaimed), since its worker may yet name them.
 """

@@ -25,7 +25,7 @@ def test_the_default_is_set_only_when_the_user_has_not() -> None:
 
 
 def test_importing_the_cli_and_the_simulator_sets_nothing() -> None:
-    code = ("import os\nimport server.cli, server.app, worker.sim.env, worker.recording, worker.tasks\n"
+    code = ("import os\nimport server.cli, server.app, worker.sim.env, worker.recording, server.jobs.runner\n"
             "print(os.environ.get('MUJOCO_GL'))\n")
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
@@ -48,7 +48,7 @@ def test_discern_record_sets_the_default_at_start(monkeypatch: pytest.MonkeyPatc
 @pytest.mark.parametrize(("users", "expected"), [(None, "egl"), ("osmesa", "osmesa")])
 def test_discern_worker_sets_the_default_before_it_runs_jobs(monkeypatch: pytest.MonkeyPatch, users: str | None,
                                                              expected: str) -> None:
-    import worker.consumer
+    import server.jobs.consumer
 
     if users is None:
         monkeypatch.delenv("MUJOCO_GL", raising=False)
@@ -61,7 +61,7 @@ def test_discern_worker_sets_the_default_before_it_runs_jobs(monkeypatch: pytest
             pass
 
     monkeypatch.setattr(cli, "_open_database", lambda settings: NoDatabase())
-    monkeypatch.setattr(worker.consumer, "run_worker", lambda *a, **k: seen.append(os.environ.get("MUJOCO_GL")))
+    monkeypatch.setattr(server.jobs.consumer, "run_worker", lambda *a, **k: seen.append(os.environ.get("MUJOCO_GL")))
     result = CliRunner().invoke(cli.app, ["worker"])
     assert result.exit_code == 0, result.output
     assert seen == [expected]

@@ -20,10 +20,10 @@ import pytest
 import uvicorn
 
 from server.app import create_app
+from server.jobs.runner import JobRunner
 from tests.api.conftest import make_settings, write_demo_file
 from tests.api.jobtools import SMALL_FILE_KEYS, TINY
 from worker.recording import CRITIC_COLOR, LABEL_COLORS
-from worker.tasks import JobRunner
 
 CHROMIUM = Path("/usr/bin/chromium")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",

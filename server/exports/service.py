@@ -20,6 +20,7 @@ from server.db import after_commit
 from server.errors import Unprocessable
 from server.exports.schemas import ExportCreate
 from server.jobs import store
+from server.jobs.queue import JobQueue
 from server.jobs.service import (
     get_job,
     list_children,
@@ -30,7 +31,6 @@ from server.jobs.service import (
 from server.jobs.store import SELECTED_KEY
 from server.models import Dataset, Demo, Job, JobKind, RankedDemo
 from worker.demofile import abbreviated
-from worker.queue import JobQueue
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
 

@@ -24,9 +24,9 @@ from huey.consumer import ConsumerStopped
 from server.blobstore import BlobStore, blob_store_from_settings
 from server.db import Database
 from server.jobs import store
+from server.jobs.queue import JobQueue, make_queue
+from server.jobs.runner import JobRunner, remove_claim_leftovers
 from server.settings import Settings
-from worker.queue import JobQueue, make_queue
-from worker.tasks import JobRunner, remove_claim_leftovers
 
 log = logging.getLogger("discern.worker")
 

@@ -3,6 +3,10 @@
 A SQLite file in the data directory by default (one machine, no server to run); Redis when
 `DISCERN_REDIS_URL` is set, so workers on many machines share one queue. A message may be delivered twice
 (a worker start re-enqueues every queued job) without harm: a worker runs a job only after claiming its row.
+
+Huey stores each message with its task's name, `<module of the function>.<name>`, and a worker finds the task by
+that string in its own registry (it imports nothing by it). The name stays `worker.queue.run_job`, where this
+module lived until issue 17 moved it here, so messages queued before the move still run after it.
 """
 
 from __future__ import annotations
@@ -19,6 +23,9 @@ if TYPE_CHECKING:
 
 Runner = Callable[[int], None]
 
+# The one task's name in every stored message (see above): never change it, or queued messages go unrun.
+TASK_MODULE, TASK_NAME = "worker.queue", "run_job"
+
 
 class JobQueue:
     """A Huey instance with Discern's one task, `run_job(job_id)`; the API enqueues, a worker binds a runner."""
@@ -26,7 +33,12 @@ class JobQueue:
     def __init__(self, huey: Huey) -> None:
         self.huey = huey
         self._runner: Runner | None = None
-        self._task = huey.task(name="run_job")(self._run_job)
+
+        def run_job(job_id: int) -> None:
+            self._run_job(job_id)
+
+        run_job.__module__ = TASK_MODULE  # Huey names the task after the function's module
+        self._task = huey.task(name=TASK_NAME)(run_job)
 
     def __repr__(self) -> str:
         return f"JobQueue({type(self.huey).__name__}({self.huey.name!r}))"

@@ -2,7 +2,8 @@
 
 Tasks are idempotent: a message for a job that is not queued (already claimed by another worker, finished,
 cancelled) does nothing, and results are written in one transaction together with `succeeded`, only while the
-claim holds. The method library (worker/l2d) knows nothing of this; the persistence code is the server's.
+claim holds. This is the job runner's side of the house (issue 17's cut): it reads and writes the state (SQL
+rows, blobs, settings) and calls `worker/` for the computing, which knows nothing of jobs, SQL or settings.
 """
 
 from __future__ import annotations

@@ -19,6 +19,7 @@ from server.db import after_commit
 from server.errors import Conflict, NotFound, ServiceError, Unprocessable
 from server.jobs import store
 from server.jobs.hyperparameters import build_config
+from server.jobs.queue import JobQueue
 from server.jobs.schemas import JobCreate
 from server.models import (
     Dataset,
@@ -33,7 +34,6 @@ from server.models import (
 from worker.demofile import demo_sort_key
 from worker.l2d.config import L2DConfig
 from worker.methods import LABEL_FREE, SAVABLE, make_method, obs_keys_of
-from worker.queue import JobQueue
 
 ACTIVE = (JobStatus.queued, JobStatus.running)
 TRAINABLE = SAVABLE + LABEL_FREE  # what a train job may use; the label-free ones save no model

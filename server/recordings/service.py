@@ -25,6 +25,7 @@ from server.auth.service import Principal
 from server.db import Database, after_commit
 from server.errors import Forbidden, NotFound, ServiceError, TooManyRequests, Unprocessable
 from server.jobs import store
+from server.jobs.queue import JobQueue
 from server.jobs.service import (
     ACTIVE,
     cancel,
@@ -38,7 +39,6 @@ from server.models import Demo, Job, JobKind, JobStatus, RankedDemo, SegmentScor
 from server.recordings.schemas import RecordingCreate
 from server.settings import Settings
 from worker.demofile import abbreviated
-from worker.queue import JobQueue
 
 KINDS = (JobKind.recording,)
 FILENAME = "recording.rrd"

@@ -16,6 +16,9 @@ import pytest
 import sqlalchemy as sa
 
 from server.jobs import store
+from server.jobs.consumer import Sweeper
+from server.jobs.queue import JobQueue
+from server.jobs.runner import JobRunner, output_prefix
 from server.models import Dataset, Job, JobKind, RankedDemo, SegmentScore, utcnow
 from tests.api.conftest import Api, make_settings, start_api
 from tests.api.jobtools import (
@@ -28,10 +31,7 @@ from tests.api.jobtools import (
     check_subset_export,
     wait_for,
 )
-from worker.consumer import Sweeper
 from worker.demofile import DemoWriter
-from worker.queue import JobQueue
-from worker.tasks import JobRunner, output_prefix
 
 SMALL = {**TINY, "obs_keys": SMALL_FILE_KEYS}
 # Long enough to be caught running; small batches make each step quick, so it stops soon after a cancel.

@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from server.jobs.queue import JobQueue
+from server.jobs.runner import JobRunner
 from tests.api.conftest import Api, make_settings, start_api
 from tests.api.jobtools import SMALL_FILE_KEYS, TINY
 from tests.test_recording import read_rrd, series, static, verify
 from worker.demofile import DemoWriter
-from worker.queue import JobQueue
-from worker.tasks import JobRunner
 
 SMALL = {**TINY, "obs_keys": SMALL_FILE_KEYS}
 RRD = "application/octet-stream"

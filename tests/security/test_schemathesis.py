@@ -31,9 +31,9 @@ from schemathesis.checks import not_a_server_error
 from server.app import create_app
 from server.auth.service import list_tokens
 from server.bounds import INT32_MAX, INT64_MAX
+from server.jobs.runner import JobRunner
 from tests.api.conftest import Api, make_settings, start_api, write_demo_file
 from tests.api.jobtools import SMALL_FILE_KEYS, TINY
-from worker.tasks import JobRunner
 
 SEED = 20250115
 MAX_EXAMPLES = 25  # fuzzing examples per operation, on top of the coverage phase's
