@@ -31,9 +31,9 @@ from server.app import create_app
 from server.auth.service import ANONYMOUS
 from server.datasets.service import add_dataset
 from server.datasets.upload import StagedUpload
+from server.jobs.runner import JobRunner
 from server.settings import Settings
 from worker.demofile import DemoWriter
-from worker.tasks import JobRunner
 
 RESULTS = Path(__file__).parent / "results"
 STEPS = 200
