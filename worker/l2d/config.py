@@ -170,10 +170,10 @@ class L2DConfig:
     # stops, length, SPARC), weighted by non-negative weights fitted to the labels, join the critic's score
     # (each standardised over the demos ranked). False gives the critic's score alone.
     task_cues: bool = True
-    # Under trial: how the cues enter (worker/l2d/evidence.py, CUE_VIEWS): "level", as measured; "spread", with
-    # their spread over a demo's style neighbours beside them; "shortfall", each against the 80th percentile of
-    # its style neighbours, that is the same person's better demos. Style sets a cue's level, skill how often
-    # a person's faults come.
+    # Under trial: how the cues enter (worker/l2d/evidence.py, CUE_VIEWS): "level", as measured; "shortfall",
+    # each against the 80th percentile of its style neighbours, that is the same person's better demos; "spread",
+    # with their spread over those neighbours beside them. Style sets a cue's level, skill how often a person's
+    # faults come (docs/method.md has the zoo's figures, and why shortfall is not the default yet).
     cue_view: str = "level"
     # The critic's score (with task cues) and the label anchors (below) count fully for ranked demos of labelled
     # people and not at all for new people, whom the critic ranks by the labelled person they move like
