@@ -233,3 +233,10 @@ def test_cues_read_against_a_persons_other_demos_tell_skill_from_style(view):
     steady = slice(0, 10)
     assert spread[steady].min() > np.delete(spread, steady).max()
     assert not plain[steady].min() > np.delete(plain, steady).max()
+
+
+def test_every_cue_view_the_config_accepts_is_one_scoring_knows():
+    from worker.l2d.config import LIMITS
+    from worker.l2d.evidence import CUE_VIEWS
+
+    assert set(LIMITS["cue_view"].choices) == set(CUE_VIEWS)

@@ -61,8 +61,8 @@ def _style_neighbourhoods(cues: np.ndarray, signatures: np.ndarray) -> np.ndarra
     """(demos, 1 + k, cues): each demo's cues and those of its k = SPREAD_NEIGHBOURS nearest in style among
     the demos given (standardised signatures)."""
     k = min(SPREAD_NEIGHBOURS, len(cues) - 1)
-    _, nearest = NearestNeighbors(n_neighbors=k + 1).fit(standardised_columns(signatures)).kneighbors(
-        standardised_columns(signatures))
+    z = standardised_columns(signatures)
+    _, nearest = NearestNeighbors(n_neighbors=k + 1).fit(z).kneighbors(z)  # each demo first, then its neighbours
     return cues[nearest]
 
 
@@ -125,6 +125,7 @@ class LabelledEvidence:
 
 
 def fit_evidence(labeled: Sequence[Demo], obs_keys: Sequence[str]) -> LabelledEvidence:
+    """The labels' cue weights under every view (so `cue_view` may change after a fit), styles and labels."""
     hand, labels = position_key(obs_keys), [d.label for d in labeled]
     cues, styles = np.array([task_cues(d, hand) for d in labeled]), signatures_of(labeled, hand)
     return LabelledEvidence({view: CueWeights.fit(form(cues, styles), labels) for view, form in CUE_VIEWS.items()},
