@@ -56,7 +56,8 @@ def record(
     try:
         model = load_saved_model(model_dir, device=device)
         demos = load_demos(data, filter_key=filter_key, demos=demo or None, obs_keys=model.config.obs_keys)
-        records = records_from(model.timelines(demos), model.score(demos))
+        scored = model.rank(demos)  # one pass of the critic gives both
+        records = records_from(scored.timelines, scored.scores)
         with Progress(*columns, console=err, transient=False) as progress:
             bar = progress.add_task("recording", total=1.0, message="")
             report = write_recording(

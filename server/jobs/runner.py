@@ -250,7 +250,7 @@ class JobRunner:
 
     def _rank_and_store(self, claim: Claim, beat: Heartbeat, work: Path, method: Any, ranked_key: str,
                         metrics: dict[str, Any], *, save_model: bool) -> None:
-        from worker.l2d.data import Ranking, load_demos
+        from worker.l2d.data import Ranking, Scored, load_demos
         from worker.methods import LABEL_FREE, obs_keys_of, score_each
 
         names: list[str] = claim.parameters["rank_demos"]
@@ -259,14 +259,14 @@ class JobRunner:
                          metrics["skipped_demos"])
         score_started = time.monotonic()
         if method.name in LABEL_FREE:  # each demo alone: one too short to score is skipped, not fatal
-            scores = score_each(method, ranked, metrics["skipped_demos"])
-        else:
-            scores = method.score(ranked) if ranked else []
-        if not scores:
+            scored = Scored(score_each(method, ranked, metrics["skipped_demos"]))
+        else:  # scores and timelines from one pass of the critic
+            scored = method.rank(ranked)
+        if not scored.scores:
             raise ValueError(f"none of the {len(names)} demos to rank can be scored: "
                              + "; ".join(f"{k}: {v}" for k, v in list(metrics["skipped_demos"].items())[:5]))
-        ranking = Ranking.from_scores(method.name, scores)
-        timelines = method.timelines(ranked) if hasattr(method, "timelines") else []
+        ranking = Ranking.from_scores(method.name, scored.scores)
+        timelines = scored.timelines
         beat.check()
         metrics.update({
             "ranked_demos": len(ranking.scores),

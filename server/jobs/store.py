@@ -13,7 +13,7 @@ import secrets
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import timedelta
-from typing import Any, Protocol
+from typing import Any
 
 from sqlalchemy import delete, insert, or_, select, update
 from sqlalchemy.orm import Session
@@ -30,6 +30,7 @@ from server.models import (
     SegmentScore,
     utcnow,
 )
+from worker.l2d.data import DemoScore, SegmentScores
 
 SELECTED_KEY = "discern_selected"
 """The filter key every export adds: the demos it selected."""
@@ -147,22 +148,6 @@ def release(database: Database, claim: Claim, reason: str) -> bool:
         return result.rowcount == 1
 
 
-class ScoreLike(Protocol):
-    demo: str
-    score: float
-    fraction_good: float | None
-    label: str | None
-    tiebreak: float
-
-
-class TimelineLike(Protocol):
-    demo: str
-    starts: Any
-    ends: Any
-    critic: Any
-    labels: Sequence[str]
-
-
 def _label(value: str | None) -> Label | None:
     return Label(value) if value in Label._value2member_map_ else None
 
@@ -171,8 +156,8 @@ def _batches(rows: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
     return [rows[i:i + _INSERT_BATCH] for i in range(0, len(rows), _INSERT_BATCH)]
 
 
-def finish_ranking(database: Database, claim: Claim, ranking: Sequence[ScoreLike],
-                   timelines: Sequence[TimelineLike], *, output_key: str | None, output_bytes: int | None,
+def finish_ranking(database: Database, claim: Claim, ranking: Sequence[DemoScore],
+                   timelines: Sequence[SegmentScores], *, output_key: str | None, output_bytes: int | None,
                    metrics: dict[str, Any], undo: Callable[[], None] | None = None) -> None:
     """Store a ranking (best first), its per-segment scores and the model, and mark the job succeeded, in one
     transaction. `undo` runs if that transaction does not commit (to remove the model blob again)."""

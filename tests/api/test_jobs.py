@@ -254,6 +254,37 @@ def test_train_rank_timelines_score_and_export(jobs: Jobs, demo_file: Path, othe
     assert jobs.get(f"/jobs/{scored['id']}/ranking").json()["total"] == 5
 
 
+def test_a_ranking_job_puts_each_ranked_segment_through_the_critic_once(jobs: Jobs, demo_file: Path,
+                                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Its scores and its stored timelines come from one pass: counting the segments the trained (or loaded)
+    critic scores while the job ranks, a second pass for the timelines would double them."""
+    from worker.l2d.pipeline import L2D
+
+    scored: list[int] = []
+
+    def count(model: L2D) -> L2D:
+        for member in model.members:
+            member.critic.register_forward_hook(lambda module, inputs, output: scored.append(len(output)))
+        return model
+
+    fit, load = L2D.fit, L2D.load.__func__  # type: ignore[attr-defined]
+    monkeypatch.setattr(L2D, "fit", lambda self, *args, **kwargs: count(fit(self, *args, **kwargs)))
+    monkeypatch.setattr(L2D, "load", classmethod(lambda cls, *args, **kwargs: count(load(cls, *args, **kwargs))))
+
+    def run(body: dict) -> dict:
+        scored.clear()
+        job = jobs.submit(body)
+        jobs.queue.run_pending()
+        done = jobs.job(job["id"])
+        assert done["status"] == "succeeded", done["error"]
+        assert done["metrics"]["segments"] > 0 and sum(scored) == done["metrics"]["segments"]
+        return done
+
+    dataset = _labeled(jobs, demo_file)
+    trained = run({"dataset_id": dataset["id"], "hyperparameters": SMALL})
+    run({"kind": "score", "model_job_id": trained["id"], "dataset_id": dataset["id"]})  # with the saved model
+
+
 def test_train_on_one_dataset_rank_another_with_the_preference_baseline(jobs: Jobs, demo_file: Path,
                                                                         other_demo_file: Path) -> None:
     dataset = _labeled(jobs, demo_file)

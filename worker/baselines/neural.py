@@ -16,7 +16,7 @@ import torch
 
 from worker.l2d.config import L2DConfig
 from worker.l2d.contrastive import TripletSampler, train_encoder
-from worker.l2d.data import RANK, Demo, DemoScore, ProgressFn
+from worker.l2d.data import RANK, Demo, DemoScore, ProgressFn, WholeDemoScores
 from worker.l2d.encoder import SegmentEncoder
 from worker.l2d.features import FeatureSpec, Normalizer
 from worker.l2d.pipeline import L2D, check_labels, resolve_device, with_cpu_threads
@@ -36,7 +36,7 @@ class PreferenceRanker(L2D):
         super().__init__(preference_config(config))
 
 
-class ContrastiveRanker:
+class ContrastiveRanker(WholeDemoScores):
     name = "contrastive"
 
     def __init__(self, config: L2DConfig | None = None):

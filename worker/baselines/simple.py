@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from worker.l2d.data import LABELS, RANK, Demo, DemoScore, ProgressFn
+from worker.l2d.data import LABELS, RANK, Demo, DemoScore, ProgressFn, WholeDemoScores
 
 
 def _check_demos(demos: Sequence[Demo], *, allow_empty: bool) -> None:
@@ -34,7 +34,7 @@ def _uniform(seed: int, name: str) -> float:
     return float(np.random.default_rng([seed, zlib.crc32(name.encode())]).random())
 
 
-class _NoTraining:
+class _NoTraining(WholeDemoScores):
     """Methods that learn nothing from labels: fit only checks its input and reports completion."""
 
     name: str

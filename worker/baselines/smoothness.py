@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from worker.baselines.simple import _check_demos
-from worker.l2d.data import Demo, DemoScore, ProgressFn
+from worker.l2d.data import Demo, DemoScore, ProgressFn, WholeDemoScores
 from worker.motion import (
     CONTROL_RATE_HZ,
     HIGH_FREQUENCY_HZ,
@@ -58,7 +58,7 @@ def file_control_rate(env_args: Mapping[str, Any] | None, default: float = CONTR
     return rate if math.isfinite(rate) and 0 < rate <= MAX_CONTROL_RATE_HZ else default
 
 
-class _Smoothness:
+class _Smoothness(WholeDemoScores):
     """What the three share: no training, positions read from one obs key, one number per demo."""
 
     name: str

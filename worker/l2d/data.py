@@ -49,6 +49,26 @@ class DemoScore:
 
 
 @dataclass
+class SegmentScores:
+    """One demo's score timeline: segment [start, end) frames, critic score and GMM label per segment."""
+
+    demo: str
+    starts: np.ndarray
+    ends: np.ndarray
+    critic: np.ndarray
+    labels: list[str]
+
+
+@dataclass(frozen=True)
+class Scored:
+    """What `rank` returns: each demo's score and, where the method scores segments (L2D and the preference
+    baseline), each demo's timeline, from one pass, so a caller that stores both runs the critic once."""
+
+    scores: list[DemoScore]
+    timelines: list[SegmentScores] = field(default_factory=list)
+
+
+@dataclass
 class Ranking:
     """Scores of a set of demos, best first, and the top-K selection."""
 
@@ -146,10 +166,23 @@ ProgressFn = Callable[[float, str], None]  # (fraction done 0..1, message)
 
 
 class RankingMethod(Protocol):
-    """What L2D and every baseline offer: fit on labeled demos, score any demos (higher is better)."""
+    """What L2D and every baseline offer: fit on labeled demos, score any demos (higher is better); `rank`
+    gives the scores with the timelines behind them, `score` the scores alone."""
 
     name: str
 
-    def fit(self, labeled: Sequence[Demo], *, progress: ProgressFn | None = None) -> None: ...
+    def fit(self, labeled: Sequence[Demo], *, progress: ProgressFn | None = None) -> object: ...
 
     def score(self, demos: Sequence[Demo]) -> list[DemoScore]: ...
+
+    def rank(self, demos: Sequence[Demo]) -> Scored: ...
+
+
+class WholeDemoScores:
+    """For methods that judge each demo whole: no segments, so `rank` is their scores without timelines."""
+
+    def score(self, demos: Sequence[Demo]) -> list[DemoScore]:
+        raise NotImplementedError
+
+    def rank(self, demos: Sequence[Demo]) -> Scored:
+        return Scored(self.score(demos))

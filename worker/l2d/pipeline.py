@@ -5,9 +5,10 @@ segment's score is the members' mean standardised critic score, and the GMM is f
 act on the demo scores (evidence.py): label-weighted task cues join them, the critic counting only as far as the
 ranked people resemble the labelled ones, and scores spread over style neighbours.
 
-`L2D(config).fit(labeled_demos)` trains; `.score(demos)` rates any demos with the same obs keys (higher is
-better); `.timelines(demos)` gives each demo's per-segment scores; `.save(dir)` / `L2D.load(dir)` keep a trained
-model so one trained on one file scores another.
+`L2D(config).fit(labeled_demos)` trains; `.rank(demos)` rates any demos with the same obs keys (higher is
+better) together with each demo's per-segment scores, from one pass of the critic; `.score(demos)` and
+`.timelines(demos)` give either alone; `.save(dir)` / `L2D.load(dir)` keep a trained model so one trained on
+one file scores another.
 """
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ from worker.l2d.data import (
     DemoScore,
     NotEnoughLabels,
     ProgressFn,
+    Scored,
+    SegmentScores,
     check_labels,
 )
 from worker.l2d.ensemble import train_members
@@ -37,7 +40,6 @@ from worker.l2d.features import FeatureSpec, Normalizer
 from worker.l2d.gmm import QualityGMM
 from worker.l2d.member import Member, build_networks, member_steps
 from worker.l2d.scoring import (
-    SegmentScores,
     critic_scores,
     fraction_good_scores,
     mean_critic_scores,
@@ -153,11 +155,12 @@ class L2D:
         return timelines(names, features, self.members, self.gmm or _NoGMM(),
                          self.config.segment_length, self.config.gmm_segments_factor, self.device)
 
-    def score(self, demos: Sequence[Demo]) -> list[DemoScore]:
+    def rank(self, demos: Sequence[Demo]) -> Scored:
+        """Each demo's score and the timeline it comes from, the critic run once over the demos' segments."""
         if self.gmm is None:
             raise RuntimeError("the model is not trained: call fit() or load() first")
         if not demos:
-            return []
+            return Scored([], [])
         lines = self.timelines(demos)
         if self.config.scoring == "rank_gmm":
             scores = rank_gmm_scores(lines, self.gmm, self.demo_gmm, self.reference_scores)
@@ -165,7 +168,10 @@ class L2D:
             scores = fraction_good_scores(lines, self.gmm)
         else:
             scores = mean_critic_scores(lines, self.gmm)
-        return self._with_departures(demos, scores)
+        return Scored(self._with_departures(demos, scores), lines)
+
+    def score(self, demos: Sequence[Demo]) -> list[DemoScore]:
+        return self.rank(demos).scores
 
     def _with_departures(self, demos: Sequence[Demo], scores: list[DemoScore]) -> list[DemoScore]:
         """The critic's demo scores joined by the weighted task cues and spread over style neighbours

@@ -16,26 +16,14 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from worker.l2d.data import RANK, DemoScore
+from worker.l2d.data import RANK, DemoScore, SegmentScores
 from worker.l2d.gmm import QualityGMM
 from worker.l2d.member import Member
 from worker.l2d.segments import SegmentBank, scoring_starts
-
-
-@dataclass
-class SegmentScores:
-    """One demo's score timeline: segment [start, end) frames, critic score and GMM label per segment."""
-
-    demo: str
-    starts: np.ndarray
-    ends: np.ndarray
-    critic: np.ndarray
-    labels: list[str]
 
 
 @torch.no_grad()
