@@ -12,7 +12,7 @@ import torch
 from worker.l2d.config import L2DConfig
 from worker.l2d.contrastive import SegmentPool, TripletSampler
 from worker.l2d.critic import QualityCritic, bradley_terry_loss
-from worker.l2d.data import Demo, DemoScore, Ranking, labels_from_masks
+from worker.l2d.data import Demo, DemoScore, Ranking, labels_from_masks, labels_of
 from worker.l2d.encoder import SegmentEncoder
 from worker.l2d.features import FeatureSpec, Normalizer, position_encoding
 from worker.l2d.gmm import QualityGMM, map_components_by_mean
@@ -265,10 +265,10 @@ def test_scoring_covers_a_demo_with_ceil_T_over_L_times_k_segments():
 def test_labels_need_two_levels_with_enough_demos():
     demos = [Demo(f"demo_{i}", {}, np.zeros((1, 1)), label) for i, label in enumerate(["good"] * 3 + ["bad"])]
     with pytest.raises(NotEnoughLabels, match="at least 2 demos per labeled level; have 1 bad"):
-        check_labels(demos, 2)
+        check_labels(labels_of(demos), 2)
     with pytest.raises(NotEnoughLabels, match="at least two quality levels"):
-        check_labels(demos[:3], 2)
-    assert check_labels(demos + [Demo("demo_9", {}, np.zeros((1, 1)), "bad")], 2) == {"good": 3, "bad": 2}
+        check_labels(labels_of(demos[:3]), 2)
+    assert check_labels(labels_of(demos + [Demo("demo_9", {}, np.zeros((1, 1)), "bad")]), 2) == {"good": 3, "bad": 2}
 
 
 def test_mask_labels_accept_both_spellings_and_refuse_contradictions():

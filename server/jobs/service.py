@@ -86,12 +86,10 @@ def _label_snapshot(session: Session, dataset: Dataset) -> dict[str, str]:
 
 def _check_labels(snapshot: dict[str, str], config: L2DConfig, dataset: Dataset) -> None:
     """The library's own rule (fewer than two quality levels, or too few demos per level), as a 422."""
-    from worker.l2d.data import Demo as MethodDemo
     from worker.l2d.data import NotEnoughLabels, check_labels
 
-    demos = [MethodDemo(name, {}, None, label) for name, label in snapshot.items()]  # type: ignore[arg-type]
     try:
-        check_labels(demos, config.min_demos_per_level)
+        check_labels(snapshot, config.min_demos_per_level)
     except NotEnoughLabels as exc:
         raise Unprocessable(f"dataset {dataset.id} ({dataset.name!r}) cannot train a model: {exc}") from None
 

@@ -16,7 +16,7 @@ import torch
 
 from worker.l2d.config import L2DConfig
 from worker.l2d.contrastive import TripletSampler, train_encoder
-from worker.l2d.data import RANK, Demo, DemoScore, ProgressFn, WholeDemoScores
+from worker.l2d.data import RANK, Demo, DemoScore, ProgressFn, WholeDemoScores, labels_of
 from worker.l2d.encoder import SegmentEncoder
 from worker.l2d.features import FeatureSpec, Normalizer
 from worker.l2d.pipeline import L2D, check_labels, resolve_device, with_cpu_threads
@@ -50,7 +50,7 @@ class ContrastiveRanker(WholeDemoScores):
     @with_cpu_threads
     def fit(self, labeled: Sequence[Demo], *, progress: ProgressFn | None = None) -> ContrastiveRanker:
         cfg = self.config
-        seen = check_labels(labeled, cfg.min_demos_per_level)
+        seen = check_labels(labels_of(labeled), cfg.min_demos_per_level)
         rng = np.random.default_rng(cfg.seed)
         torch.manual_seed(cfg.seed)
         self.normalizer = Normalizer.fit([self.spec.raw(d) for d in labeled])

@@ -142,13 +142,20 @@ class NotEnoughLabels(ValueError):
     """
 
 
-def check_labels(demos: Sequence[Demo], min_per_level: int) -> dict[str, int]:
-    """Counts per label; NotEnoughLabels unless two levels have at least `min_per_level` demos each."""
+def labels_of(demos: Sequence[Demo]) -> dict[str, str | None]:
+    """Each demo's label by its name: what `check_labels` judges."""
+    return {demo.name: demo.label for demo in demos}
+
+
+def check_labels(labels: Mapping[str, str | None], min_per_level: int) -> dict[str, int]:
+    """Counts per label of the demos named in `labels` (demo name -> label); NotEnoughLabels unless two levels
+    have at least `min_per_level` demos each. It takes labels, not demos, so the API checks a job's label
+    snapshot by the same rule before any demo is loaded."""
     counts = {label: 0 for label in RANK}
-    for demo in demos:
-        if demo.label not in RANK:
-            raise NotEnoughLabels(f"{demo.name} has no quality label (got {demo.label!r})")
-        counts[demo.label] += 1
+    for name, label in labels.items():
+        if label not in RANK:
+            raise NotEnoughLabels(f"{name} has no quality label (got {label!r})")
+        counts[label] += 1
     usable = {label: n for label, n in counts.items() if n > 0}
     if len(usable) < 2:
         have = ", ".join(f"{n} {label}" for label, n in usable.items()) or "none"

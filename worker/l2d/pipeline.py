@@ -33,6 +33,7 @@ from worker.l2d.data import (
     Scored,
     SegmentScores,
     check_labels,
+    labels_of,
 )
 from worker.l2d.ensemble import train_members
 from worker.l2d.evidence import LabelledEvidence, combine, fit_evidence
@@ -108,7 +109,7 @@ class L2D:
     @with_cpu_threads
     def fit(self, labeled: Sequence[Demo], *, progress: ProgressFn | None = None) -> L2D:
         cfg = self.config
-        self.labels_seen = check_labels(labeled, cfg.min_demos_per_level)
+        self.labels_seen = check_labels(labels_of(labeled), cfg.min_demos_per_level)
         total = cfg.ensemble_size * member_steps(cfg) + 1
 
         def report(done: int, message: str) -> None:
