@@ -123,14 +123,15 @@ class Dataset(Base):
     created_by: Mapped[str] = mapped_column(String(100))
 
     # passive_deletes: ON DELETE CASCADE removes children the session has not loaded.
-    demos: Mapped[list[Demo]] = relationship(back_populates="dataset", cascade="all, delete-orphan",
-                                             passive_deletes=True, order_by="Demo.number")
+    demos: Mapped[list[IndexedDemo]] = relationship(back_populates="dataset", cascade="all, delete-orphan",
+                                                    passive_deletes=True, order_by="IndexedDemo.number")
     filter_keys: Mapped[list[FilterKey]] = relationship(back_populates="dataset", cascade="all, delete-orphan",
                                                         passive_deletes=True, order_by="FilterKey.name")
 
 
-class Demo(Base):
-    """One demo_N group of a dataset, indexed from shapes and attributes only."""
+class IndexedDemo(Base):
+    """One demo_N group of a dataset, indexed from shapes and attributes only (not `worker.l2d.data.Demo`, the
+    arrays the method reads)."""
 
     __tablename__ = "demos"
     __table_args__ = (
@@ -276,8 +277,9 @@ class RankedDemo(Base):
     tiebreak: Mapped[float] = mapped_column(Float, default=0.0)
 
 
-class SegmentScore(Base):
-    """One scored segment of a ranked demo: frames [start_frame, end_frame), critic score, GMM component."""
+class RankedSegment(Base):
+    """One scored segment of a ranked demo: frames [start_frame, end_frame), critic score, GMM component (a row of
+    the `worker.l2d.data.SegmentScores` timeline the job stored)."""
 
     __tablename__ = "segment_scores"
 

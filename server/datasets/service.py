@@ -18,7 +18,7 @@ from server.blobstore import BlobStore
 from server.datasets.upload import StagedUpload
 from server.db import after_commit, after_rollback
 from server.errors import Conflict, NotFound, Unprocessable
-from server.models import Dataset, Demo, FilterKey, FilterKeyDemo, Label
+from server.models import Dataset, FilterKey, FilterKeyDemo, IndexedDemo, Label
 from worker.demofile import DemoFile, DemoFileError, DemoInfo, FileLimits, demo_sort_key, validate
 
 OPERATOR_KEY = re.compile(r".+_operator_\d+")
@@ -110,7 +110,7 @@ def add_dataset(session: Session, blobs: BlobStore, staged: StagedUpload, princi
             session.add(dataset)
             session.flush()
             demos = [
-                Demo(
+                IndexedDemo(
                     dataset_id=dataset.id,
                     name=info.name,
                     number=demo_sort_key(info.name),
@@ -155,8 +155,8 @@ def get_dataset(session: Session, dataset_id: int) -> Dataset:
 
 def sources_of(session: Session, dataset_ids: list[int]) -> dict[int, list[str]]:
     rows = session.execute(
-        select(Demo.dataset_id, Demo.source)
-        .where(Demo.dataset_id.in_(dataset_ids), Demo.source.is_not(None))
+        select(IndexedDemo.dataset_id, IndexedDemo.source)
+        .where(IndexedDemo.dataset_id.in_(dataset_ids), IndexedDemo.source.is_not(None))
         .distinct()
     )
     found: dict[int, list[str]] = {i: [] for i in dataset_ids}
@@ -169,8 +169,8 @@ def label_counts_of(session: Session, dataset_ids: list[int]) -> dict[int, dict[
     """Per dataset: demos per label, `unlabeled` and `total`, in one grouped query for a whole list."""
     found: dict[int, dict[str, int]] = {i: {label.value: 0 for label in Label} | {"unlabeled": 0}
                                         for i in dataset_ids}
-    rows = session.execute(select(Demo.dataset_id, Demo.label, func.count()).where(Demo.dataset_id.in_(dataset_ids))
-                           .group_by(Demo.dataset_id, Demo.label))
+    rows = session.execute(select(IndexedDemo.dataset_id, IndexedDemo.label, func.count()).where(IndexedDemo.dataset_id.in_(dataset_ids))
+                           .group_by(IndexedDemo.dataset_id, IndexedDemo.label))
     for dataset_id, label, count in rows:
         found[dataset_id][label.value if label is not None else "unlabeled"] = int(count)
     return {i: counts | {"total": sum(counts.values())} for i, counts in found.items()}

@@ -14,16 +14,16 @@ from sqlalchemy.orm import Session
 from server.blobstore import BlobStore
 from server.datasets.service import get_dataset
 from server.errors import NotFound, PayloadTooLarge, Unprocessable
-from server.models import Dataset, Demo, FilterKey, FilterKeyDemo, Label
+from server.models import Dataset, FilterKey, FilterKeyDemo, IndexedDemo, Label
 from worker.demofile import DemoFile
 
 SORT_KEYS = ("name", "length", "label", "source")
 # Labels sort best first; unlabeled demos come last either way.
-_LABEL_RANK = case({Label.good.value: 0, Label.okay.value: 1, Label.bad.value: 2}, value=Demo.label, else_=3)
+_LABEL_RANK = case({Label.good.value: 0, Label.okay.value: 1, Label.bad.value: 2}, value=IndexedDemo.label, else_=3)
 
 
-def get_demo(session: Session, dataset_id: int, name: str) -> Demo:
-    demo = session.scalars(select(Demo).where(Demo.dataset_id == dataset_id, Demo.name == name)).one_or_none()
+def get_demo(session: Session, dataset_id: int, name: str) -> IndexedDemo:
+    demo = session.scalars(select(IndexedDemo).where(IndexedDemo.dataset_id == dataset_id, IndexedDemo.name == name)).one_or_none()
     if demo is None:
         get_dataset(session, dataset_id)  # 404 for the dataset first, when that is what is missing
         raise NotFound(f"dataset {dataset_id} has no demo {name!r}")
@@ -44,20 +44,20 @@ def demo_filters(session: Session, dataset: Dataset, *, labels: list[Label], unl
 
     `labels` and `unlabeled=true` add up (good or unlabeled); `unlabeled=false` alone means labeled only.
     """
-    conditions: list[ColumnElement[bool]] = [Demo.dataset_id == dataset.id]
+    conditions: list[ColumnElement[bool]] = [IndexedDemo.dataset_id == dataset.id]
     if labels and unlabeled:
-        conditions.append(Demo.label.in_(labels) | Demo.label.is_(None))
+        conditions.append(IndexedDemo.label.in_(labels) | IndexedDemo.label.is_(None))
     elif labels:
-        conditions.append(Demo.label.in_(labels))
+        conditions.append(IndexedDemo.label.in_(labels))
     elif unlabeled is True:
-        conditions.append(Demo.label.is_(None))
+        conditions.append(IndexedDemo.label.is_(None))
     elif unlabeled is False:
-        conditions.append(Demo.label.is_not(None))
+        conditions.append(IndexedDemo.label.is_not(None))
     if source is not None:
-        conditions.append(Demo.source == source)
+        conditions.append(IndexedDemo.source == source)
     if filter_key is not None:
         key_id = filter_key_id(session, dataset, filter_key)
-        conditions.append(Demo.id.in_(select(FilterKeyDemo.demo_id).where(FilterKeyDemo.filter_key_id == key_id)))
+        conditions.append(IndexedDemo.id.in_(select(FilterKeyDemo.demo_id).where(FilterKeyDemo.filter_key_id == key_id)))
     return conditions
 
 
@@ -72,34 +72,34 @@ def list_demos(
     unlabeled: bool | None,
     source: str | None,
     filter_key: str | None,
-) -> tuple[list[Demo], int]:
+) -> tuple[list[IndexedDemo], int]:
     """One page of demos and the number matching the filters (`demo_filters`)."""
     dataset = get_dataset(session, dataset_id)
-    query = select(Demo).where(*demo_filters(session, dataset, labels=labels, unlabeled=unlabeled, source=source,
+    query = select(IndexedDemo).where(*demo_filters(session, dataset, labels=labels, unlabeled=unlabeled, source=source,
                                              filter_key=filter_key))
     total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
     descending = sort.startswith("-")
     key = sort.lstrip("-")
-    column: Any = {"name": Demo.number, "length": Demo.length, "label": _LABEL_RANK, "source": Demo.source}[key]
+    column: Any = {"name": IndexedDemo.number, "length": IndexedDemo.length, "label": _LABEL_RANK, "source": IndexedDemo.source}[key]
     order = []
     if key == "label":  # unlabeled last in both directions
-        order.append((Demo.label.is_(None)).asc())
+        order.append((IndexedDemo.label.is_(None)).asc())
     if key == "source":
-        order.append((Demo.source.is_(None)).asc())
+        order.append((IndexedDemo.source.is_(None)).asc())
     order.append(column.desc() if descending else column.asc())
-    order.append(Demo.number.desc() if descending and key == "name" else Demo.number.asc())
+    order.append(IndexedDemo.number.desc() if descending and key == "name" else IndexedDemo.number.asc())
     items = list(session.scalars(query.order_by(*order).offset(offset).limit(limit)))
     return items, total
 
 
-def demo_filter_keys(session: Session, demo: Demo) -> list[str]:
+def demo_filter_keys(session: Session, demo: IndexedDemo) -> list[str]:
     return list(session.scalars(
         select(FilterKey.name).join(FilterKeyDemo, FilterKeyDemo.filter_key_id == FilterKey.id)
         .where(FilterKeyDemo.demo_id == demo.id).order_by(FilterKey.name)
     ))
 
 
-def _available(demo: Demo, f: DemoFile) -> list[str]:
+def _available(demo: IndexedDemo, f: DemoFile) -> list[str]:
     info = f.info(demo.name)
     keys = ["actions"] + [f"obs/{k}" for k in info.obs]
     keys += [k for k, present in (("rewards", info.has_rewards), ("dones", info.has_dones),
@@ -129,7 +129,7 @@ class Window:
         return range(self.start, self.stop, self.stride)
 
 
-def trajectory(blobs: BlobStore, dataset: Dataset, demo: Demo, keys: list[str], window: Window,
+def trajectory(blobs: BlobStore, dataset: Dataset, demo: IndexedDemo, keys: list[str], window: Window,
                max_values: int) -> dict[str, Any]:
     """Arrays of one demo, the window's steps only, for plotting.
 
@@ -167,13 +167,13 @@ def trajectory(blobs: BlobStore, dataset: Dataset, demo: Demo, keys: list[str], 
             "stop": window.stop, "steps": list(window.steps), "arrays": arrays}
 
 
-def image_keys(demo: Demo) -> list[str]:
+def image_keys(demo: IndexedDemo) -> list[str]:
     """The demo's obs keys that hold frames: (T, H, W, 3) colour or (T, H, W) / (T, H, W, 1) grey uint8."""
     return [k for k, v in demo.obs.items() if v.get("dtype") == "uint8" and (
         len(v["shape"]) == 2 or (len(v["shape"]) == 3 and v["shape"][-1] in (1, 3)))]
 
 
-def frame_jpeg(blobs: BlobStore, dataset: Dataset, demo: Demo, key: str, step: int, max_bytes: int,
+def frame_jpeg(blobs: BlobStore, dataset: Dataset, demo: IndexedDemo, key: str, step: int, max_bytes: int,
                quality: int = 90) -> bytes:
     """One image observation of one step, as JPEG, for the demo view (its own small request per frame, so a
     long demo's video is never one huge JSON array). A frame larger than `max_bytes` is refused unread."""

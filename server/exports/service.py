@@ -29,7 +29,7 @@ from server.jobs.service import (
     stored_output,
 )
 from server.jobs.store import SELECTED_KEY
-from server.models import Dataset, Demo, Job, JobKind, RankedDemo
+from server.models import Dataset, IndexedDemo, Job, JobKind, RankedDemo
 from worker.demofile import abbreviated
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
@@ -44,7 +44,7 @@ def _source_job(session: Session, job_id: int) -> Job:
 
 def _select(session: Session, job: Job, dataset: Dataset, body: ExportCreate) -> tuple[list[str], dict[str, Any]]:
     """The chosen demo names, in the order they are written, and the rule as stored."""
-    ranked = (select(Demo.name).join(RankedDemo, RankedDemo.demo_id == Demo.id)
+    ranked = (select(IndexedDemo.name).join(RankedDemo, RankedDemo.demo_id == IndexedDemo.id)
               .where(RankedDemo.job_id == job.id).order_by(RankedDemo.rank))
     if body.top_k is not None:
         return list(session.scalars(ranked.limit(body.top_k))), {"top_k": body.top_k}
@@ -59,7 +59,7 @@ def _select(session: Session, job: Job, dataset: Dataset, body: ExportCreate) ->
     duplicates = sorted((d for d, n in Counter(body.demos).items() if n > 1), key=str)
     if duplicates:
         raise Unprocessable(f"demos: listed more than once: {abbreviated(duplicates)}")
-    known = set(session.scalars(select(Demo.name).where(Demo.dataset_id == dataset.id)))
+    known = set(session.scalars(select(IndexedDemo.name).where(IndexedDemo.dataset_id == dataset.id)))
     unknown = [d for d in body.demos if d not in known]
     if unknown:
         raise Unprocessable(f"demos: dataset {dataset.id} ({dataset.name!r}) has no demos {abbreviated(unknown)}")

@@ -23,12 +23,12 @@ from server.jobs.queue import JobQueue
 from server.jobs.schemas import JobCreate
 from server.models import (
     Dataset,
-    Demo,
+    IndexedDemo,
     Job,
     JobKind,
     JobStatus,
     RankedDemo,
-    SegmentScore,
+    RankedSegment,
     utcnow,
 )
 from worker.demofile import demo_sort_key
@@ -42,8 +42,8 @@ RANKING_SORT = {
     "rank": RankedDemo.rank,
     "score": RankedDemo.score,
     "fraction_good": RankedDemo.fraction_good,
-    "name": Demo.number,
-    "length": Demo.length,
+    "name": IndexedDemo.number,
+    "length": IndexedDemo.length,
 }
 
 
@@ -68,9 +68,9 @@ def _check_obs_keys(dataset: Dataset, keys: tuple[str, ...] | list[str], why: st
 
 
 def _demos_to_rank(session: Session, dataset: Dataset, scope: str) -> list[str]:
-    query = select(Demo.name).where(Demo.dataset_id == dataset.id).order_by(Demo.number)
+    query = select(IndexedDemo.name).where(IndexedDemo.dataset_id == dataset.id).order_by(IndexedDemo.number)
     if scope == "unlabeled":
-        query = query.where(Demo.label.is_(None))
+        query = query.where(IndexedDemo.label.is_(None))
     names = list(session.scalars(query))
     if not names:
         raise Unprocessable(f"dataset {dataset.id} ({dataset.name!r}) has no unlabeled demos to rank; "
@@ -79,8 +79,8 @@ def _demos_to_rank(session: Session, dataset: Dataset, scope: str) -> list[str]:
 
 
 def _label_snapshot(session: Session, dataset: Dataset) -> dict[str, str]:
-    rows = session.execute(select(Demo.name, Demo.label).where(Demo.dataset_id == dataset.id,
-                                                              Demo.label.is_not(None)))
+    rows = session.execute(select(IndexedDemo.name, IndexedDemo.label).where(IndexedDemo.dataset_id == dataset.id,
+                                                              IndexedDemo.label.is_not(None)))
     return {name: label.value for name, label in sorted(rows, key=lambda r: demo_sort_key(r[0]))}
 
 
@@ -256,32 +256,32 @@ def ranked_dataset_id(job: Job) -> int:
 
 
 def ranking(session: Session, job_id: int, *, offset: int, limit: int, sort: str
-            ) -> tuple[Job, list[tuple[RankedDemo, Demo]], int]:
+            ) -> tuple[Job, list[tuple[RankedDemo, IndexedDemo]], int]:
     job = ranking_job(session, job_id)
     total = session.scalar(select(func.count()).select_from(RankedDemo).where(RankedDemo.job_id == job_id)) or 0
     descending = sort.startswith("-")
     column = RANKING_SORT[sort.lstrip("-")]
     order = [column.desc() if descending else column.asc(), RankedDemo.rank.asc()]
     rows = session.execute(
-        select(RankedDemo, Demo).join(Demo, Demo.id == RankedDemo.demo_id)
+        select(RankedDemo, IndexedDemo).join(IndexedDemo, IndexedDemo.id == RankedDemo.demo_id)
         .where(RankedDemo.job_id == job_id).order_by(*order).offset(offset).limit(limit)
     ).all()
     return job, [(r, d) for r, d in rows], total
 
 
-def segments(session: Session, job_id: int, demo_name: str) -> tuple[RankedDemo, Demo, list[SegmentScore]]:
+def segments(session: Session, job_id: int, demo_name: str) -> tuple[RankedDemo, IndexedDemo, list[RankedSegment]]:
     job = ranking_job(session, job_id)
     row = session.execute(
-        select(RankedDemo, Demo).join(Demo, Demo.id == RankedDemo.demo_id)
-        .where(RankedDemo.job_id == job_id, Demo.name == demo_name)
+        select(RankedDemo, IndexedDemo).join(IndexedDemo, IndexedDemo.id == RankedDemo.demo_id)
+        .where(RankedDemo.job_id == job_id, IndexedDemo.name == demo_name)
     ).one_or_none()
     if row is None:
         get_dataset(session, ranked_dataset_id(job))
         raise NotFound(f"demo {demo_name!r} is not in job {job_id}'s ranking")
     ranked, demo = row
-    found = list(session.scalars(select(SegmentScore).where(SegmentScore.job_id == job_id,
-                                                            SegmentScore.demo_id == demo.id)
-                                 .order_by(SegmentScore.index)))
+    found = list(session.scalars(select(RankedSegment).where(RankedSegment.job_id == job_id,
+                                                            RankedSegment.demo_id == demo.id)
+                                 .order_by(RankedSegment.index)))
     return ranked, demo, found
 
 

@@ -21,13 +21,13 @@ from sqlalchemy.orm import Session
 from server.db import Database, after_rollback
 from server.models import (
     Dataset,
-    Demo,
+    IndexedDemo,
     Job,
     JobKind,
     JobStatus,
     Label,
     RankedDemo,
-    SegmentScore,
+    RankedSegment,
     utcnow,
 )
 from worker.l2d.data import DemoScore, SegmentScores
@@ -166,12 +166,12 @@ def finish_ranking(database: Database, claim: Claim, ranking: Sequence[DemoScore
             after_rollback(session, undo)
         _settle(session, claim, JobStatus.succeeded, progress=1.0, message="done", metrics=metrics,
                 output_key=output_key, output_bytes=output_bytes)
-        ids = dict(session.execute(select(Demo.name, Demo.id).where(Demo.dataset_id == claim.ranked_dataset_id)).all())
+        ids = dict(session.execute(select(IndexedDemo.name, IndexedDemo.id).where(IndexedDemo.dataset_id == claim.ranked_dataset_id)).all())
         missing = [s.demo for s in ranking if s.demo not in ids]
         if missing:
             raise InputsGone(f"dataset {claim.ranked_dataset_id} no longer has demos {', '.join(missing[:5])}")
         session.execute(delete(RankedDemo).where(RankedDemo.job_id == claim.job_id))
-        session.execute(delete(SegmentScore).where(SegmentScore.job_id == claim.job_id))
+        session.execute(delete(RankedSegment).where(RankedSegment.job_id == claim.job_id))
         ranked = [
             {"job_id": claim.job_id, "demo_id": ids[s.demo], "rank": rank, "score": float(s.score),
              "fraction_good": None if s.fraction_good is None else float(s.fraction_good),
@@ -188,7 +188,7 @@ def finish_ranking(database: Database, claim: Claim, ranking: Sequence[DemoScore
                                                                 strict=True))
         ]
         for batch in _batches(segments):
-            session.execute(insert(SegmentScore), batch)
+            session.execute(insert(RankedSegment), batch)
 
 
 def finish_output(database: Database, claim: Claim, *, output_key: str, output_bytes: int,

@@ -16,7 +16,7 @@ from server.auth.service import Principal
 from server.datasets.service import get_dataset, label_counts_of
 from server.demos.service import filter_key_id, get_demo
 from server.errors import Unprocessable
-from server.models import Demo, FilterKeyDemo, Label, LabelEvent, utcnow
+from server.models import FilterKeyDemo, IndexedDemo, Label, LabelEvent, utcnow
 from worker.demofile import abbreviated
 from worker.l2d.data import MASK_LABELS
 
@@ -24,10 +24,10 @@ API = "api"
 
 
 def set_label(session: Session, dataset_id: int, demo_name: str, label: Label | None,
-              principal: Principal) -> tuple[Demo, LabelEvent]:
+              principal: Principal) -> tuple[IndexedDemo, LabelEvent]:
     """Record a labeling act (None clears) and make it the demo's label."""
     demo = session.scalars(
-        select(Demo).where(Demo.dataset_id == dataset_id, Demo.name == demo_name)
+        select(IndexedDemo).where(IndexedDemo.dataset_id == dataset_id, IndexedDemo.name == demo_name)
         .with_for_update().execution_options(populate_existing=True)
     ).one_or_none()
     if demo is None:
@@ -96,7 +96,7 @@ def import_from_masks(session: Session, dataset_id: int, mapping: dict[str, Labe
 
     # Lock every demo of the dataset in id order (the same order everywhere, so no deadlocks).
     demos = list(session.scalars(
-        select(Demo).where(Demo.dataset_id == dataset_id).order_by(Demo.id)
+        select(IndexedDemo).where(IndexedDemo.dataset_id == dataset_id).order_by(IndexedDemo.id)
         .with_for_update().execution_options(populate_existing=True)
     ))
     if conflicts:

@@ -35,7 +35,7 @@ from server.jobs.service import (
     ranking_job,
     stored_output,
 )
-from server.models import Demo, Job, JobKind, JobStatus, RankedDemo, SegmentScore
+from server.models import IndexedDemo, Job, JobKind, JobStatus, RankedDemo, RankedSegment
 from server.recordings.schemas import RecordingCreate
 from server.settings import Settings
 from worker.demofile import abbreviated
@@ -54,7 +54,7 @@ def _ranking_job(session: Session, job_id: int, error: type[ServiceError] = Unpr
 
 
 def _has_segments(session: Session, job_id: int) -> bool:
-    return session.scalar(select(SegmentScore.job_id).where(SegmentScore.job_id == job_id).limit(1)) is not None
+    return session.scalar(select(RankedSegment.job_id).where(RankedSegment.job_id == job_id).limit(1)) is not None
 
 
 def _check_demos(session: Session, job: Job, demos: list[str]) -> list[str]:
@@ -62,8 +62,8 @@ def _check_demos(session: Session, job: Job, demos: list[str]) -> list[str]:
     repeated = sorted(d for d, n in Counter(demos).items() if n > 1)
     if repeated:
         raise Unprocessable(f"demos: listed more than once: {abbreviated(repeated)}")
-    ranked = dict(session.execute(select(Demo.name, RankedDemo.rank).join(RankedDemo, RankedDemo.demo_id == Demo.id)
-                                  .where(RankedDemo.job_id == job.id, Demo.name.in_(demos))).all())
+    ranked = dict(session.execute(select(IndexedDemo.name, RankedDemo.rank).join(RankedDemo, RankedDemo.demo_id == IndexedDemo.id)
+                                  .where(RankedDemo.job_id == job.id, IndexedDemo.name.in_(demos))).all())
     unknown = [d for d in demos if d not in ranked]
     if unknown:
         raise Unprocessable(f"demos: not in job {job.id}'s ranking: {abbreviated(unknown)}")
@@ -162,8 +162,8 @@ def latest_for(session: Session, job_id: int, demo: str | None) -> Job:
     newest one still on its way (409 from `stored_file`); else 404 saying how to make one."""
     job = _ranking_job(session, job_id, NotFound, "")
     if demo is not None and session.scalar(
-            select(RankedDemo.rank).join(Demo, Demo.id == RankedDemo.demo_id)
-            .where(RankedDemo.job_id == job_id, Demo.name == demo)) is None:
+            select(RankedDemo.rank).join(IndexedDemo, IndexedDemo.id == RankedDemo.demo_id)
+            .where(RankedDemo.job_id == job_id, IndexedDemo.name == demo)) is None:
         raise NotFound(f"demo {demo!r} is not in job {job_id}'s ranking")
     wanted = None if demo is None else [demo]
     candidates = [r for r in session.scalars(select(Job).where(Job.kind == JobKind.recording,
@@ -182,11 +182,11 @@ def load_records(database: Database, job_id: int, demos: list[str] | None) -> li
     """What the worker draws, per demo best first: name, rank, score, fraction good, predicted label, and the
     segments' start and end frames, critic scores and GMM labels."""
     with database.transaction(write=False) as session:
-        query = (select(Demo.id, Demo.name, RankedDemo.rank, RankedDemo.score, RankedDemo.fraction_good,
-                        RankedDemo.label).join(RankedDemo, RankedDemo.demo_id == Demo.id)
+        query = (select(IndexedDemo.id, IndexedDemo.name, RankedDemo.rank, RankedDemo.score, RankedDemo.fraction_good,
+                        RankedDemo.label).join(RankedDemo, RankedDemo.demo_id == IndexedDemo.id)
                  .where(RankedDemo.job_id == job_id).order_by(RankedDemo.rank))
         if demos is not None:
-            query = query.where(Demo.name.in_(demos))
+            query = query.where(IndexedDemo.name.in_(demos))
         rows = session.execute(query).all()
         if demos is not None and len(rows) != len(demos):
             found = {r.name for r in rows}
@@ -194,10 +194,10 @@ def load_records(database: Database, job_id: int, demos: list[str] | None) -> li
                                    f"{abbreviated([d for d in demos if d not in found])}")
         if not rows:
             raise store.InputsGone(f"job {job_id}'s ranking is gone")
-        segments: dict[int, list[SegmentScore]] = {r.id: [] for r in rows}
-        for segment in session.scalars(select(SegmentScore)
-                                       .where(SegmentScore.job_id == job_id, SegmentScore.demo_id.in_(list(segments)))
-                                       .order_by(SegmentScore.demo_id, SegmentScore.index)):
+        segments: dict[int, list[RankedSegment]] = {r.id: [] for r in rows}
+        for segment in session.scalars(select(RankedSegment)
+                                       .where(RankedSegment.job_id == job_id, RankedSegment.demo_id.in_(list(segments)))
+                                       .order_by(RankedSegment.demo_id, RankedSegment.index)):
             segments[segment.demo_id].append(segment)
         return [
             {"name": r.name, "rank": r.rank, "score": r.score, "fraction_good": r.fraction_good,

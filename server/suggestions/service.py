@@ -21,7 +21,7 @@ from server.datasets.service import get_dataset
 from server.db import Database
 from server.demos.service import demo_filters
 from server.errors import PayloadTooLarge, Unprocessable
-from server.models import Demo, Label, SuggestedScore
+from server.models import IndexedDemo, Label, SuggestedScore
 from worker.methods import make_method, obs_keys_of
 from worker.suggested_order import suggest_order
 
@@ -60,14 +60,14 @@ def _is_computed(session: Session, dataset_id: int, method: str) -> bool:
 
 
 def _page(session: Session, dataset_id: int, method: str, filters: Filters, offset: int, limit: int
-          ) -> tuple[list[tuple[SuggestedScore, Demo]], int] | None:
+          ) -> tuple[list[tuple[SuggestedScore, IndexedDemo]], int] | None:
     """One page of the order, best first, with the listing's filters; None while it is not computed."""
     dataset = get_dataset(session, dataset_id)  # 404 first
     conditions = demo_filters(session, dataset, labels=filters.labels, unlabeled=filters.unlabeled,
                               source=filters.source, filter_key=filters.filter_key)  # 422 on a bad filter key
     if not _is_computed(session, dataset_id, method):
         return None
-    query = (select(SuggestedScore, Demo).join(Demo, Demo.id == SuggestedScore.demo_id)
+    query = (select(SuggestedScore, IndexedDemo).join(IndexedDemo, IndexedDemo.id == SuggestedScore.demo_id)
              .where(SuggestedScore.dataset_id == dataset_id, SuggestedScore.method == method, *conditions))
     total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
     rows = session.execute(query.order_by(SuggestedScore.rank).offset(offset).limit(limit)).all()
@@ -82,8 +82,8 @@ def _plan(session: Session, dataset_id: int, method: str, max_values: int) -> Pl
     if missing:
         raise Unprocessable(f"method: {method} reads obs/{', obs/'.join(missing)}, which dataset {dataset.id} "
                             f"({dataset.name!r}) lacks; it has: {', '.join(sorted(dataset.obs_keys)) or 'none'}")
-    demos = session.execute(select(Demo.name, Demo.id, Demo.number, Demo.length, Demo.obs, Demo.action)
-                            .where(Demo.dataset_id == dataset_id)).all()
+    demos = session.execute(select(IndexedDemo.name, IndexedDemo.id, IndexedDemo.number, IndexedDemo.length, IndexedDemo.obs, IndexedDemo.action)
+                            .where(IndexedDemo.dataset_id == dataset_id)).all()
     values = sum(
         row.length * (math.prod(row.action["shape"]) + sum(math.prod(row.obs[k]["shape"]) for k in keys if k in row.obs))
         for row in demos
@@ -118,7 +118,7 @@ def _store(database: Database, dataset_id: int, method: str, plan: Plan, scores:
 
 
 def suggested_order(database: Database, blobs: BlobStore, dataset_id: int, method: str, filters: Filters, *,
-                    offset: int, limit: int, max_values: int) -> tuple[list[tuple[SuggestedScore, Demo]], int]:
+                    offset: int, limit: int, max_values: int) -> tuple[list[tuple[SuggestedScore, IndexedDemo]], int]:
     """One page of the dataset's order by `method` (label-free), computing and storing it on first use."""
     with database.transaction(write=False) as session:
         page = _page(session, dataset_id, method, filters, offset, limit)

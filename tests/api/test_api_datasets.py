@@ -10,7 +10,7 @@ import time
 from sqlalchemy import func, select
 
 from server.app import create_app
-from server.models import Demo, FilterKeyDemo
+from server.models import FilterKeyDemo, IndexedDemo
 from tests.api.conftest import Api, make_settings
 from worker.demofile import DemoFile
 
@@ -176,7 +176,7 @@ def test_generated_lift_dataset_indexes_like_the_file(api: Api, lift_file) -> No
     assert len(operators) == 6  # better/okay/worse x 2; not their _train/_valid halves
     assert dataset["sources"] == operators
     with api.database.transaction(write=False) as session:
-        rows = {d.name: (d.length, d.source) for d in session.scalars(select(Demo))}
+        rows = {d.name: (d.length, d.source) for d in session.scalars(select(IndexedDemo))}
     for key in dataset["sources"]:
         for name in masks[key]:
             assert rows[name] == (lengths[name], key)

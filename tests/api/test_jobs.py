@@ -19,7 +19,7 @@ from server.jobs import store
 from server.jobs.consumer import Sweeper
 from server.jobs.queue import JobQueue
 from server.jobs.runner import JobRunner, output_prefix
-from server.models import Dataset, Job, JobKind, RankedDemo, SegmentScore, utcnow
+from server.models import Dataset, Job, JobKind, RankedDemo, RankedSegment, utcnow
 from tests.api.conftest import Api, make_settings, start_api
 from tests.api.jobtools import (
     SMALL_FILE_KEYS,
@@ -597,7 +597,7 @@ def test_segment_rows_follow_their_job(jobs: Jobs, demo_file: Path) -> None:
                              [TimelineRow("demo_1")], output_key=None, output_bytes=None, metrics={})
     assert jobs.job(job["id"])["status"] == "running"
     with jobs.api.database.engine.connect() as connection:
-        for table in (RankedDemo, SegmentScore):
+        for table in (RankedDemo, RankedSegment):
             assert connection.execute(sa.select(sa.func.count()).select_from(table)).scalar_one() == 0
     store.finish_ranking(jobs.api.database, claim, [ScoreRow("demo_3"), ScoreRow("demo_1", score=0.5)],
                          [TimelineRow("demo_3"), TimelineRow("demo_1")], output_key=None, output_bytes=None,

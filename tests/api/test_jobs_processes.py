@@ -18,7 +18,7 @@ import sqlalchemy as sa
 from typer.testing import CliRunner
 
 from server.db import make_engine
-from server.models import Base, Job, SegmentScore
+from server.models import Base, Job, RankedSegment
 from tests.api.conftest import make_settings, start_api
 from tests.api.jobtools import (
     TINY,
@@ -192,9 +192,9 @@ def test_postgresql_redis_workers_survive_a_kill_and_never_share_a_job(tmp_path:
         ranking = api.client.get(f"/api/v1/jobs/{job_id}/ranking", headers=api.labeler).json()
         assert [i["rank"] for i in ranking["items"]] == list(range(1, 19))
         with api.database.transaction(write=False) as session:
-            per_demo = session.execute(sa.select(SegmentScore.demo_id, sa.func.count())
-                                       .where(SegmentScore.job_id == job_id)
-                                       .group_by(SegmentScore.demo_id)).all()
+            per_demo = session.execute(sa.select(RankedSegment.demo_id, sa.func.count())
+                                       .where(RankedSegment.job_id == job_id)
+                                       .group_by(RankedSegment.demo_id)).all()
         assert len(per_demo) == 18 and sum(n for _, n in per_demo) == done["metrics"]["segments"]
         [model] = api.app.state.blobs.keys(f"jobs/{job_id}/")
         assert dead_token not in model

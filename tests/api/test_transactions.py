@@ -13,7 +13,7 @@ from server.blobstore import LocalBlobStore
 from server.datasets.service import add_dataset, delete_dataset
 from server.datasets.upload import StagedUpload
 from server.db import Database, after_commit, after_rollback
-from server.models import Dataset, Demo
+from server.models import Dataset, IndexedDemo
 
 
 class Boom(RuntimeError):
@@ -61,7 +61,7 @@ def test_an_upload_rolled_back_after_storing_leaves_no_blob(database: Database, 
         assert blobs.keys() == [dataset.blob_key]
         raise Boom  # e.g. the commit fails
     assert blobs.keys() == []
-    assert _count(database, Dataset) == _count(database, Demo) == 0
+    assert _count(database, Dataset) == _count(database, IndexedDemo) == 0
 
 
 def test_a_delete_rolled_back_keeps_the_blob(database: Database, tmp_path, demo_file) -> None:
@@ -72,11 +72,11 @@ def test_a_delete_rolled_back_keeps_the_blob(database: Database, tmp_path, demo_
         delete_dataset(session, blobs, dataset.id, [])
         raise Boom
     assert blobs.keys() == [dataset.blob_key]
-    assert _count(database, Demo) == 12
+    assert _count(database, IndexedDemo) == 12
     with database.transaction() as session:
         delete_dataset(session, blobs, dataset.id, [])
     assert blobs.keys() == []
-    assert _count(database, Demo) == 0
+    assert _count(database, IndexedDemo) == 0
 
 
 def test_a_duplicate_upload_stores_nothing_new(database: Database, tmp_path, demo_file) -> None:
