@@ -23,7 +23,8 @@ _LABEL_RANK = case({Label.good.value: 0, Label.okay.value: 1, Label.bad.value: 2
 
 
 def get_demo(session: Session, dataset_id: int, name: str) -> IndexedDemo:
-    demo = session.scalars(select(IndexedDemo).where(IndexedDemo.dataset_id == dataset_id, IndexedDemo.name == name)).one_or_none()
+    demo = session.scalars(select(IndexedDemo).where(IndexedDemo.dataset_id == dataset_id,
+                                                     IndexedDemo.name == name)).one_or_none()
     if demo is None:
         get_dataset(session, dataset_id)  # 404 for the dataset first, when that is what is missing
         raise NotFound(f"dataset {dataset_id} has no demo {name!r}")
@@ -57,7 +58,8 @@ def demo_filters(session: Session, dataset: Dataset, *, labels: list[Label], unl
         conditions.append(IndexedDemo.source == source)
     if filter_key is not None:
         key_id = filter_key_id(session, dataset, filter_key)
-        conditions.append(IndexedDemo.id.in_(select(FilterKeyDemo.demo_id).where(FilterKeyDemo.filter_key_id == key_id)))
+        conditions.append(IndexedDemo.id.in_(select(FilterKeyDemo.demo_id)
+                                             .where(FilterKeyDemo.filter_key_id == key_id)))
     return conditions
 
 
@@ -80,7 +82,8 @@ def list_demos(
     total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
     descending = sort.startswith("-")
     key = sort.lstrip("-")
-    column: Any = {"name": IndexedDemo.number, "length": IndexedDemo.length, "label": _LABEL_RANK, "source": IndexedDemo.source}[key]
+    column: Any = {"name": IndexedDemo.number, "length": IndexedDemo.length, "label": _LABEL_RANK,
+                   "source": IndexedDemo.source}[key]
     order = []
     if key == "label":  # unlabeled last in both directions
         order.append((IndexedDemo.label.is_(None)).asc())

@@ -166,7 +166,8 @@ def finish_ranking(database: Database, claim: Claim, ranking: Sequence[DemoScore
             after_rollback(session, undo)
         _settle(session, claim, JobStatus.succeeded, progress=1.0, message="done", metrics=metrics,
                 output_key=output_key, output_bytes=output_bytes)
-        ids = dict(session.execute(select(IndexedDemo.name, IndexedDemo.id).where(IndexedDemo.dataset_id == claim.ranked_dataset_id)).all())
+        ids = dict(session.execute(select(IndexedDemo.name, IndexedDemo.id)
+                                   .where(IndexedDemo.dataset_id == claim.ranked_dataset_id)).all())
         missing = [s.demo for s in ranking if s.demo not in ids]
         if missing:
             raise InputsGone(f"dataset {claim.ranked_dataset_id} no longer has demos {', '.join(missing[:5])}")

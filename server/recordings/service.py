@@ -62,7 +62,8 @@ def _check_demos(session: Session, job: Job, demos: list[str]) -> list[str]:
     repeated = sorted(d for d, n in Counter(demos).items() if n > 1)
     if repeated:
         raise Unprocessable(f"demos: listed more than once: {abbreviated(repeated)}")
-    ranked = dict(session.execute(select(IndexedDemo.name, RankedDemo.rank).join(RankedDemo, RankedDemo.demo_id == IndexedDemo.id)
+    ranked = dict(session.execute(select(IndexedDemo.name, RankedDemo.rank)
+                                  .join(RankedDemo, RankedDemo.demo_id == IndexedDemo.id)
                                   .where(RankedDemo.job_id == job.id, IndexedDemo.name.in_(demos))).all())
     unknown = [d for d in demos if d not in ranked]
     if unknown:

@@ -82,7 +82,8 @@ def _plan(session: Session, dataset_id: int, method: str, max_values: int) -> Pl
     if missing:
         raise Unprocessable(f"method: {method} reads obs/{', obs/'.join(missing)}, which dataset {dataset.id} "
                             f"({dataset.name!r}) lacks; it has: {', '.join(sorted(dataset.obs_keys)) or 'none'}")
-    demos = session.execute(select(IndexedDemo.name, IndexedDemo.id, IndexedDemo.number, IndexedDemo.length, IndexedDemo.obs, IndexedDemo.action)
+    demos = session.execute(select(IndexedDemo.name, IndexedDemo.id, IndexedDemo.number, IndexedDemo.length,
+                                   IndexedDemo.obs, IndexedDemo.action)
                             .where(IndexedDemo.dataset_id == dataset_id)).all()
     values = sum(
         row.length * (math.prod(row.action["shape"]) + sum(math.prod(row.obs[k]["shape"]) for k in keys if k in row.obs))
