@@ -13,7 +13,6 @@ from server.datasets.schemas import DatasetOut
 from server.datasets.upload import receive_upload
 from server.db import SessionDep
 from server.deps import BlobsDep, DeleteHooksDep, SettingsDep, UsageChecksDep
-from server.labels.service import default_mapping
 from server.models import Dataset
 
 router = APIRouter(prefix="/datasets", tags=["datasets"])
@@ -83,8 +82,8 @@ def _described(session: Session, datasets: list[Dataset]) -> list[DatasetOut]:
     are."""
     ids = [d.id for d in datasets]
     sources, counts = service.sources_of(session, ids), service.label_counts_of(session, ids)
-    return [DatasetOut.build(d, sources[d.id], counts[d.id], default_mapping({k.name for k in d.filter_keys}))
-            for d in datasets]
+    return [DatasetOut.build(d, sources[d.id], counts[d.id],
+                             service.default_mapping({k.name for k in d.filter_keys})) for d in datasets]
 
 
 @router.get("", response_model=list[DatasetOut])

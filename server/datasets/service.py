@@ -20,6 +20,7 @@ from server.db import after_commit, after_rollback
 from server.errors import Conflict, NotFound, Unprocessable
 from server.models import Dataset, FilterKey, FilterKeyDemo, IndexedDemo, Label
 from worker.demofile import DemoFile, DemoFileError, DemoInfo, FileLimits, demo_sort_key, validate
+from worker.l2d.data import MASK_LABELS
 
 OPERATOR_KEY = re.compile(r".+_operator_\d+")
 
@@ -165,11 +166,18 @@ def sources_of(session: Session, dataset_ids: list[int]) -> dict[int, list[str]]
     return {i: sorted(s) for i, s in found.items()}
 
 
+def default_mapping(filter_keys: set[str]) -> dict[str, Label]:
+    """Every quality filter key among `filter_keys` with its label, as the CLI reads a file (MASK_LABELS): what
+    a dataset's answer offers the label import, and what the import applies when asked for no mapping."""
+    return {key: Label(label) for key, label in MASK_LABELS.items() if key in filter_keys}
+
+
 def label_counts_of(session: Session, dataset_ids: list[int]) -> dict[int, dict[str, int]]:
     """Per dataset: demos per label, `unlabeled` and `total`, in one grouped query for a whole list."""
     found: dict[int, dict[str, int]] = {i: {label.value: 0 for label in Label} | {"unlabeled": 0}
                                         for i in dataset_ids}
-    rows = session.execute(select(IndexedDemo.dataset_id, IndexedDemo.label, func.count()).where(IndexedDemo.dataset_id.in_(dataset_ids))
+    rows = session.execute(select(IndexedDemo.dataset_id, IndexedDemo.label, func.count())
+                           .where(IndexedDemo.dataset_id.in_(dataset_ids))
                            .group_by(IndexedDemo.dataset_id, IndexedDemo.label))
     for dataset_id, label, count in rows:
         found[dataset_id][label.value if label is not None else "unlabeled"] = int(count)

@@ -13,7 +13,7 @@ from sqlalchemy import insert, select
 from sqlalchemy.orm import Session
 
 from server.auth.service import Principal
-from server.datasets.service import get_dataset, label_counts_of
+from server.datasets.service import default_mapping, get_dataset, label_counts_of
 from server.demos.service import filter_key_id, get_demo
 from server.errors import Unprocessable
 from server.models import FilterKeyDemo, IndexedDemo, Label, LabelEvent, utcnow
@@ -55,11 +55,6 @@ class ImportResult:
     labeled: int  # demos whose label changed to the file's
     unchanged: int  # demos that already had it
     cleared: int  # demos outside the import whose label was removed (clear_others)
-
-
-def default_mapping(filter_keys: set[str]) -> dict[str, Label]:
-    """Every quality filter key among `filter_keys` with its label, as the CLI reads a file (MASK_LABELS)."""
-    return {key: Label(label) for key, label in MASK_LABELS.items() if key in filter_keys}
 
 
 def import_from_masks(session: Session, dataset_id: int, mapping: dict[str, Label] | None, filter_key: str | None,
