@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, NoReturn
+from typing import TYPE_CHECKING, Annotated, NoReturn
 
 import typer
 from rich.console import Console
@@ -12,6 +12,10 @@ from worker.rank_cli import fit, rank
 from worker.record_cli import record
 from worker.sim.cli import app as sim_app
 from worker.sim.cli import generate_with_progress
+
+if TYPE_CHECKING:  # the database and settings load when a command runs, so `discern --help` stays fast
+    from server.db import Database
+    from server.settings import Settings
 
 app = typer.Typer(help="Discern: find the good demonstrations in a mixed-quality robot dataset.",
                   no_args_is_help=True)
@@ -36,7 +40,7 @@ def _fail(message: str) -> NoReturn:
     raise typer.Exit(2)
 
 
-def _open_database(settings):  # type: ignore[no-untyped-def]
+def _open_database(settings: Settings) -> Database:
     """The service's database, migrated on the embedded default, else checked (heavy imports load here)."""
     from sqlalchemy.exc import OperationalError
 

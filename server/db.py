@@ -10,10 +10,10 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import Annotated
+from typing import Annotated, Any, cast
 
 from fastapi import Depends, Request
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Connection, CursorResult, Engine, Result, create_engine, event
 from sqlalchemy.orm import Session, sessionmaker
 
 log = logging.getLogger(__name__)
@@ -25,13 +25,19 @@ _AFTER_ROLLBACK = "discern_after_rollback"
 _SQLITE_BEGIN = "discern_sqlite_begin"
 
 
+def rowcount(result: Result[Any]) -> int:
+    """The rows an UPDATE or DELETE matched. `Session.execute` is typed to return any `Result`; for those
+    statements it is a `CursorResult`, the one that counts them."""
+    return cast(CursorResult[Any], result).rowcount
+
+
 def make_engine(url: str) -> Engine:
     """An engine with the settings each backend needs to behave the same under the service."""
     if url.startswith("sqlite"):
         engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
 
         @event.listens_for(engine, "connect")
-        def _sqlite_connect(dbapi_connection, _record) -> None:  # type: ignore[no-untyped-def]
+        def _sqlite_connect(dbapi_connection: Any, _record: Any) -> None:
             # Let SQLAlchemy emit BEGIN itself (pysqlite's own transaction handling defers it past reads).
             dbapi_connection.isolation_level = None
             cursor = dbapi_connection.cursor()
@@ -42,7 +48,7 @@ def make_engine(url: str) -> Engine:
             cursor.close()
 
         @event.listens_for(engine, "begin")
-        def _sqlite_begin(conn) -> None:  # type: ignore[no-untyped-def]
+        def _sqlite_begin(conn: Connection) -> None:
             mode = conn.get_execution_options().get(_SQLITE_BEGIN, "DEFERRED")
             conn.exec_driver_sql(f"BEGIN {mode}")
 

@@ -48,9 +48,10 @@ def remove_orphan_blobs(database: Database, blobs: BlobStore, grace_s: float) ->
         return 0, 0
     with database.transaction(write=False) as session:
         named = set(session.scalars(select(Dataset.blob_key)))
-        named |= {k for k in session.scalars(select(Job.output_key).where(Job.output_key.is_not(None)))}
+        named |= {k for k in session.scalars(select(Job.output_key).where(Job.output_key.is_not(None))) if k}
         running = {(job_id, token) for job_id, token in session.execute(
-            select(Job.id, Job.claim_token).where(Job.status == JobStatus.running, Job.claim_token.is_not(None)))}
+            select(Job.id, Job.claim_token).where(Job.status == JobStatus.running, Job.claim_token.is_not(None)))
+            if token}
     removed = removed_bytes = 0
     for entry in old:
         if _unnamed(entry, named, running):

@@ -6,7 +6,7 @@ import hashlib
 import secrets
 from dataclasses import dataclass
 
-from sqlalchemy import func, select
+from sqlalchemy import String, func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -17,7 +17,9 @@ from server.validation import check_name
 
 TOKEN_PREFIX = "dsc_"
 FIRST_ADMIN = "admin"
-MAX_TOKEN_NAME = Token.__table__.c.name.type.length  # 100: PostgreSQL refuses longer (a 500); labels record it
+_NAME_TYPE = Token.__table__.c.name.type
+assert isinstance(_NAME_TYPE, String) and _NAME_TYPE.length is not None  # a VARCHAR(n), so the check has a bound
+MAX_TOKEN_NAME = _NAME_TYPE.length  # 100: PostgreSQL refuses longer (a 500); labels record it
 
 
 @dataclass(frozen=True)

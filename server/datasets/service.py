@@ -162,7 +162,8 @@ def sources_of(session: Session, dataset_ids: list[int]) -> dict[int, list[str]]
     )
     found: dict[int, list[str]] = {i: [] for i in dataset_ids}
     for dataset_id, source in rows:
-        found[dataset_id].append(source)
+        if source is not None:  # none is: the WHERE; said again for the type
+            found[dataset_id].append(source)
     return {i: sorted(s) for i, s in found.items()}
 
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from sqlalchemy import ColumnElement, case, func, select
+from sqlalchemy import ColumnElement, UnaryExpression, case, func, select
 from sqlalchemy.orm import Session
 
 from server.blobstore import BlobStore
@@ -84,7 +84,7 @@ def list_demos(
     key = sort.lstrip("-")
     column: Any = {"name": IndexedDemo.number, "length": IndexedDemo.length, "label": _LABEL_RANK,
                    "source": IndexedDemo.source}[key]
-    order = []
+    order: list[UnaryExpression[Any]] = []
     if key == "label":  # unlabeled last in both directions
         order.append((IndexedDemo.label.is_(None)).asc())
     if key == "source":

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 
@@ -93,7 +94,7 @@ def run_worker(settings: Settings, database: Database, *, workers: int = 1, pare
     log.info("worker %s: %s, %d thread(s)", runner.worker, queue, workers)
     consumer.start()
 
-    def stop_jobs(previous):  # type: ignore[no-untyped-def]
+    def stop_jobs(previous: object) -> Callable[[int, FrameType | None], None]:
         def handler(signum: int, frame: FrameType | None) -> None:
             runner.shutting_down.set()  # running jobs stop at their next step and go back to the queue
             if callable(previous):

@@ -19,7 +19,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, Literal, Self
 
 import numpy as np
 
@@ -351,7 +351,7 @@ class JobRunner:
                    for r in load_records(self.database, claim.parent_job_id, params["demos"])]
         beat.check()
         target = work / FILENAME
-        render = "auto" if params.get("render") is None else params["render"]
+        render: bool | Literal["auto"] = "auto" if params.get("render") is None else params["render"]
         try:
             report = write_recording(
                 target, self._dataset_path(inputs["dataset"]["blob_key"]), records, render=render,

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import Select, delete, func, or_, select, update
+from sqlalchemy import Select, UnaryExpression, delete, func, or_, select, update
 from sqlalchemy.orm import Session
 
 from server.auth.service import Principal
 from server.blobstore import BlobStore
 from server.datasets.service import get_dataset
-from server.db import after_commit
+from server.db import after_commit, rowcount
 from server.errors import Conflict, NotFound, ServiceError, Unprocessable
 from server.jobs import store
 from server.jobs.hyperparameters import build_config
@@ -80,8 +80,9 @@ def _demos_to_rank(session: Session, dataset: Dataset, scope: str) -> list[str]:
 
 def _label_snapshot(session: Session, dataset: Dataset) -> dict[str, str]:
     rows = session.execute(select(IndexedDemo.name, IndexedDemo.label).where(IndexedDemo.dataset_id == dataset.id,
-                                                              IndexedDemo.label.is_not(None)))
-    return {name: label.value for name, label in sorted(rows, key=lambda r: demo_sort_key(r[0]))}
+                                                                              IndexedDemo.label.is_not(None)))
+    return {name: label.value for name, label in sorted(rows, key=lambda r: demo_sort_key(r[0]))
+            if label is not None}  # none is: the WHERE; said again for the type
 
 
 def _check_labels(snapshot: dict[str, str], config: L2DConfig, dataset: Dataset) -> None:
@@ -216,7 +217,7 @@ def cancel(session: Session, job_id: int, principal: Principal, kinds: tuple[Job
     )
     job = session.get(Job, job_id, populate_existing=True)
     assert job is not None
-    if result.rowcount != 1:
+    if rowcount(result) != 1:
         raise Conflict(f"{what} {job_id} has already {job.status.value}; only queued or running ones can be "
                        "cancelled")
     return job
@@ -261,7 +262,7 @@ def ranking(session: Session, job_id: int, *, offset: int, limit: int, sort: str
     total = session.scalar(select(func.count()).select_from(RankedDemo).where(RankedDemo.job_id == job_id)) or 0
     descending = sort.startswith("-")
     column = RANKING_SORT[sort.lstrip("-")]
-    order = [column.desc() if descending else column.asc(), RankedDemo.rank.asc()]
+    order: list[UnaryExpression[Any]] = [column.desc() if descending else column.asc(), RankedDemo.rank.asc()]
     rows = session.execute(
         select(RankedDemo, IndexedDemo).join(IndexedDemo, IndexedDemo.id == RankedDemo.demo_id)
         .where(RankedDemo.job_id == job_id).order_by(*order).offset(offset).limit(limit)
@@ -290,7 +291,8 @@ def event_state(session: Session, job_id: int) -> dict[str, Any] | None:
     job = session.get(Job, job_id)
     if job is None:
         return None
-    state = {"id": job.id, "status": job.status.value, "progress": job.progress, "message": job.message}
+    state: dict[str, Any] = {"id": job.id, "status": job.status.value, "progress": job.progress,
+                             "message": job.message}
     if job.status.finished:
         state.update(error=job.error, metrics=job.metrics)
     return state
@@ -321,4 +323,9 @@ def delete_dataset_jobs(session: Session, blobs: BlobStore, dataset: Dataset) ->
     """A dataset's jobs go with it (their rows by ON DELETE CASCADE, here their blobs once that commits)."""
     keys = [k for k in session.scalars(select(Job.output_key).where(_jobs_reading(dataset.id))) if k]
     session.execute(delete(Job).where(_jobs_reading(dataset.id)).execution_options(synchronize_session=False))
-    after_commit(session, lambda: [blobs.delete(k) for k in keys])
+
+    def delete_blobs() -> None:
+        for key in keys:
+            blobs.delete(key)
+
+    after_commit(session, delete_blobs)

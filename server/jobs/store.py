@@ -18,7 +18,7 @@ from typing import Any
 from sqlalchemy import delete, insert, or_, select, update
 from sqlalchemy.orm import Session
 
-from server.db import Database, after_rollback
+from server.db import Database, after_rollback, rowcount
 from server.models import (
     Dataset,
     IndexedDemo,
@@ -95,7 +95,7 @@ def claim(database: Database, job_id: int, worker: str) -> Claim | None:
                     message="started", error=None)
             .execution_options(synchronize_session=False)
         )
-        if result.rowcount != 1:
+        if rowcount(result) != 1:
             return None
         job = session.get(Job, job_id)
         assert job is not None
@@ -114,7 +114,7 @@ def beat(database: Database, claim: Claim, progress: float, message: str) -> boo
                     message=_short(message, MESSAGE_LENGTH))
             .execution_options(synchronize_session=False)
         )
-        return result.rowcount == 1
+        return rowcount(result) == 1
 
 
 def _settle(session: Session, claim: Claim, status: JobStatus, **values: Any) -> None:
@@ -123,7 +123,7 @@ def _settle(session: Session, claim: Claim, status: JobStatus, **values: Any) ->
         .values(status=status, finished_at=utcnow(), heartbeat_at=utcnow(), **values)
         .execution_options(synchronize_session=False)
     )
-    if result.rowcount != 1:
+    if rowcount(result) != 1:
         raise ClaimLost(f"job {claim.job_id} is no longer claimed by {claim.worker}")
 
 
@@ -145,11 +145,11 @@ def release(database: Database, claim: Claim, reason: str) -> bool:
                     progress=0.0, message=_short(reason, MESSAGE_LENGTH))
             .execution_options(synchronize_session=False)
         )
-        return result.rowcount == 1
+        return rowcount(result) == 1
 
 
 def _label(value: str | None) -> Label | None:
-    return Label(value) if value in Label._value2member_map_ else None
+    return Label(value) if value is not None and value in Label._value2member_map_ else None
 
 
 def _batches(rows: list[dict[str, Any]]) -> list[list[dict[str, Any]]]:
@@ -237,7 +237,7 @@ def reclaim_stale(database: Database, stale_seconds: float, max_attempts: int) -
                 }
             result = session.execute(update(Job).where(guard).values(**values)
                                      .execution_options(synchronize_session=False))
-            if result.rowcount == 1:
+            if rowcount(result) == 1:
                 found.append(Reclaimed(job_id, token or "", attempts < max_attempts))
     return found
 

@@ -14,11 +14,12 @@ from server.labels.schemas import (
     LabelImportOut,
     LabelSet,
 )
+from server.models import IndexedDemo, LabelEvent
 
 router = APIRouter(prefix="/datasets/{dataset_id}", tags=["labels"])
 
 
-def _out(demo, event) -> DemoLabel:  # type: ignore[no-untyped-def]
+def _out(demo: IndexedDemo, event: LabelEvent) -> DemoLabel:
     return DemoLabel(demo=demo.name, label=demo.label, event=LabelEventOut.model_validate(event))
 
 

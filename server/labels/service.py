@@ -102,20 +102,21 @@ def import_from_masks(session: Session, dataset_id: int, mapping: dict[str, Labe
     events = []
     result = ImportResult(labeled=0, unchanged=0, cleared=0)
     for demo in demos:
+        new: Label | None
         if demo.id in target:
-            label, key = target[demo.id]
-            if demo.label == label:
+            new, key = target[demo.id]
+            if demo.label == new:
                 result.unchanged += 1
                 continue
             origin = f"mask:{key}"
             result.labeled += 1
         elif clear_others and demo.label is not None:
-            label, origin = None, "import:cleared"
+            new, origin = None, "import:cleared"
             result.cleared += 1
         else:
             continue
-        demo.label = label
-        events.append({"demo_id": demo.id, "label": label, "labeler": principal.name,
+        demo.label = new
+        events.append({"demo_id": demo.id, "label": new, "labeler": principal.name,
                        "token_id": principal.token_id, "origin": origin, "created_at": now})
     if events:
         session.execute(insert(LabelEvent), events)

@@ -103,9 +103,10 @@ def _check_active(session: Session, principal: Principal, settings: Settings) ->
     """429 when the caller already has as many recordings queued or running as one person may."""
     _lock_person(session, principal.name)
     limit = settings.max_active_recordings_per_user
-    active = sum(1 for params in session.scalars(
+    asked: list[dict[str, Any]] = list(session.scalars(
         select(Job.parameters).where(Job.kind == JobKind.recording, Job.status.in_(ACTIVE),
-                                     Job.created_by == principal.name)) if not params.get(AUTOMATIC))
+                                     Job.created_by == principal.name)))
+    active = sum(1 for params in asked if not params.get(AUTOMATIC))
     if active >= limit:
         raise TooManyRequests(f"{principal.name!r} already has {active} recording(s) queued or running, the most "
                               f"one person may have at once ({limit}, DISCERN_MAX_ACTIVE_RECORDINGS_PER_USER): "

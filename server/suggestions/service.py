@@ -99,7 +99,8 @@ def _plan(session: Session, dataset_id: int, method: str, max_values: int) -> Pl
 def _store(database: Database, dataset_id: int, method: str, plan: Plan, scores: list[tuple[str, float]],
            skipped: dict[str, str]) -> None:
     """Every demo's row in one transaction: the scored ones best first, then the rest by number."""
-    ranked = [(name, score, None) for name, score in scores if name in plan.demo_ids]
+    ranked: list[tuple[str, float | None, str | None]] = [(name, score, None) for name, score in scores
+                                                          if name in plan.demo_ids]
     seen = {name for name, _, _ in ranked}
     rest = sorted((name for name in plan.demo_ids if name not in seen), key=plan.numbers.__getitem__)
     ranked += [(name, None, skipped.get(name, "not in the stored file")[:_PROBLEM_CHARS]) for name in rest]

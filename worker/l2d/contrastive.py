@@ -9,7 +9,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -109,7 +109,7 @@ class TripletSampler:
 
 
 def train_encoder(encoder: nn.Module, sampler: TripletSampler, config: L2DConfig, device: torch.device,
-                  progress=None) -> list[float]:
+                  progress: Callable[[int, str], None] | None = None) -> list[float]:
     """Triplet-margin training of the encoder on S1 and/or S2 batches; returns the loss per step.
 
     `progress(steps_done, message)` is called every few steps; raising from it stops training there.

@@ -147,6 +147,16 @@ def labels_of(demos: Sequence[Demo]) -> dict[str, str | None]:
     return {demo.name: demo.label for demo in demos}
 
 
+def known_labels(demos: Sequence[Demo]) -> list[str]:
+    """The labels of demos that must all have one (the training set, after `check_labels`), in their order."""
+    labels = []
+    for demo in demos:
+        if demo.label is None:
+            raise NotEnoughLabels(f"{demo.name} has no quality label")
+        labels.append(demo.label)
+    return labels
+
+
 def check_labels(labels: Mapping[str, str | None], min_per_level: int) -> dict[str, int]:
     """Counts per label of the demos named in `labels` (demo name -> label); NotEnoughLabels unless two levels
     have at least `min_per_level` demos each. It takes labels, not demos, so the API checks a job's label

@@ -15,6 +15,7 @@ import multiprocessing
 import os
 import queue as queue_module
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import torch
 
@@ -52,10 +53,11 @@ def _label(index: int, count: int, message: str) -> str:
     return f"member {index + 1}/{count}: {message}" if count > 1 else message
 
 
-def _train_here(configs: list[L2DConfig], labeled, normalizer, device, progress: StepFn | None) -> list[Member]:
+def _train_here(configs: list[L2DConfig], labeled: Sequence[Demo], normalizer: Normalizer, device: torch.device,
+                progress: StepFn | None) -> list[Member]:
     members, before = [], 0
     for i, cfg in enumerate(configs):
-        def report(done: int, message: str, i=i, before=before) -> None:
+        def report(done: int, message: str, i: int = i, before: int = before) -> None:
             if progress:
                 progress(before + done, _label(i, len(configs), message))
         members.append(train_member(cfg, labeled, normalizer, device, report))
@@ -65,7 +67,8 @@ def _train_here(configs: list[L2DConfig], labeled, normalizer, device, progress:
 
 # -- the processes: each trains one member and reports on a queue: ("progress", steps done, message),
 # then ("done", weights, history) or ("error", the exception, None)
-def _train_in_child(index: int, config: L2DConfig, labeled, normalizer, messages) -> None:
+def _train_in_child(index: int, config: L2DConfig, labeled: Sequence[Demo], normalizer: Normalizer,
+                    messages: Any) -> None:  # a multiprocessing Queue of the spawn context
     if config.cpu_threads:
         torch.set_num_threads(config.cpu_threads)
     try:
@@ -82,14 +85,16 @@ class MemberDied(RuntimeError):
     """A member's process ended without a result (killed, out of memory, or it could not start)."""
 
 
-def _train_in_processes(configs: list[L2DConfig], labeled, normalizer, processes: int,
+def _train_in_processes(configs: list[L2DConfig], labeled: Sequence[Demo], normalizer: Normalizer, processes: int,
                         progress: StepFn | None) -> list[Member]:
     context = multiprocessing.get_context("spawn")  # fork would copy torch's thread pools mid-state
     messages = context.Queue()
-    waiting, running, results = list(range(len(configs))), {}, {}
+    waiting = list(range(len(configs)))
+    running: dict[int, multiprocessing.process.BaseProcess] = {}
+    results: dict[int, tuple[bytes, dict[str, list[float]]]] = {}
     done = [0] * len(configs)
 
-    def handle(index: int, kind: str, payload, extra) -> None:
+    def handle(index: int, kind: str, payload: Any, extra: Any) -> None:
         if kind == "error":
             raise payload
         if kind == "progress":
@@ -123,9 +128,9 @@ def _train_in_processes(configs: list[L2DConfig], labeled, normalizer, processes
                             "trains without an `if __name__ == '__main__':` guard (see multiprocessing's spawn); "
                             "ensemble_processes=1 trains the members in this process") from None
     finally:  # also when `progress` raises to stop training: no member goes on alone
-        for process in running.values():
-            process.terminate()
-            process.join()
+        for child in running.values():
+            child.terminate()
+            child.join()
     width = normalizer.mean.shape[0] + configs[0].position_encoding
     members = []
     for index, cfg in enumerate(configs):

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from worker.l2d.config import L2DConfig
 from worker.l2d.data import Demo
 
 
@@ -78,7 +79,7 @@ class FeatureSpec:
     per_demo_derivatives: bool = False
 
     @classmethod
-    def of(cls, config) -> FeatureSpec:
+    def of(cls, config: L2DConfig) -> FeatureSpec:
         """The feature spec an L2DConfig asks for."""
         return cls(tuple(config.obs_keys), config.use_actions, config.position_encoding, config.use_velocities,
                    config.use_accelerations, config.derivative_scale == "per_demo")

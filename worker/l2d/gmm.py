@@ -71,7 +71,7 @@ class QualityGMM:
                 return float(np.log(m.weights_[c]) - np.log(sd[c]) - 0.5 * ((x - means[c]) / sd[c]) ** 2)
             return log_density(hi) - log_density(lo)
 
-        edges = []
+        edges: list[float] = []
         for lo, hi in itertools.pairwise(order):
             a, b = float(means[lo]), float(means[hi])
             if advantage(a, lo, hi) >= 0:

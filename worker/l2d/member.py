@@ -17,7 +17,7 @@ import torch
 from worker.l2d.config import L2DConfig
 from worker.l2d.contrastive import SegmentPool, TripletSampler, train_encoder
 from worker.l2d.critic import QualityCritic, bradley_terry_loss
-from worker.l2d.data import RANK, Demo
+from worker.l2d.data import RANK, Demo, known_labels
 from worker.l2d.encoder import SegmentEncoder
 from worker.l2d.features import FeatureSpec, Normalizer
 from worker.l2d.restyle import restyled_copies
@@ -67,7 +67,7 @@ def train_member(config: L2DConfig, labeled: Sequence[Demo], normalizer: Normali
     training = list(labeled) + restyled_copies(labeled, config.style_copies, config.tremor_key, config.style_speed,
                                                config.style_tremor, config.tremor_correlation,
                                                np.random.default_rng([config.seed, 2]))
-    labels = [d.label for d in training]
+    labels = known_labels(training)
     bank = SegmentBank([spec.build(d, normalizer) for d in training], config.segment_length)
     encoder, critic = build_networks(config, bank.width, device)
 
@@ -107,7 +107,8 @@ def _train_critic(encoder: SegmentEncoder, critic: QualityCritic, cfg: L2DConfig
 
     if not end_to_end:  # the encoder is frozen: embed the pool (and its trembling copy) once
         embedded = _embed_all(encoder, bank, pool, device)
-        embedded_trembling = _embed_all(encoder, trembling, pool, device) if tremor_rows else None
+        embedded_trembling = (_embed_all(encoder, trembling, pool, device) if tremor_rows and trembling is not None
+                              else None)
         index_of = {label: torch.from_numpy(idx) for label, idx in pool.by_label.items()}
     losses = []
     for step in range(cfg.critic_steps):
@@ -129,12 +130,13 @@ def _train_critic(encoder: SegmentEncoder, critic: QualityCritic, cfg: L2DConfig
                                for b, n in worse_rows])
         critic.train()
         loss = bradley_terry_loss(critic(better), critic(worse), cfg.label_noise)
-        if tremor_rows:
+        if tremor_rows and trembling is not None:  # tremor_rows is 0 without trembling copies
             picks = rng.integers(len(pool.demos), size=tremor_rows)
             if end_to_end:
                 demos, starts = pool.demos[picks], pool.starts[picks]
                 clean, shaky = embed(bank, demos, starts), embed(trembling, demos, starts)
             else:
+                assert embedded_trembling is not None  # embedded with the pool, above
                 clean, shaky = embedded[picks], embedded_trembling[picks]
             loss = loss + bradley_terry_loss(critic(clean), critic(shaky), cfg.label_noise)
         optimizer.zero_grad()

@@ -17,9 +17,9 @@ import dataclasses
 import functools
 import json
 import platform
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar, Concatenate, ParamSpec, Protocol, TypeVar
 
 import numpy as np
 import torch
@@ -63,7 +63,16 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def with_cpu_threads(method):
+class _Configured(Protocol):
+    config: L2DConfig
+
+
+S = TypeVar("S", bound=_Configured)
+P = ParamSpec("P")
+R = TypeVar("R")
+
+
+def with_cpu_threads(method: Callable[Concatenate[S, P], R]) -> Callable[Concatenate[S, P], R]:
     """Run a method with torch's intra-op threads set to `self.config.cpu_threads`, restored afterwards.
 
     Two threads spin-wait for each other when the cores are busy: `bench/l2d_threads.py` on 2 cores measured a
@@ -73,7 +82,7 @@ def with_cpu_threads(method):
     """
 
     @functools.wraps(method)
-    def wrapper(self, *args, **kwargs):
+    def wrapper(self: S, *args: P.args, **kwargs: P.kwargs) -> R:
         wanted = self.config.cpu_threads
         if not wanted:
             return method(self, *args, **kwargs)
@@ -164,6 +173,8 @@ class L2D:
             return Scored([], [])
         lines = self.timelines(demos)
         if self.config.scoring == "rank_gmm":
+            if self.demo_gmm is None or self.reference_scores is None:
+                raise RuntimeError("scoring 'rank_gmm' needs a model fitted with it: fit it again")
             scores = rank_gmm_scores(lines, self.gmm, self.demo_gmm, self.reference_scores)
         elif self.config.scoring == "fraction_good":
             scores = fraction_good_scores(lines, self.gmm)
@@ -184,15 +195,15 @@ class L2D:
     # -- persistence
     def save(self, directory: str | Path) -> Path:
         """Write the model to a directory: weights, GMM(s), normalisation, config, feature keys and versions."""
-        if self.gmm is None:
+        if self.gmm is None or self.normalizer is None:
             raise RuntimeError("nothing to save: the model is not trained")
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         torch.save({"members": [{"encoder": m.encoder.state_dict(), "critic": m.critic.state_dict()}
                                 for m in self.members]}, directory / "weights.pt")
-        arrays = {"mean": self.normalizer.mean, "std": self.normalizer.std,
-                  "member_offset": np.array([m.offset for m in self.members]),
-                  "member_scale": np.array([m.scale for m in self.members])}
+        arrays: dict[str, Any] = {"mean": self.normalizer.mean, "std": self.normalizer.std,
+                                  "member_offset": np.array([m.offset for m in self.members]),
+                                  "member_scale": np.array([m.scale for m in self.members])}
         arrays.update({f"gmm_{k}": v for k, v in self.gmm.to_arrays().items()})
         if self.demo_gmm is not None:
             arrays.update({f"demo_gmm_{k}": v for k, v in self.demo_gmm.to_arrays().items()})
@@ -264,5 +275,5 @@ class _NoGMM:
 
     component_labels: ClassVar[list[str]] = []
 
-    def assign(self, values):
+    def assign(self, values: np.ndarray) -> list[str]:
         return [""] * len(values)

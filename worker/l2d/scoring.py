@@ -16,9 +16,11 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 import torch
+from torch import nn
 
 from worker.l2d.data import RANK, DemoScore, SegmentScores
 from worker.l2d.gmm import QualityGMM
@@ -27,7 +29,8 @@ from worker.l2d.segments import SegmentBank, scoring_starts
 
 
 @torch.no_grad()
-def critic_scores(encoder, critic, segments: np.ndarray, device: torch.device, chunk: int = 1024) -> np.ndarray:
+def critic_scores(encoder: nn.Module, critic: nn.Module, segments: np.ndarray, device: torch.device,
+                  chunk: int = 1024) -> np.ndarray:
     """Critic scores of (N, L, D) segments, in chunks to bound memory."""
     encoder.eval()
     critic.eval()
@@ -51,7 +54,13 @@ def scoring_segments(features: Sequence[np.ndarray], segment_length: int,
     return bank.cut(demo_index, np.concatenate(starts)), starts
 
 
-def timelines(names: Sequence[str], features: Sequence[np.ndarray], members: Sequence[Member], gmm: QualityGMM,
+class SegmentLabeller(Protocol):
+    """What labels segments by their scores: the fitted GMM, or a stand-in before there is one."""
+
+    def assign(self, values: np.ndarray) -> list[str]: ...
+
+
+def timelines(names: Sequence[str], features: Sequence[np.ndarray], members: Sequence[Member], gmm: SegmentLabeller,
               segment_length: int, factor: float, device: torch.device) -> list[SegmentScores]:
     """Score every scoring segment of every demo."""
     segments, starts = scoring_segments(features, segment_length, factor)
