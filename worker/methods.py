@@ -8,9 +8,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from worker.l2d.config import L2DConfig
 from worker.l2d.data import Demo, DemoScore, RankingMethod
+
+if TYPE_CHECKING:
+    from worker.l2d.pipeline import L2D
 
 METHODS = ("l2d", "preference", "contrastive", "length", "action_variance", "naive", "oracle",
            "sparc", "jerk", "psd")
@@ -22,7 +26,7 @@ SAVABLE = ("l2d", "preference")
 LABEL_FREE = ("sparc", "jerk", "psd", "length", "action_variance")
 
 
-def savable_class(name: str):
+def savable_class(name: str) -> type[L2D]:
     """The class that saves and loads models of method `name`."""
     if name == "l2d":
         from worker.l2d.pipeline import L2D

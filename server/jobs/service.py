@@ -1,8 +1,9 @@
-"""Jobs from the API's side: submit (checked, with the label snapshot), read, cancel, rankings, timelines.
+"""Jobs from the API's side, whatever their kind: read, list, cancel, a ranking and its timelines, the stored
+file of a job, and the dataset hooks. Each kind's submit rules are in `server/jobs/kinds/`.
 
-A job is enqueued only once the request's transaction has committed, so a worker never sees an id whose row
-does not exist yet; if the enqueue itself fails, the job stays queued in SQL and the next worker to start (or
-a worker's sweep, once the queue runs dry) enqueues it again.
+A job is enqueued only once the request's transaction has committed (`enqueue_after_commit`), so a worker never
+sees an id whose row does not exist yet; if the enqueue itself fails, the job stays queued in SQL and the next
+worker to start (or a worker's sweep, once the queue runs dry) enqueues it again.
 """
 
 from __future__ import annotations
@@ -16,11 +17,8 @@ from server.auth.service import Principal
 from server.blobstore import BlobStore
 from server.datasets.service import get_dataset
 from server.db import after_commit, rowcount
-from server.errors import Conflict, NotFound, ServiceError, Unprocessable
-from server.jobs import store
-from server.jobs.hyperparameters import build_config
+from server.errors import Conflict, NotFound, ServiceError
 from server.jobs.queue import JobQueue
-from server.jobs.schemas import JobCreate
 from server.models import (
     Dataset,
     IndexedDemo,
@@ -31,12 +29,8 @@ from server.models import (
     RankedSegment,
     utcnow,
 )
-from worker.demofile import demo_sort_key
-from worker.l2d.config import L2DConfig
-from worker.methods import LABEL_FREE, SAVABLE, make_method, obs_keys_of
 
 ACTIVE = (JobStatus.queued, JobStatus.running)
-TRAINABLE = SAVABLE + LABEL_FREE  # what a train job may use; the label-free ones save no model
 RANKING_KINDS = (JobKind.train, JobKind.score)
 RANKING_SORT = {
     "rank": RankedDemo.rank,
@@ -51,129 +45,9 @@ def a_kind(word: str) -> str:
     return f"{'an' if word[0] in 'aeiou' else 'a'} {word}"
 
 
-def _referenced_dataset(session: Session, dataset_id: int, field: str) -> Dataset:
-    dataset = session.get(Dataset, dataset_id)
-    if dataset is None:
-        raise Unprocessable(f"{field}: no dataset with id {dataset_id}")
-    return dataset
-
-
-def _check_obs_keys(dataset: Dataset, keys: tuple[str, ...] | list[str], why: str) -> None:
-    missing = [k for k in keys if k not in dataset.obs_keys]
-    if missing:
-        raise Unprocessable(
-            f"dataset {dataset.id} ({dataset.name!r}) lacks the obs keys {why}: {', '.join(missing)}; "
-            f"it has: {', '.join(sorted(dataset.obs_keys)) or 'none'}"
-        )
-
-
-def _demos_to_rank(session: Session, dataset: Dataset, scope: str) -> list[str]:
-    query = select(IndexedDemo.name).where(IndexedDemo.dataset_id == dataset.id).order_by(IndexedDemo.number)
-    if scope == "unlabeled":
-        query = query.where(IndexedDemo.label.is_(None))
-    names = list(session.scalars(query))
-    if not names:
-        raise Unprocessable(f"dataset {dataset.id} ({dataset.name!r}) has no unlabeled demos to rank; "
-                            "ask for scope 'all' to rank every demo")
-    return names
-
-
-def _label_snapshot(session: Session, dataset: Dataset) -> dict[str, str]:
-    rows = session.execute(select(IndexedDemo.name, IndexedDemo.label).where(IndexedDemo.dataset_id == dataset.id,
-                                                                              IndexedDemo.label.is_not(None)))
-    return {name: label.value for name, label in sorted(rows, key=lambda r: demo_sort_key(r[0]))
-            if label is not None}  # none is: the WHERE; said again for the type
-
-
-def _check_labels(snapshot: dict[str, str], config: L2DConfig, dataset: Dataset) -> None:
-    """The library's own rule (fewer than two quality levels, or too few demos per level), as a 422."""
-    from worker.l2d.data import NotEnoughLabels, check_labels
-
-    try:
-        check_labels(snapshot, config.min_demos_per_level)
-    except NotEnoughLabels as exc:
-        raise Unprocessable(f"dataset {dataset.id} ({dataset.name!r}) cannot train a model: {exc}") from None
-
-
-def _enqueue_after_commit(session: Session, queue: JobQueue, job_id: int) -> None:
+def enqueue_after_commit(session: Session, queue: JobQueue, job_id: int) -> None:
+    """Every kind's submit ends here: the id goes on the queue only once the row is committed."""
     after_commit(session, lambda: queue.enqueue(job_id))
-
-
-def submit(session: Session, queue: JobQueue, body: JobCreate, principal: Principal) -> Job:
-    if body.kind == JobKind.export:
-        raise Unprocessable("kind: exports are made with POST /api/v1/exports")
-    if body.kind == JobKind.recording:
-        raise Unprocessable("kind: recordings are made with POST /api/v1/recordings")
-    if body.kind == JobKind.train:
-        return _submit_train(session, queue, body, principal)
-    return _submit_score(session, queue, body, principal)
-
-
-def _submit_train(session: Session, queue: JobQueue, body: JobCreate, principal: Principal) -> Job:
-    if body.model_job_id is not None:
-        raise Unprocessable("model_job_id: only score jobs use another job's model")
-    method = body.method or "l2d"
-    if method not in TRAINABLE:
-        raise Unprocessable(f"method: unknown or unsupported method {method!r}; jobs train one of: "
-                            f"{', '.join(TRAINABLE)}")
-    label_free = method in LABEL_FREE
-    if label_free and body.hyperparameters:
-        raise Unprocessable(f"hyperparameters: {method} needs no labels and has no hyperparameters; send none")
-    config = build_config(body.hyperparameters)
-    # What the method reads: L2DConfig's obs keys for a learned one, its own (maybe none) for a label-free one.
-    keys = obs_keys_of(make_method(method)) if label_free else config.obs_keys
-    dataset = _referenced_dataset(session, body.dataset_id, "dataset_id")
-    _check_obs_keys(dataset, keys, "to train on" if not label_free else f"{method} reads")
-    ranked = dataset
-    if body.target_dataset_id is not None and body.target_dataset_id != dataset.id:
-        ranked = _referenced_dataset(session, body.target_dataset_id, "target_dataset_id")
-        _check_obs_keys(ranked, keys, "the model is trained on" if not label_free else f"{method} reads")
-    snapshot = _label_snapshot(session, dataset)
-    if not label_free:  # a label-free method ranks a dataset no one has labeled; the snapshot is only a record
-        _check_labels(snapshot, config, dataset)
-    scope = body.scope or ("unlabeled" if ranked is dataset else "all")
-    job = store.new_job(
-        session, kind=JobKind.train, dataset_id=dataset.id,
-        target_dataset_id=None if ranked is dataset else ranked.id, method=method, created_by=principal.name,
-        parameters={"config": None if label_free else config.to_json(), "hyperparameters": body.hyperparameters,
-                    "labels": snapshot, "scope": scope, "rank_demos": _demos_to_rank(session, ranked, scope)},
-    )
-    _enqueue_after_commit(session, queue, job.id)
-    return job
-
-
-def _submit_score(session: Session, queue: JobQueue, body: JobCreate, principal: Principal) -> Job:
-    for field, value in (("target_dataset_id", body.target_dataset_id), ("method", body.method)):
-        if value is not None:
-            raise Unprocessable(f"{field}: not used by score jobs (the model job decides the method)")
-    if body.hyperparameters:
-        raise Unprocessable("hyperparameters: a score job uses its model's; only train jobs take them")
-    if body.model_job_id is None:
-        raise Unprocessable("model_job_id: a score job needs the train job whose model it uses")
-    parent = session.get(Job, body.model_job_id)
-    if parent is None:
-        raise Unprocessable(f"model_job_id: no job with id {body.model_job_id}")
-    if parent.kind != JobKind.train:
-        raise Unprocessable(f"model_job_id: job {parent.id} is {a_kind(parent.kind.value)} job; only train jobs "
-                            "have a model")
-    if parent.method in LABEL_FREE:
-        raise Unprocessable(f"model_job_id: job {parent.id} ranked with {parent.method}, which needs no labels and "
-                            f"keeps no model; to rank dataset {body.dataset_id} with it, submit a train job with "
-                            f"method {parent.method!r} (or read GET /api/v1/datasets/{body.dataset_id}/suggested-order)")
-    if parent.status != JobStatus.succeeded or not parent.output_key:
-        raise Conflict(f"job {parent.id} is {parent.status.value}: its model is there once it has succeeded")
-    dataset = _referenced_dataset(session, body.dataset_id, "dataset_id")
-    config = parent.parameters["config"]
-    _check_obs_keys(dataset, config["obs_keys"], f"job {parent.id}'s model was trained on")
-    scope = body.scope or "all"
-    job = store.new_job(
-        session, kind=JobKind.score, dataset_id=dataset.id, parent_job_id=parent.id, method=parent.method,
-        created_by=principal.name,
-        parameters={"config": config, "model_key": parent.output_key, "scope": scope,
-                    "rank_demos": _demos_to_rank(session, dataset, scope)},
-    )
-    _enqueue_after_commit(session, queue, job.id)
-    return job
 
 
 def get_job(session: Session, job_id: int, kinds: tuple[JobKind, ...] | None = None, what: str = "job") -> Job:

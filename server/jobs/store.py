@@ -32,8 +32,6 @@ from server.models import (
 )
 from worker.l2d.data import DemoScore, SegmentScores
 
-SELECTED_KEY = "discern_selected"
-"""The filter key every export adds: the demos it selected."""
 MESSAGE_LENGTH = 500
 ERROR_LENGTH = 20_000
 _INSERT_BATCH = 5000

@@ -6,6 +6,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.bounds import Id
+from server.jobs.kinds.recording import DEFAULT_FRAME_STRIDE, DEFAULT_IMAGE_SIZE
 from server.models import Job, JobStatus
 from server.paging import Page
 
@@ -22,8 +23,8 @@ class RecordingCreate(BaseModel):
         default=None, description="Where the dataset has no image obs: true renders frames from the stored "
                                   "states with robosuite (about 0.1 s a frame) and fails if it cannot; false "
                                   "never renders; unset renders when it can.")
-    frame_stride: int = Field(default=5, ge=1, le=10_000, description="Show every Nth frame (and the last).")
-    image_size: int = Field(default=128, ge=8, le=1024, description="Rendered frames' width and height.")
+    frame_stride: int = Field(default=DEFAULT_FRAME_STRIDE, ge=1, le=10_000, description="Show every Nth frame (and the last).")
+    image_size: int = Field(default=DEFAULT_IMAGE_SIZE, ge=8, le=1024, description="Rendered frames' width and height.")
     max_frames: int | None = Field(default=None, ge=1, le=100_000, description="At most this many per demo.")
 
 

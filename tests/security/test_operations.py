@@ -33,8 +33,8 @@ from server.blobstore import BlobStore, S3BlobStore, blob_store_from_settings
 from server.datasets import upload
 from server.datasets.upload import remove_stale_uploads
 from server.jobs import store
+from server.jobs.kinds.recording import queue_ranking_recording
 from server.models import Job, JobKind
-from server.recordings.service import queue_ranking_recording
 from tests.api.conftest import S3_CREDENTIALS, Api, make_settings
 from tests.api.jobtools import SMALL_FILE_KEYS, TINY, ScoreRow, TimelineRow
 
