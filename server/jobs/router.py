@@ -15,8 +15,7 @@ from server.bounds import Id
 from server.db import Database, DatabaseDep, SessionDep
 from server.deps import QueueDep
 from server.errors import NotFound
-from server.jobs import service
-from server.jobs.kinds import ranking
+from server.jobs import kinds, service
 from server.jobs.schemas import (
     HyperparameterDefaults,
     JobCreate,
@@ -46,7 +45,7 @@ def create_job(body: JobCreate, session: SessionDep, queue: QueueDep, principal:
     """Train on a dataset's labeled demos and rank its unlabeled demos (or all, or another dataset's), or
     rank a dataset with an earlier job's model (`kind: score`). The labels are read now: later label edits do
     not change the job."""
-    return JobOut.build(ranking.submit(session, queue, body, principal))
+    return JobOut.build(kinds.submit(session, queue, body, principal))
 
 
 @router.get("/hyperparameters", response_model=HyperparameterDefaults)
@@ -54,7 +53,7 @@ def hyperparameter_defaults(_: PrincipalDep) -> HyperparameterDefaults:
     """What a train job uses for every hyperparameter it is not given, the limits each must keep, and the
     methods it can train; a form shows these rather than a copy that could go stale."""
     return HyperparameterDefaults(defaults=L2DConfig().to_json(), limits=limits_json(),
-                                  methods=list(ranking.TRAINABLE), label_free=list(LABEL_FREE))
+                                  methods=list(kinds.train.TRAINABLE), label_free=list(LABEL_FREE))
 
 
 @router.get("", response_model=JobPage)

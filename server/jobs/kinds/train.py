@@ -1,0 +1,131 @@
+"""Train jobs: a method fitted on a dataset's labels ranks demos (that dataset's or another's), and the
+ranking, each demo's segment timeline and the model are stored (`ranking_common.rank_and_store`).
+
+Submit reads the labels then (later label edits do not change the job) and fixes the demos to rank. A train
+job of a label-free method fits nothing, keeps no model and ranks the demos it was given.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from server.auth.service import Principal
+from server.errors import Unprocessable
+from server.jobs import store
+from server.jobs.context import JobContext
+from server.jobs.hyperparameters import build_config
+from server.jobs.kinds.ranking_common import check_obs_keys, demos_to_rank, finite, rank_and_store, referenced_dataset
+from server.jobs.queue import JobQueue
+from server.jobs.schemas import JobCreate
+from server.jobs.service import enqueue_after_commit
+from server.models import Dataset, IndexedDemo, Job, JobKind
+from worker.demofile import demo_sort_key
+from worker.l2d.config import L2DConfig
+from worker.l2d.data import NotEnoughLabels, check_labels, load_demos
+from worker.methods import LABEL_FREE, SAVABLE, make_method, obs_keys_of, savable_class
+
+TRAINABLE = SAVABLE + LABEL_FREE  # what a train job may use; the label-free ones save no model
+
+
+# ------------------------------------------------------------------ submit
+
+
+def _label_snapshot(session: Session, dataset: Dataset) -> dict[str, str]:
+    rows = session.execute(select(IndexedDemo.name, IndexedDemo.label).where(IndexedDemo.dataset_id == dataset.id,
+                                                                              IndexedDemo.label.is_not(None)))
+    return {name: label.value for name, label in sorted(rows, key=lambda r: demo_sort_key(r[0]))
+            if label is not None}  # none is: the WHERE; said again for the type
+
+
+def _check_labels(snapshot: dict[str, str], config: L2DConfig, dataset: Dataset) -> None:
+    """The library's own rule (fewer than two quality levels, or too few demos per level), as a 422."""
+    try:
+        check_labels(snapshot, config.min_demos_per_level)
+    except NotEnoughLabels as exc:
+        raise Unprocessable(f"dataset {dataset.id} ({dataset.name!r}) cannot train a model: {exc}") from None
+
+
+def submit(session: Session, queue: JobQueue, body: JobCreate, principal: Principal) -> Job:
+    if body.model_job_id is not None:
+        raise Unprocessable("model_job_id: only score jobs use another job's model")
+    method = body.method or "l2d"
+    if method not in TRAINABLE:
+        raise Unprocessable(f"method: unknown or unsupported method {method!r}; jobs train one of: "
+                            f"{', '.join(TRAINABLE)}")
+    label_free = method in LABEL_FREE
+    if label_free and body.hyperparameters:
+        raise Unprocessable(f"hyperparameters: {method} needs no labels and has no hyperparameters; send none")
+    config = build_config(body.hyperparameters)
+    # What the method reads: L2DConfig's obs keys for a learned one, its own (maybe none) for a label-free one.
+    keys = obs_keys_of(make_method(method)) if label_free else config.obs_keys
+    dataset = referenced_dataset(session, body.dataset_id, "dataset_id")
+    check_obs_keys(dataset, keys, "to train on" if not label_free else f"{method} reads")
+    ranked = dataset
+    if body.target_dataset_id is not None and body.target_dataset_id != dataset.id:
+        ranked = referenced_dataset(session, body.target_dataset_id, "target_dataset_id")
+        check_obs_keys(ranked, keys, "the model is trained on" if not label_free else f"{method} reads")
+    snapshot = _label_snapshot(session, dataset)
+    if not label_free:  # a label-free method ranks a dataset no one has labeled; the snapshot is only a record
+        _check_labels(snapshot, config, dataset)
+    scope = body.scope or ("unlabeled" if ranked is dataset else "all")
+    job = store.new_job(
+        session, kind=JobKind.train, dataset_id=dataset.id,
+        target_dataset_id=None if ranked is dataset else ranked.id, method=method, created_by=principal.name,
+        parameters={"config": None if label_free else config.to_json(), "hyperparameters": body.hyperparameters,
+                    "labels": snapshot, "scope": scope, "rank_demos": demos_to_rank(session, ranked, scope)},
+    )
+    enqueue_after_commit(session, queue, job.id)
+    return job
+
+
+# ------------------------------------------------------------------ body and output
+
+
+def run(job: JobContext) -> None:
+    """Fit the method on the job's label snapshot, then rank and keep the model; a label-free one only ranks."""
+    claim, params = job.claim, job.parameters
+    if claim.method in LABEL_FREE:
+        _rank_label_free(job)
+        return
+    config = L2DConfig.from_json(params["config"])
+    inputs = job.inputs()
+    labels: dict[str, str] = params["labels"]
+    job.beat.report(0.0, f"loading {len(labels)} labeled demos")
+    skipped: dict[str, str] = {}
+    labeled = finite(load_demos(job.dataset_path(inputs["dataset"]["blob_key"]),
+                                demos=sorted(labels, key=demo_sort_key), obs_keys=config.obs_keys,
+                                labels=labels), skipped)
+    job.beat.check()
+    method = savable_class(claim.method or "l2d")(config)  # what is not label-free keeps its model
+    fit_started = time.monotonic()
+    method.fit(labeled, progress=job.beat.scaled(0.05, 0.9))
+    fit_seconds = time.monotonic() - fit_started
+    metrics: dict[str, Any] = {
+        "train_demos": len(labeled),
+        "label_counts": dict(sorted(Counter(d.label for d in labeled).items())),
+        "fit_seconds": round(fit_seconds, 3),
+        "skipped_demos": skipped,
+    }
+    metrics.update({f"final_{name}_loss": round(float(losses[-1]), 6)
+                    for name, losses in getattr(method, "history", {}).items() if losses})
+    rank_and_store(job, method, inputs["ranked"]["blob_key"], metrics, model=method)
+
+
+def _rank_label_free(job: JobContext) -> None:
+    """A train job of a label-free method: nothing to fit, no model to keep; it ranks the demos it was given."""
+    from worker.baselines.smoothness import file_control_rate
+    from worker.demofile import DemoFile
+
+    assert job.claim.method is not None
+    ranked_key = job.inputs()["ranked"]["blob_key"]
+    with DemoFile(job.dataset_path(ranked_key)) as f:
+        rate = file_control_rate(f.env_args)
+    method = make_method(job.claim.method, control_rate_hz=rate)
+    job.beat.report(0.05, f"{job.claim.method} needs no labels: nothing to train")
+    metrics: dict[str, Any] = {"train_demos": 0, "label_counts": {}, "fit_seconds": 0.0, "skipped_demos": {}}
+    rank_and_store(job, method, ranked_key, metrics)
