@@ -14,10 +14,12 @@ from worker.demofile import (
     DemoFile,
     DemoFileError,
     DemoWriter,
+    Verdict,
     abbreviated,
     add_masks,
     demo_sort_key,
     validate,
+    write_export,
     write_subset,
 )
 from worker.demofile import writing as demofile_writing
@@ -558,6 +560,81 @@ def test_write_subset_of_a_validated_file_skips_the_checks_not_the_result(quirky
     with pytest.raises(DemoFileError, match="demo_0: obs/eef_pos has 2 steps but actions has 5"):
         write_subset(src, tmp_path / "refused.hdf5", ["demo_0"])
     assert not (tmp_path / "refused.hdf5").exists()
+
+
+# --------------------------------------------------------------------------- write_export
+
+PROVENANCE = {"written_by": "a test", "method": "l2d", "config": {"critic_steps": 20}}
+
+
+def _verdict_attrs(path: Path) -> dict[str, dict]:
+    with h5py.File(path, "r") as h:
+        return {name: {k: g.attrs[k] for k in ("discern_rank", "discern_score", "discern_label") if k in g.attrs}
+                for name, g in h["data"].items() if name.startswith("demo_")}
+
+
+def test_write_export_records_each_demos_verdict_and_what_chose_them(quirky, tmp_path):
+    src, _ = quirky
+    dst = tmp_path / "export.hdf5"
+    verdicts = {"demo_10": Verdict(1, 0.75, "good"), "demo_0": Verdict(2, -0.5)}
+    write_export(src, dst, ["demo_10", "demo_0"], provenance=PROVENANCE, verdicts=verdicts)
+    assert [i.name for i in validate(dst)] == ["demo_0", "demo_10"]  # still a robomimic file, nothing else added
+    with h5py.File(dst, "r") as h, h5py.File(src, "r") as original:
+        record = json.loads(h.attrs["discern_provenance"])
+        assert sorted(h["data/demo_10"]) == sorted(original["data/demo_10"])  # no new members
+    assert {k: record[k] for k in PROVENANCE} == PROVENANCE and record["written_at"]
+    assert _verdict_attrs(dst) == {"demo_10": {"discern_rank": 1, "discern_score": 0.75, "discern_label": "good"},
+                                   "demo_0": {"discern_rank": 2, "discern_score": -0.5}}  # no label: none
+    with DemoFile(dst) as f:
+        assert f.masks["discern_selected"] == ["demo_10", "demo_0"]
+        assert f.demo_attrs("demo_0")["num_samples"] == 5  # robomimic's attributes as they were
+
+    # An export of an export: the verdicts are the new ranking's; a demo it gives none keeps none.
+    again = tmp_path / "again.hdf5"
+    write_export(dst, again, ["demo_0", "demo_10"], provenance={"method": "sparc"},
+                 verdicts={"demo_0": Verdict(1, 3.0)})
+    assert _verdict_attrs(again) == {"demo_0": {"discern_rank": 1, "discern_score": 3.0}, "demo_10": {}}
+
+
+def test_write_export_as_a_mask_copies_the_whole_file(quirky, tmp_path):
+    src, _ = quirky
+    dst = tmp_path / "mask.hdf5"
+    write_export(src, dst, ["demo_2"], provenance=PROVENANCE, verdicts={"demo_2": Verdict(4, 0.1, "okay")},
+                 mode="mask")
+    with DemoFile(dst) as f, DemoFile(src) as s:
+        assert f.demo_names == s.demo_names
+        assert f.masks == {**s.masks, "discern_selected": ["demo_2"]}
+    assert _verdict_attrs(dst) == {"demo_0": {}, "demo_2": {"discern_rank": 4, "discern_score": 0.1,
+                                                             "discern_label": "okay"}, "demo_10": {}}
+
+
+@pytest.mark.parametrize(("demos", "verdicts", "provenance", "kwargs", "error", "message"), [
+    (["demo_0"], {"demo_2": Verdict(1, 1.0)}, PROVENANCE, {}, DemoFileError, "not exported: demo_2"),
+    (["demo_0", "demo_0"], {}, PROVENANCE, {}, DemoFileError, "more than once: demo_0"),
+    ([], {}, PROVENANCE, {}, DemoFileError, "no demos chosen"),
+    (["demo_0"], {}, {"score": float("nan")}, {}, ValueError, "provenance is not plain JSON"),
+    (["demo_0"], {}, PROVENANCE, {"mode": "copy"}, ValueError, "mode must be 'subset' or 'mask'"),
+    (["demo_7"], {}, PROVENANCE, {"mode": "mask"}, DemoFileError, "unknown demos demo_7"),
+    (["demo_7"], {}, PROVENANCE, {}, DemoFileError, "unknown demo 'demo_7'"),
+])
+def test_write_export_refuses_before_writing(quirky, tmp_path, demos, verdicts, provenance, kwargs, error,
+                                             message):
+    src, _ = quirky
+    dst = tmp_path / "out.hdf5"
+    dst.write_bytes(b"old export")
+    with pytest.raises(error, match=message):
+        write_export(src, dst, demos, provenance=provenance, verdicts=verdicts, **kwargs)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.hdf5", "quirky.hdf5"]  # no temp file left
+    assert dst.read_bytes() == b"old export"
+
+
+def test_write_export_as_a_mask_validates_a_file_not_validated_before(quirky, tmp_path):
+    src, _ = quirky
+    with h5py.File(src, "a") as h:
+        h["data/demo_0"]["link"] = h5py.SoftLink("/data/demo_2")
+    with pytest.raises(DemoFileError, match="soft link"):
+        write_export(src, tmp_path / "out.hdf5", ["demo_0"], provenance=PROVENANCE, verdicts={}, mode="mask")
+    assert not (tmp_path / "out.hdf5").exists()
 
 
 def test_abbreviated_names_the_first_ten_and_how_many_in_all():

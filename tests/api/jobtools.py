@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -16,7 +17,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from worker.demofile import DemoFile, validate
+from worker.demofile import LABEL_ATTR, PROVENANCE_ATTR, RANK_ATTR, SCORE_ATTR, DemoFile, validate
 
 # A few seconds of training on the 36-demo Lift file; far too little to rank well, enough to run every stage.
 # One model rather than the default ensemble: tests/test_l2d_ensemble.py covers that, and the jobs tests' LONG
@@ -112,9 +113,44 @@ def _storage(h5: h5py.File, demo: str) -> dict[str, tuple]:
     return found
 
 
+VERDICT_ATTRS = (RANK_ATTR, SCORE_ATTR, LABEL_ATTR)
+
+
+def _without_verdicts(attrs: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in attrs.items() if k not in VERDICT_ATTRS}
+
+
+def provenance_of(exported: Path) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """The export's provenance record (its root attribute) and each demo's verdict attributes (rank, score,
+    label; only the demos that carry any), read as a robomimic user would, through h5py."""
+    with h5py.File(exported) as h5:
+        record = json.loads(h5.attrs[PROVENANCE_ATTR])
+        verdicts = {name: {k: group.attrs[k] for k in VERDICT_ATTRS if k in group.attrs}
+                    for name, group in h5["data"].items()}
+    return record, {name: found for name, found in verdicts.items() if found}
+
+
+def check_verdicts(exported: Path, ranking: list[dict[str, Any]], selected: list[str]) -> dict[str, Any]:
+    """Each selected demo that the ranking holds carries its rank, score and predicted label (none where the
+    method predicts none), no other demo carries any; returns the provenance record."""
+    record, verdicts = provenance_of(exported)
+    chosen = set(selected)
+    expected = {}
+    for item in ranking:
+        if item["demo"] in chosen:
+            found = {RANK_ATTR: item["rank"], SCORE_ATTR: item["score"]}
+            if item["predicted_label"] is not None:
+                found[LABEL_ATTR] = item["predicted_label"]
+            expected[item["demo"]] = found
+    assert verdicts == expected
+    assert record["selection"]["demos"] == len(selected) and record["selection"]["filter_key"] == "discern_selected"
+    return record
+
+
 def check_subset_export(exported: Path, source: Path, selected: list[str]) -> None:
     """A robomimic file with exactly the selected demos, copied whole (attributes, arrays, compression), the
-    `data` attributes kept with `total` updated, every filter key restricted, and `discern_selected`."""
+    `data` attributes kept with `total` updated, every filter key restricted, and `discern_selected`; the
+    provenance attributes beside them (`check_verdicts` checks their values)."""
     assert [i.name for i in validate(exported)] == sorted(selected, key=lambda n: int(n.split("_")[1]))
     with DemoFile(exported) as out, DemoFile(source) as src:
         assert out.env_args == src.env_args
@@ -123,7 +159,7 @@ def check_subset_export(exported: Path, source: Path, selected: list[str]) -> No
         for key, members in src.masks.items():
             assert out.masks[key] == [m for m in members if m in set(selected)], key
         for demo in selected:
-            assert out.demo_attrs(demo) == src.demo_attrs(demo)
+            assert _without_verdicts(out.demo_attrs(demo)) == _without_verdicts(src.demo_attrs(demo))
             np.testing.assert_array_equal(out.actions(demo), src.actions(demo))
             for key in src.obs_keys():
                 np.testing.assert_array_equal(out.obs(demo, key), src.obs(demo, key))

@@ -29,6 +29,7 @@ from tests.api.jobtools import (
     TimelineRow,
     check_mask_export,
     check_subset_export,
+    check_verdicts,
     wait_for,
 )
 from worker.demofile import DemoWriter
@@ -210,6 +211,30 @@ def test_train_rank_timelines_score_and_export(jobs: Jobs, demo_file: Path, othe
     check_subset_export(_download(jobs, top, tmp_path), demo_file, best[:3])
     check_mask_export(_download(jobs, listed, tmp_path), demo_file, ["demo_4", "demo_1"])
     check_subset_export(_download(jobs, above, tmp_path), demo_file, above["demos"])
+    # Each file says what chose its demos: every chosen demo its rank, score and predicted label, the file the
+    # ranking job, the dataset's hash, the method and its config.
+    record = check_verdicts(tmp_path / f"export{top['id']}.hdf5", items, best[:3])
+    assert {k: record[k] for k in ("written_by", "export_job", "ranking_job", "ranking_kind", "model_job",
+                                   "method", "config", "dataset")} == {
+        "written_by": "export job", "export_job": top["id"], "ranking_job": job["id"], "ranking_kind": "train",
+        "model_job": job["id"], "method": "l2d", "config": done["config"],
+        "dataset": {"id": dataset["id"], "name": dataset["name"], "sha256": dataset["sha256"]}}
+    assert record["selection"] == {"rule": {"top_k": 3}, "mode": "subset", "filter_key": "discern_selected",
+                                   "demos": 3}
+    assert record["discern_version"] and record["written_at"]
+    # demo_4 trained (scope "unlabeled" ranks the others) and demo_1 was skipped: neither has a place to record
+    mask_record = check_verdicts(tmp_path / f"export{listed['id']}.hdf5", items, ["demo_4", "demo_1"])
+    assert mask_record["selection"]["rule"] == {"demos": 2} and mask_record["selection"]["mode"] == "mask"
+    assert check_verdicts(tmp_path / f"export{above['id']}.hdf5", items, above["demos"])["selection"]["rule"] == {
+        "min_score": threshold}
+    # A score job's ranking names the train job whose model it used.
+    from_score = jobs.export({"job_id": scored["id"], "top_k": 2})
+    jobs.queue.run_pending()
+    from_score.update(jobs.get(f"/exports/{from_score['id']}").json())
+    scored_items = jobs.get(f"/jobs/{scored['id']}/ranking").json()["items"]
+    record = check_verdicts(_download(jobs, from_score, tmp_path), scored_items, from_score["demos"])
+    assert (record["ranking_job"], record["ranking_kind"], record["model_job"], record["dataset"]["sha256"]) == (
+        scored["id"], "score", job["id"], other["sha256"])
     assert {e["id"] for e in jobs.get("/exports", params={"job_id": job["id"]}).json()["items"]} == {
         top["id"], listed["id"], above["id"]}
 
@@ -249,7 +274,7 @@ def test_train_rank_timelines_score_and_export(jobs: Jobs, demo_file: Path, othe
     assert jobs.api.client.delete(f"/api/v1/datasets/{dataset['id']}", headers=jobs.api.admin).status_code == 204
     for gone in (job, top, listed, above):
         assert jobs.get(f"/jobs/{gone['id']}").status_code == 404
-    assert jobs.blob_keys() == []
+    assert [key for key in jobs.blob_keys() if not key.startswith(f"jobs/{from_score['id']}/")] == []
     assert jobs.job(scored["id"])["parent_job_id"] is None
     assert jobs.get(f"/jobs/{scored['id']}/ranking").json()["total"] == 5
 
@@ -342,8 +367,10 @@ def test_a_train_job_with_a_label_free_method_ranks_a_dataset_no_one_has_labeled
     top = jobs.export({"job_id": job["id"], "top_k": 3})
     jobs.queue.run_pending()
     best = [i["demo"] for i in ranking["items"][:3]]
-    check_subset_export(_download(jobs, {**top, **jobs.get(f"/exports/{top['id']}").json()}, tmp_path), demo_file,
-                        best)
+    exported = _download(jobs, {**top, **jobs.get(f"/exports/{top['id']}").json()}, tmp_path)
+    check_subset_export(exported, demo_file, best)
+    record = check_verdicts(exported, ranking["items"], best)  # rank and score; sparc predicts no label
+    assert (record["method"], record["config"], record["model_job"]) == ("sparc", None, None)
 
     # What a label-free train job does not take, and what it does not give: a model for a score job.
     before = jobs.api.snapshot()

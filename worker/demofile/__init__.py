@@ -23,20 +23,38 @@ from __future__ import annotations
 from worker.demofile.common import MAX_DEMO_NAME, abbreviated, demo_sort_key
 from worker.demofile.reading import ArrayInfo, DemoFile, DemoInfo
 from worker.demofile.validation import validate
-from worker.demofile.writing import DemoWriter, add_masks, write_subset
+from worker.demofile.writing import (
+    LABEL_ATTR,
+    PROVENANCE_ATTR,
+    RANK_ATTR,
+    SCORE_ATTR,
+    SELECTED_KEY,
+    DemoWriter,
+    Verdict,
+    add_masks,
+    write_export,
+    write_subset,
+)
 from worker.hdf5_guard import DemoFileError, FileLimits
 
 __all__ = [
+    "LABEL_ATTR",
     "MAX_DEMO_NAME",
+    "PROVENANCE_ATTR",
+    "RANK_ATTR",
+    "SCORE_ATTR",
+    "SELECTED_KEY",
     "ArrayInfo",
     "DemoFile",
     "DemoFileError",
     "DemoInfo",
     "DemoWriter",
     "FileLimits",
+    "Verdict",
     "abbreviated",
     "add_masks",
     "demo_sort_key",
     "validate",
+    "write_export",
     "write_subset",
 ]

@@ -1,4 +1,5 @@
-"""Writing robomimic files: `DemoWriter` for new recordings, `write_subset` and `add_masks` for exports.
+"""Writing robomimic files: `DemoWriter` for new recordings, `write_subset` and `add_masks` for copies, and
+`write_export` for what an export hands out (the export job and `discern rank --out` both write through it).
 
 Every file is written to a hidden sibling and moved into place only when complete, so a failure leaves the
 destination as it was; a subset copy reads its source through `reading` and never takes a link along.
@@ -9,8 +10,12 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import shutil
 from collections import Counter
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from importlib import metadata
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
@@ -20,11 +25,21 @@ import numpy as np
 
 from worker.demofile.common import _to_str, abbreviated
 from worker.demofile.reading import DemoFile
-from worker.demofile.validation import _check_demo
+from worker.demofile.validation import _check_demo, validate
 from worker.hdf5_guard import DemoFileError, FileLimits, scan_file
 
 # Demo attributes the writers set themselves; callers may not override them.
 _RESERVED_DEMO_ATTRS = ("num_samples", "model_file")
+
+SELECTED_KEY = "discern_selected"
+"""The filter key every export adds: the demos it selected, in the order chosen."""
+PROVENANCE_ATTR = "discern_provenance"
+"""Root attribute of an export: a JSON object saying what chose its demos (job, dataset hash, method, config)."""
+RANK_ATTR, SCORE_ATTR, LABEL_ATTR = "discern_rank", "discern_score", "discern_label"
+"""Attributes of an exported demo's group: its rank (1 = best) and score in the ranking that chose it, and the
+label the method predicted (absent where it predicts none). Attributes only: robomimic reads a demo's
+`num_samples` and `model_file` and ignores the rest, so its readers see the same demo."""
+_VERDICT_ATTRS = (RANK_ATTR, SCORE_ATTR, LABEL_ATTR)
 
 
 def _check_member_name(name: str, what: str) -> None:
@@ -148,6 +163,120 @@ def write_subset(
             tmp.unlink(missing_ok=True)
             raise
     return renamed
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """One exported demo's place in the ranking that chose it, written as attributes of its group."""
+
+    rank: int
+    score: float
+    label: str | None = None
+
+
+def _provenance_json(provenance: Mapping[str, Any]) -> str:
+    """The root attribute's text: the caller's record plus the writer's version and time, as strict JSON."""
+    if not isinstance(provenance, Mapping):
+        raise TypeError(f"provenance must be a mapping, got {type(provenance).__name__}")
+    try:
+        version = metadata.version("discern")
+    except metadata.PackageNotFoundError:  # run from a tree that was never installed
+        version = None
+    record = {"discern_version": version, "written_at": datetime.now(UTC).isoformat(timespec="seconds"),
+              **provenance}
+    try:
+        return json.dumps(record, sort_keys=True, allow_nan=False, default=_json_default)
+    except ValueError as exc:  # NaN or infinity: JSON has no spelling for them
+        raise ValueError(f"provenance is not plain JSON: {exc}") from None
+
+
+def _check_verdicts(verdicts: Mapping[str, Verdict], chosen: Sequence[str]) -> None:
+    chosen_set = set(chosen)
+    strays = [name for name in verdicts if name not in chosen_set]
+    if strays:
+        raise DemoFileError(f"verdicts name demos that are not exported: {abbreviated(strays)}")
+    for name, verdict in verdicts.items():
+        if not isinstance(verdict, Verdict):
+            raise TypeError(f"verdict of {name} must be a Verdict, got {type(verdict).__name__}")
+
+
+def _annotate(path: Path, chosen: Sequence[str], provenance: str, verdicts: Mapping[str, Verdict],
+              strip: Sequence[str]) -> None:
+    """Write the selected key, the verdict attributes and the provenance into a file this module just wrote.
+    `strip` are the demos whose old verdict attributes go first (a source that was itself an export carries the
+    verdicts of the ranking that chose it then, which would read as this one's)."""
+    with h5py.File(path, "r+") as h5:
+        _write_masks(h5, {SELECTED_KEY: chosen})
+        data = h5["data"]
+        for name in strip:
+            attrs = data[name].attrs
+            for attr in _VERDICT_ATTRS:
+                if attr in attrs:
+                    del attrs[attr]
+        for name, verdict in verdicts.items():
+            attrs = data[name].attrs
+            attrs[RANK_ATTR] = np.int64(verdict.rank)
+            attrs[SCORE_ATTR] = np.float64(verdict.score)
+            if verdict.label is not None:
+                attrs[LABEL_ATTR] = str(verdict.label)
+        h5.attrs[PROVENANCE_ATTR] = provenance
+
+
+def write_export(
+    src: str | os.PathLike[str],
+    dst: str | os.PathLike[str],
+    demos: Sequence[str],
+    *,
+    provenance: Mapping[str, Any],
+    verdicts: Mapping[str, Verdict],
+    mode: str = "subset",
+    validated: bool = False,
+) -> None:
+    """Write what an export hands out, atomically: the chosen demos (`subset`, through `write_subset`) or the
+    whole file (`mask`), the `discern_selected` filter key listing the chosen demos, and what chose them.
+
+    `provenance` (JSON-able: the job, the dataset's hash, the method, its config) becomes the root attribute
+    `discern_provenance`, with the writer's version and time added; each of `verdicts` (chosen demos only:
+    rank, score, predicted label) becomes attributes of its demo's group. A file is then traced back to its
+    ranking without Discern's database. `mask` copies the file as it is, so a file `validate` has not passed
+    before (`validated=False`) is validated first.
+    """
+    src_path, dst_path = Path(src), Path(dst)
+    if mode not in ("subset", "mask"):
+        raise ValueError(f"mode must be 'subset' or 'mask', got {mode!r}")
+    if isinstance(demos, (str, bytes)):
+        raise TypeError("demos must be a sequence of demo names, not a single string")
+    chosen = list(demos)
+    if not chosen:
+        raise DemoFileError("no demos chosen: refusing to write an empty export")
+    if len(set(chosen)) != len(chosen):
+        duplicates = sorted((d for d, n in Counter(chosen).items() if n > 1), key=str)
+        raise DemoFileError(f"demos chosen more than once: {abbreviated(duplicates)}")
+    if _same_file(src_path, dst_path):
+        raise DemoFileError(f"destination {str(dst_path)!r} is the source file")
+    record = _provenance_json(provenance)
+    _check_verdicts(verdicts, chosen)
+    tmp = _temp_path_for(dst_path)
+    try:
+        if mode == "subset":
+            write_subset(src_path, tmp, chosen, validated=validated)
+            strip = chosen
+        else:
+            if not validated:
+                validate(src_path)
+            with DemoFile(src_path) as f:
+                names = f.demo_names
+            known = set(names)
+            unknown = [d for d in chosen if d not in known]
+            if unknown:
+                raise DemoFileError(f"unknown demos {abbreviated(unknown)}; the file has {len(names)} demos")
+            shutil.copyfile(src_path, tmp)
+            strip = names
+        _annotate(tmp, chosen, record, verdicts, strip)
+        os.replace(tmp, dst_path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def add_masks(path: str | os.PathLike[str], masks: Mapping[str, Sequence[str]]) -> None:

@@ -2,13 +2,14 @@
 
 The selection is made at submit time and stored in the job's parameters, so the file holds exactly the demos
 the response listed, whatever happens to the ranking afterwards. The body writes a subset file (only those
-demos) or a copy of the whole file, adds the `discern_selected` filter key either way, and stores the file.
+demos) or a copy of the whole file through `worker.demofile.write_export`, as `discern rank --out` does: the
+`discern_selected` filter key either way, each chosen demo's rank, score and predicted label as attributes of
+its group, and the ranking job, the dataset's hash, the method and its config as the file's provenance.
 """
 
 from __future__ import annotations
 
 import re
-import shutil
 import time
 from collections import Counter
 from pathlib import PurePath
@@ -24,10 +25,8 @@ from server.jobs.context import JobContext
 from server.jobs.queue import JobQueue
 from server.jobs.service import enqueue_after_commit, ranked_dataset_id, ranking_job
 from server.models import Dataset, IndexedDemo, Job, JobKind, RankedDemo
-from worker.demofile import abbreviated, add_masks, write_subset
+from worker.demofile import SELECTED_KEY, Verdict, abbreviated, write_export
 
-SELECTED_KEY = "discern_selected"
-"""The filter key every export adds: the demos it selected."""
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
 
 
@@ -89,6 +88,36 @@ def submit(session: Session, queue: JobQueue, principal: Principal, *, job_id: i
 # ------------------------------------------------------------------ body and output
 
 
+def _provenance(job: JobContext, demos: list[str]) -> tuple[dict[str, Any], dict[str, Verdict]]:
+    """What chose the demos, for the file to carry: the ranking job, the dataset's hash, the method and its
+    config, the rule; and each chosen demo's rank, score and predicted label. Read when the body runs, from rows
+    fixed once the ranking job succeeded (a demo the rule named but the ranking skipped gets no verdict)."""
+    claim = job.claim
+    with job.database.transaction(write=False) as session:
+        source = session.get(Job, claim.parent_job_id) if claim.parent_job_id is not None else None
+        dataset = session.get(Dataset, claim.dataset_id)
+        if source is None or dataset is None:
+            raise store.InputsGone("the ranking this export selects from was deleted")
+        chosen = set(demos)
+        rows = session.execute(  # the whole ranking (at most a dataset's demos), not an IN of up to a million
+            select(IndexedDemo.name, RankedDemo.rank, RankedDemo.score, RankedDemo.label)
+            .join(RankedDemo, RankedDemo.demo_id == IndexedDemo.id).where(RankedDemo.job_id == source.id)).all()
+        verdicts = {r.name: Verdict(r.rank, r.score, r.label.value if r.label is not None else None)
+                    for r in rows if r.name in chosen}
+        record = {
+            "written_by": "export job", "export_job": claim.job_id, "ranking_job": source.id,
+            "ranking_kind": source.kind.value, "method": source.method,
+            "config": source.parameters.get("config"),
+            # the train job whose model ranked (none for a label-free method, which keeps none)
+            "model_job": (source.parent_job_id if source.kind == JobKind.score
+                          else source.id if source.output_key else None),
+            "dataset": {"id": dataset.id, "name": dataset.name, "sha256": dataset.sha256},
+            "selection": {"rule": job.parameters["rule"], "mode": job.parameters["mode"],
+                          "filter_key": SELECTED_KEY, "demos": len(demos)},
+        }
+    return record, verdicts
+
+
 def run(job: JobContext) -> None:
     params = job.parameters
     source = job.dataset_path(job.inputs()["dataset"]["blob_key"])
@@ -97,12 +126,10 @@ def run(job: JobContext) -> None:
     target = job.work / "export.hdf5"
     started = time.monotonic()
     job.beat.report(0.0, f"writing {len(demos)} demos ({mode})")
-    if mode == "subset":
-        write_subset(source, target, demos, validated=True)  # checked at upload, immutable since
-    else:
-        shutil.copyfile(source, target)
+    provenance, verdicts = _provenance(job, demos)
+    write_export(source, target, demos, mode=mode, provenance=provenance, verdicts=verdicts,
+                 validated=True)  # checked at upload, immutable since
     job.beat.check()
-    add_masks(target, {SELECTED_KEY: demos})
     seconds = time.monotonic() - started
     size = target.stat().st_size
     job.store_output(target, params["filename"], {
