@@ -8,6 +8,7 @@ import typer
 from rich.console import Console
 
 from server.settings import get_settings
+from worker.info_cli import info
 from worker.rank_cli import fit, rank
 from worker.record_cli import record
 from worker.sim.cli import app as sim_app
@@ -20,6 +21,7 @@ if TYPE_CHECKING:  # the database and settings load when a command runs, so `dis
 app = typer.Typer(help="Discern: find the good demonstrations in a mixed-quality robot dataset.",
                   no_args_is_help=True)
 app.add_typer(sim_app, name="sim")
+app.command()(info)
 app.command()(fit)
 app.command()(rank)
 app.command()(record)
@@ -239,32 +241,59 @@ def token_delete(name: Annotated[str, typer.Option(help="Name of the token to re
     _say(f"Deleted token {name!r}.")
 
 
+# The first ranking quickstart makes: one model instead of three and 200 contrastive steps instead of 500 (the
+# critic's 1000 are cheap), so it ends in about a minute (README: as measured); the full one drops these options.
+QUICK_RANK = ("--ensemble-size", "1", "--set", "contrastive_steps=200")
+
+
+def _quick_sets() -> list[str]:
+    return [QUICK_RANK[i + 1] for i, flag in enumerate(QUICK_RANK) if flag == "--set"]
+
+
 @app.command()
 def quickstart(
     task: Annotated[str, typer.Option(help="Task of the sample dataset.")] = "lift",
     per_operator: Annotated[int, typer.Option(min=1, help="Demos per operator in the sample dataset.")] = 4,
     seed: Annotated[int, typer.Option(help="Seed of the sample dataset.")] = 0,
+    first_rank: Annotated[bool, typer.Option(
+        "--rank/--no-rank", help="Then train a small L2D on half the sample and rank the other half "
+                                 "(one model, few steps: about a minute on 2 cores).")] = True,
 ) -> None:
-    """Generate a small sample dataset into the data directory and say what to do next."""
+    """Generate a small sample dataset into the data directory, rank it once, and say what to do next."""
     settings = get_settings()
     target = settings.data_dir / "samples" / f"{task}_mh_{per_operator}x6_seed{seed}.hdf5"
     target.parent.mkdir(parents=True, exist_ok=True)
     if target.exists():
-        out.print(f"Sample dataset already there: {target}")
+        out.print(f"Sample dataset already there: {target}", soft_wrap=True, highlight=False)
     else:
         generate_with_progress(task, per_operator, seed, target, workers=None)
-        out.print(f"Wrote {target}")
-    out.print(
+        out.print(f"Wrote {target}", soft_wrap=True, highlight=False)
+
+    def say(text: str) -> None:  # kept under 80 columns; only the file's path may be longer
+        out.print(text, soft_wrap=True, highlight=False, markup=False)
+
+    say(f"\nDATA={target}")
+    ranking = ("discern rank $DATA --train-filter familiar_known --filter familiar_unknown \\\n"
+               "    --top-k 6")
+    if first_rank:
+        say("\nA first ranking: train L2D on half the demos, rank the other half, with one\n"
+            "model instead of three and fewer contrastive steps (about a minute):\n"
+            f"  {ranking} {' '.join(QUICK_RANK)}\n"
+            "It prints the ranked demos best first, * marking the 6 chosen, each with its\n"
+            "score, the share of its segments judged good and its predicted label.\n")
+        rank(target, filter_key="familiar_unknown", train_filter="familiar_known", top_k=6, ensemble_size=1,
+             sets=_quick_sets())
+    say(
         "\nNext:\n"
-        f"  discern sim replay {target} --demo demo_0      # check stored states reproduce the observations\n"
-        f"  discern rank {target} --train-filter familiar_known --filter familiar_unknown --top-k 6\n"
-        "                                                  # train L2D on half the demos, rank the other half\n"
-        f"  h5ls -r {target} | head                          # robomimic layout: data/demo_N, mask/<filter key>\n"
-        "  discern sim generate --task square --per-operator 50 --out square_mh.hdf5   # a full 300-demo dataset\n"
-        "  discern serve                                   # the web UI: open the sign-in URL it prints, drop\n"
-        f"                                                  # {target.name} on the page, label demos, train\n"
-        "Filter keys in the file: better/okay/worse, <quality>_operator_<n>, train/valid, and the paper's splits\n"
-        "familiar_known/familiar_unknown and unseen_known/unseen_unknown."
+        "  discern info $DATA            # demos, lengths, obs keys, filter keys, labels\n"
+        "  discern sim replay $DATA --demo demo_0   # stored states give the stored obs\n"
+        f"  {ranking}   # the full ranking: three models, 500 + 1000 steps each\n"
+        "  discern serve                 # the web UI: open the sign-in URL it prints,\n"
+        "                                # drop the file on the page, label, train\n"
+        "  discern sim generate --task square --per-operator 50 --out square_mh.hdf5\n"
+        "                                # a full 300-demo dataset\n"
+        "Filter keys in the file: better/okay/worse, <quality>_operator_<n>, train/valid,\n"
+        "and the paper's splits familiar_known/_unknown and unseen_known/_unknown."
     )
 
 

@@ -11,7 +11,8 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from worker.cli_progress import progress_on
 
 err = Console(stderr=True)
 
@@ -51,19 +52,16 @@ def record(
 
     if filter_key is not None and demo:
         _fail("give --filter or --demo, not both")
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[message]}"),
-               TimeElapsedColumn(), TimeRemainingColumn())
     try:
         model = load_saved_model(model_dir, device=device)
         demos = load_demos(data, filter_key=filter_key, demos=demo or None, obs_keys=model.config.obs_keys)
         scored = model.rank(demos)  # one pass of the critic gives both
         records = records_from(scored.timelines, scored.scores)
-        with Progress(*columns, console=err, transient=False) as progress:
-            bar = progress.add_task("recording", total=1.0, message="")
+        with progress_on(err, "recording") as progress:  # a bar on a terminal, plain lines in a log
             report = write_recording(
                 out, data, records, render="auto" if render is None else render, image_size=image_size,
                 frame_stride=frame_stride, max_frames=max_frames, camera=camera, obs_keys=obs_key, max_tabs=max_tabs,
-                progress=lambda fraction, message: progress.update(bar, completed=fraction, message=message))
+                progress=progress)
     except (DemoFileError, FileNotFoundError, RenderUnavailable, ValueError) as e:
         _fail(str(e))
     for note in report.notes:

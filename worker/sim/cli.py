@@ -10,6 +10,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from worker.cli_progress import ProgressLines
 from worker.demofile import DemoFile, DemoFileError
 from worker.sim.operators import OPERATORS
 from worker.sim.tasks import TASKS
@@ -26,11 +27,22 @@ def _fail(message: str) -> None:
 
 def generate_with_progress(task: str, per_operator: int, seed: int, out: Path, workers: int | None,
                            zoo: int | None = None):
-    """Run generation with a progress bar (demos kept, attempts, ETA) on stderr."""
+    """Run generation with a progress bar (demos kept, attempts, ETA) on stderr; where stderr is no terminal (a
+    log), plain lines with the ETA instead (worker/cli_progress.py)."""
     from worker.sim.generate import generate
 
     total = per_operator * len(OPERATORS)
     kept: dict[str, int] = {}
+    if not err.is_terminal:
+        lines = ProgressLines(err, f"{task}: generating")
+
+        def report(operator: str, attempts: int, demos: int) -> None:
+            kept[operator] = demos
+            lines.update(sum(kept.values()) / total, f"{sum(kept.values())}/{total} demos")
+
+        report_done = generate(task, per_operator, seed, out, workers=workers, progress=report, zoo=zoo)
+        lines.finish()
+        return report_done
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("demos"),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
     with Progress(*columns, console=err) as progress:
