@@ -138,12 +138,14 @@ def test_a_filter_key_naming_a_missing_demo_is_refused_before_training(small: Pa
     odd = tmp_path / "odd.hdf5"
     shutil.copyfile(small, odd)
     with h5py.File(odd, "a") as h:
-        h["mask"].create_dataset("ghosts", data=np.array([b"demo_1", b"demo_99"]))
         h["mask"].create_dataset("empty", data=np.array([], dtype="S1"))
-    assert "filter key 'ghosts' (--filter) names demos not in the file: demo_99" in _one_error_line(
-        run("rank", odd, "--train-filter", "familiar_known", "--filter", "ghosts"))
     assert "filter key 'empty' (--train-filter) names no demos" in _one_error_line(
         run("rank", odd, "--train-filter", "empty"))
+    with h5py.File(odd, "a") as h:
+        h["mask"].create_dataset("ghosts", data=np.array([b"demo_1", b"demo_99"]))
+    # the file is validated as an upload is: a filter key naming a demo it lacks is refused, used or not
+    assert "mask 'ghosts' names demos not in the file: demo_99" in _one_error_line(
+        run("rank", odd, "--train-filter", "familiar_known", "--filter", "familiar_unknown"))
 
 
 # --------------------------------------------------------------------------- --config and --set

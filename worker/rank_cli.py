@@ -24,7 +24,7 @@ import typer
 from rich.console import Console
 
 from worker.cli_progress import progress_on
-from worker.demofile import SELECTED_KEY, DemoFile, DemoFileError, Verdict, abbreviated, write_export
+from worker.demofile import SELECTED_KEY, DemoFile, DemoFileError, Verdict, validate, write_export
 from worker.l2d.config import ConfigError, L2DConfig, check_field
 from worker.l2d.data import Demo, NotEnoughLabels, Ranking, check_labels, labels_from_masks, load_demos
 from worker.methods import LABEL_FREE, METHODS, SAVABLE, load_saved_model, make_method, obs_keys_of
@@ -153,37 +153,29 @@ def _config_failure(e: ConfigError, sources: Mapping[str, str]) -> NoReturn:
 def _check_keys(data: Path, filters: Mapping[str, str | None], obs_keys: Sequence[str]) -> None:
     """Every filter key and obs key a command reads, checked against the file before anything is trained, so
     a typo fails in a second rather than after the fit. `filters` maps each option to the key it names (None:
-    every demo); the obs keys are checked in every demo they will be read from, from metadata only."""
+    every demo); the obs keys are checked in every demo they will be read from. The file is validated first, as
+    an upload is (`validate`: no links or storage elsewhere, declared sizes bounded, masks naming real demos),
+    from metadata only."""
+    infos = {info.name: info for info in validate(data)}
     with DemoFile(data) as f:
         masks = f.masks
-        names = f.demo_names
-        known = set(names)
-        demos: dict[str, None] = {}
-        for option, key in filters.items():
-            if key is None:
-                demos.update(dict.fromkeys(names))
-                continue
-            if key not in masks:
-                keys = ", ".join(sorted(masks)) or "none"
-                raise DemoFileError(f"unknown filter key {key!r} ({option}); the file's filter keys are: {keys}")
-            members = masks[key]
-            if not members:
-                raise DemoFileError(f"filter key {key!r} ({option}) names no demos")
-            missing = [m for m in members if m not in known]
-            if missing:
-                raise DemoFileError(f"filter key {key!r} ({option}) names demos not in the file: "
-                                    f"{abbreviated(missing)}")
-            demos.update(dict.fromkeys(members))
-        if not obs_keys:
-            return
-        if not demos:
-            raise DemoFileError("the file has no demo_* groups under 'data'")
-        for demo in demos:
-            have = f.info(demo).obs
-            lacking = [k for k in obs_keys if k not in have]
-            if lacking:
-                raise DemoFileError(f"obs keys {', '.join(lacking)} are not in the file ({demo} has "
-                                    f"{', '.join(sorted(have)) or 'none'})")
+    demos: dict[str, None] = {}
+    for option, key in filters.items():
+        if key is None:
+            demos.update(dict.fromkeys(infos))
+            continue
+        if key not in masks:
+            keys = ", ".join(sorted(masks)) or "none"
+            raise DemoFileError(f"unknown filter key {key!r} ({option}); the file's filter keys are: {keys}")
+        if not masks[key]:
+            raise DemoFileError(f"filter key {key!r} ({option}) names no demos")
+        demos.update(dict.fromkeys(masks[key]))
+    for demo in demos if obs_keys else ():
+        have = infos[demo].obs
+        lacking = [k for k in obs_keys if k not in have]
+        if lacking:
+            raise DemoFileError(f"obs keys {', '.join(lacking)} are not in the file ({demo} has "
+                                f"{', '.join(sorted(have)) or 'none'})")
 
 
 def _check_labels(data: Path, filter_key: str, min_per_level: int) -> None:
@@ -339,9 +331,10 @@ def rank(
 
             if obs_key:
                 err.print(f"--obs-key applies to the learned methods; {method} reads what it needs by itself")
-            with DemoFile(data) as f:
+            reads = obs_keys_of(make_method(method, seeded))  # what it reads, known before the file is opened
+            _check_keys(data, {"--train-filter": train_filter, "--filter": filter_key}, reads)
+            with DemoFile(data) as f:  # validated now: its control rate, for the smoothness methods
                 model = make_method(method, seeded, control_rate_hz=file_control_rate(f.env_args))
-            _check_keys(data, {"--train-filter": train_filter, "--filter": filter_key}, obs_keys_of(model))
             trained_on = None
             if train_filter is not None:  # nothing to learn, but the labeled demos are checked as ever
                 _train(model, _labeled(data, train_filter, obs_keys_of(model)))

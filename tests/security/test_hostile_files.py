@@ -209,3 +209,23 @@ def test_a_demo_is_looked_up_by_name_without_listing_the_file(tmp_path) -> None:
         assert f.window("demo_2", "actions", 0, 4, 2).shape == (2, 7)
         with pytest.raises(DemoFileError, match="demo_01"):
             f.demo_names
+
+
+@pytest.mark.parametrize("case", list(HOSTILE))
+def test_the_cli_refuses_a_hostile_file_as_an_upload_is_refused(tmp_path, secret_file, case) -> None:
+    """`discern info` and `discern rank` (here with a method that trains nothing) validate a file as an upload
+    is validated, so a file given on a command line reads nothing outside itself either: one line, exit 2."""
+    from typer.testing import CliRunner
+
+    from server.cli import app
+
+    make, phrases = HOSTILE[case]
+    path = tmp_path / "hostile.hdf5"
+    make(path, secret_file)
+    for command in (["info", str(path)], ["rank", str(path), "--method", "length", "--out", str(tmp_path / "o.h5")]):
+        result = _within(30.0, lambda command=command: CliRunner().invoke(app, command))
+        assert result.exit_code == 2, (command, result.output)
+        assert result.stdout == "" and len(result.stderr.strip().splitlines()) == 1, result.stderr
+        for phrase in phrases:
+            assert phrase in result.stderr, (command, result.stderr)
+    assert not (tmp_path / "o.h5").exists()
