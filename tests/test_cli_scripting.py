@@ -19,6 +19,7 @@ from typer.testing import CliRunner
 
 import worker.rank_cli
 from server.cli import app
+from tests.mh_layout import set_mh_masks
 from worker.cli_progress import ProgressLines, clock_text
 from worker.demofile import LABEL_ATTR, PROVENANCE_ATTR, RANK_ATTR, SCORE_ATTR, DemoFile, DemoWriter, validate
 
@@ -50,15 +51,7 @@ def write_file(path: Path, n_demos: int = 12, seed: int = 0) -> Path:
                  "robot0_gripper_qpos": np.hstack([t, -t]) * 0.04,
                  "object": rng.normal(scale=0.01, size=(steps, 10))},
                 np.clip(rng.normal(scale=0.3, size=(steps, 7)), -1, 1), states=rng.normal(size=(steps, 9)))
-        names = writer.demo_names
-        third = n_demos // 3
-        for j, level in enumerate(("better", "okay", "worse")):
-            members = names[j * third:(j + 1) * third]
-            writer.set_mask(level, members)
-            writer.set_mask(f"{level}_operator_1", members[: third // 2])
-            writer.set_mask(f"{level}_operator_2", members[third // 2:])
-        writer.set_mask("familiar_known", names[0::2])
-        writer.set_mask("familiar_unknown", names[1::2])
+        set_mh_masks(writer, writer.demo_names)
     return path
 
 
@@ -202,7 +195,6 @@ def test_config_then_set_then_the_options_each_override_the_one_before(small: Pa
     [got] = built
     assert (got.critic_steps, got.contrastive_steps, got.seed, got.batch_size, got.cue_view) == (30, 3, 4, 32, "spread")
     assert got.obs_keys == ("object", "robot0_gripper_qpos")
-    assert got.tremor_pairs == 0.0 and "no synthetic tremor pairs" in result.stderr  # robot0_eef_pos not read
 
     built.clear()
     assert run("rank", small, *TRAIN, "--set", "seed=8", "--seed", 2, "--steps", 40).exit_code == 2

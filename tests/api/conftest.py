@@ -29,6 +29,7 @@ from server.auth.service import create_token
 from server.db import Database, make_engine
 from server.models import Base, Role
 from server.settings import Settings
+from tests.mh_layout import set_mh_masks
 from worker.demofile import DemoWriter
 
 DEFAULT_PG_URL = "postgresql+psycopg://postgres@127.0.0.1:5432/test"
@@ -197,16 +198,7 @@ def write_demo_file(path: Path, n_demos: int = 12, *, seed: int = 0) -> Path:
                 rewards=np.zeros(steps), dones=np.r_[np.zeros(steps - 1), 1.0],
                 states=rng.normal(size=(steps, 5)),
             )
-        names = writer.demo_names
-        third = n_demos // 3
-        levels = {"better": names[:third], "okay": names[third:2 * third], "worse": names[2 * third:]}
-        for level, members in levels.items():
-            writer.set_mask(level, members)
-            half = len(members) // 2
-            writer.set_mask(f"{level}_operator_1", members[:half])
-            writer.set_mask(f"{level}_operator_2", members[half:])
-        writer.set_mask("familiar_known", names[0::2])
-        writer.set_mask("familiar_unknown", names[1::2])
+        set_mh_masks(writer, writer.demo_names)
     return path
 
 
