@@ -99,6 +99,40 @@ def test_the_labels_weigh_the_cues_and_switch_off_one_that_contradicts_them():
     assert fast_clean > slow_faulty
 
 
+def test_cue_weights_that_chance_explains_as_well_are_not_used():
+    """Cues that follow the labels (backtracking sets them) pass the permutation check; the same cues under
+    labels that have nothing to do with them get some weight by chance, and the check keeps them out of the
+    score: a ranked demo's cues then do not move its score at all."""
+    rng = np.random.default_rng(3)
+    levels = ["good", "okay", "bad"] * 6
+    faults = {"good": 0.0, "okay": 0.4, "bad": 0.8}
+    known = [_pick(f"d{i}", backtrack=faults[label] + rng.uniform(0, 0.1), rng=rng, label=label)
+             for i, label in enumerate(levels)]
+    cues = np.array([task_cues(d) for d in known])
+    followed = CueWeights.fit(cues, levels)
+    assert followed.usable(0.05) and followed.p_value <= 0.02
+    noise = rng.normal(size=cues.shape)  # cues that no label follows
+    chance = CueWeights.fit(noise, levels)
+    assert chance.weights.any() and not chance.usable(0.05) and chance.usable(1.0)
+
+    evidence = fit_evidence(known, ("robot0_eef_pos",))
+    evidence.cue_weights["level"] = chance
+    ranked = [_pick("clean", rng=rng), _pick("faulty", backtrack=0.8, rng=rng)]
+    config = L2DConfig(obs_keys=("robot0_eef_pos",), propagation=0.0, critic_gate=False)
+    critic = np.array([0.0, 0.0])
+    np.testing.assert_array_equal(combine(config, ranked, critic, evidence), critic)
+    assert combine(config.replace(cue_significance=1.0), ranked, critic, evidence).std() > 0
+
+
+def test_a_fit_on_shuffled_labels_rarely_passes_the_check():
+    """Over many label sets drawn at random for cues that carry no signal, about 5% pass at 0.05."""
+    rng = np.random.default_rng(4)
+    cues = rng.normal(size=(18, len(CUES)))
+    passed = [CueWeights.fit(cues, list(rng.permutation(["good", "okay", "bad"] * 6))).usable(0.05)
+              for _ in range(40)]
+    assert sum(passed) <= 6  # 2 expected; 6 or more of 40 has a chance under 0.5% at a true 5%
+
+
 def _person(prefix: str, count: int, rng, label=None, **style) -> list[Demo]:
     return [_pick(f"{prefix}_{i}", rng=rng, label=label, **style) for i in range(count)]
 

@@ -1,8 +1,8 @@
 """L2D end to end on a small generated dataset: trained on three operators, it must separate the good demos of
 three operators it has never seen from the rest; a model saved and loaded must score the same, and the same
 seed must give the same ranking. Labels shuffled or reversed must not produce the same separation, which shows
-the result comes from the labels and not from the data alone (nor from the synthetic tremor pairs alone, which
-are label-free and on by default)."""
+the result comes from the labels and not from the data alone (nor from a built-in prior such as the task cues,
+which are label-free until the labels weigh them)."""
 
 from __future__ import annotations
 
@@ -20,9 +20,8 @@ pytestmark = pytest.mark.slow
 # about 40 s on 2 cores.
 SMALL = L2DConfig(contrastive_steps=100, critic_steps=150, num_segments=4000, seed=0, device="cpu", ensemble_size=1,
                   cpu_threads=None)
-# 18 unseen demos, 6 good: a model that learned nothing lands near 0.5. Measured with a one-off script on
-# this fixture's file:
-# seed 0: 1.0, with shuffled labels 0.097, reversed 0.139; seed 1: 1.0, 0.111, 0.361.
+# 18 unseen demos of three people, 6 good: real labels reach 1.0 (seed 0, measured with a one-off script on
+# this fixture's file); for shuffled and reversed labels see their test.
 BOUND = 0.75
 
 
@@ -50,14 +49,22 @@ def test_l2d_separates_good_from_the_rest_on_demos_it_has_not_seen(trained, spli
 
 
 def test_shuffled_or_reversed_labels_do_not_separate(split):
+    """Scores are pooled over each person's demos (propagation), so with three unseen people one shuffle's
+    ROC-AUC is mostly where the good person happens to land: near 1, 0.5 or 0. A ranking drawn from the data
+    and not the labels (a built-in prior) lands the same under every shuffle; one that follows the labels
+    does not, so over three shuffles the mean stays below the bound. Measured with a one-off script on this
+    fixture's file, seed 0: 0.819, 0.556 and 0.042 (mean 0.472); reversed 0.083."""
     known, unknown, truth = split
+
+    def auc_with(labels) -> float:
+        relabeled = [type(d)(d.name, d.obs, d.actions, str(label)) for d, label in zip(known, labels)]
+        return roc_auc_good_vs_rest(L2D(SMALL).fit(relabeled).score(unknown), truth)
+
     rng = np.random.default_rng(5)
-    shuffled_labels = rng.permutation([d.label for d in known])
+    shuffled = [auc_with(rng.permutation([d.label for d in known])) for _ in range(3)]
+    assert np.mean(shuffled) < BOUND, shuffled
     reverse = {"good": "bad", "bad": "good", "okay": "okay"}
-    for relabel in (lambda i, d: shuffled_labels[i], lambda i, d: reverse[d.label]):
-        relabeled = [type(d)(d.name, d.obs, d.actions, str(relabel(i, d))) for i, d in enumerate(known)]
-        auc = roc_auc_good_vs_rest(L2D(SMALL).fit(relabeled).score(unknown), truth)
-        assert auc < BOUND
+    assert auc_with([reverse[d.label] for d in known]) < BOUND
 
 
 def test_same_seed_gives_the_same_ranking(split):

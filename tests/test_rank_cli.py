@@ -101,12 +101,16 @@ def test_fit_refuses_methods_that_keep_no_model(lift_file, tmp_path):
     assert label_free.exit_code == 2 and "`discern rank DATA --filter KEY2 --method sparc`" in label_free.stderr
 
 
-def test_obs_keys_without_the_tremor_key_train_without_tremor_pairs_and_say_so(lift_file):
+def test_obs_keys_without_the_hand_train_and_tremor_pairs_on_them_are_refused(lift_file):
+    """Tremor pairs are off by default, so any obs keys train; asked for on a key not read, they are refused
+    before any training, naming the fields."""
     result = run("rank", lift_file, "--train-filter", "familiar_known", "--filter", "familiar_unknown",
                  "--top-k", 5, "--json", "--obs-key", "object", *QUICK)
     assert result.exit_code == 0, result.output
-    assert "no synthetic tremor pairs: robot0_eef_pos is not among the obs keys" in result.stderr
     assert len(json.loads(result.stdout)["selected"]) == 5
+    refused = run("rank", lift_file, "--train-filter", "familiar_known", "--filter", "familiar_unknown",
+                  "--obs-key", "object", "--set", "tremor_pairs=0.5", *QUICK)
+    assert refused.exit_code == 2 and "tremor_key 'robot0_eef_pos' must be one of obs_keys" in refused.stderr
 
 
 def test_ensemble_size_sets_how_many_models_fit_trains(lift_file, tmp_path):

@@ -131,10 +131,6 @@ def _config(*, steps: int | None, seed: int | None, device: str | None, obs_keys
                 given("contrastive_steps", max(1, steps // 2), "--steps")
         for name, value in values.items():  # each alone first, so a refusal names the option that gave it
             check_field(name, value)
-        keys, tremor_key = values.get("obs_keys", L2DConfig.obs_keys), values.get("tremor_key", L2DConfig.tremor_key)
-        if "tremor_pairs" not in values and tremor_key not in keys:  # the config refuses tremor pairs on a key it
-            err.print(f"no synthetic tremor pairs: {tremor_key} is not among the obs keys")  # does not read: say so
-            values["tremor_pairs"] = 0.0
         return L2DConfig.from_json(values)
     except ConfigError as e:
         _config_failure(e, sources)

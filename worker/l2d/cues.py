@@ -9,7 +9,11 @@ action), and each is oriented so that higher is better.
 
 `CueWeights` lets the user's labels decide how much each cue counts: non-negative weights fitted by a pairwise
 (Bradley-Terry) loss on the labelled demos. A cue that disagrees with the labels gets weight 0, so a cue may
-inform a ranking but never overrule the labels.
+inform a ranking but never overrule the labels. Nor may chance: with few labelled demos some cue follows any
+labels a little, shuffled ones too, and weighted cues are standardised before they join the score, so a weak
+accidental weight would rank new people on its own. Each fit therefore carries a permutation p-value, how often
+the same fit on shuffled labels explains them as well, and scoring uses the weights only below a level
+(L2DConfig.cue_significance).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize
+from threadpoolctl import threadpool_limits
 
 from worker.l2d.data import RANK, Demo
 from worker.motion import CONTROL_RATE_HZ, sparc, speed_profile
@@ -32,6 +37,8 @@ SWING = 0.01  # m: an object height swing smaller than this is noise, not a lift
 STOP_SPEED = 0.01  # m/s: slower than this the hand has stopped
 LONG_STOP = 12  # frames (0.6 s at 20 Hz): a stop this long is a pause in the task, not a settle
 WEIGHT_PENALTY = 1.0  # L2 on the cue weights (per cue), against fitting the labelled people's accidents
+# Label shufflings behind a fit's p-value; the smallest p-value is 1 / (PERMUTATIONS + 1) = 0.01.
+PERMUTATIONS = 99
 
 
 def _legs(values: np.ndarray, threshold: float) -> int:
@@ -93,44 +100,71 @@ def task_cues(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTROL_RATE
     return np.where(np.isfinite(values), values, 0.0)
 
 
+def _fit_weights(z: np.ndarray, rank: np.ndarray, penalty: float,
+                 start: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """Non-negative weights of the standardised cues `z` under a pairwise logistic loss that ranks lower `rank`
+    (better) above higher, and how much they lower that (penalised) loss from no weights at all. The fit
+    starts from `start` (default 0.1 each)."""
+    better, worse = np.nonzero(rank[:, None] < rank[None, :])
+    width = z.shape[1]
+    if not len(better):
+        return np.zeros(width), 0.0
+    gaps = z[better] - z[worse]
+
+    def loss(w: np.ndarray) -> tuple[float, np.ndarray]:
+        margin = gaps @ w
+        value = np.mean(np.logaddexp(0.0, -margin)) + penalty * float(w @ w) / width
+        grad = -(gaps * (0.5 * (1 - np.tanh(margin / 2)))[:, None]).mean(axis=0) + 2 * penalty * w / width
+        return value, grad
+
+    found = minimize(loss, np.full(width, 0.1) if start is None else start, jac=True, method="L-BFGS-B",
+                     bounds=[(0.0, None)] * width)
+    weights = np.maximum(found.x, 0.0)
+    return weights, float(np.log(2.0) - loss(weights)[0])
+
+
 @dataclass
 class CueWeights:
-    """Non-negative weights of robustly standardised cues, fitted so labelled better demos score higher."""
+    """Non-negative weights of robustly standardised cues, fitted so labelled better demos score higher, and
+    the share of label shufflings under which the same fit explains the labels as well (`p_value`; 0 for
+    weights saved before it was measured, which were used unchecked)."""
 
     center: np.ndarray
     scale: np.ndarray
     weights: np.ndarray
+    p_value: float = 0.0
 
     @classmethod
-    def fit(cls, cues: np.ndarray, labels: Sequence[str], penalty: float = WEIGHT_PENALTY) -> CueWeights:
+    def fit(cls, cues: np.ndarray, labels: Sequence[str], penalty: float = WEIGHT_PENALTY,
+            permutations: int = PERMUTATIONS) -> CueWeights:
         cues = np.asarray(cues, dtype=float)
         center = np.median(cues, axis=0)
         scale = np.subtract(*np.percentile(cues, [75, 25], axis=0))
         scale = np.where(scale > 0, scale, 1.0)
         z = (cues - center) / scale
         rank = np.array([RANK[label] for label in labels])
-        better, worse = np.nonzero(rank[:, None] < rank[None, :])
-        if not len(better):
-            return cls(center, scale, np.zeros(cues.shape[1]))
-        gaps = z[better] - z[worse]
-        width = cues.shape[1]
+        # Each fit is tiny: BLAS threads only wait for each other, 15 times slower here on 2 busy cores.
+        with threadpool_limits(limits=1):
+            weights, gain = _fit_weights(z, rank, penalty)
+            if not weights.any():
+                return cls(center, scale, weights, 1.0)
+            shuffle = np.random.default_rng(0)  # fixed: the same labels always give the same p-value
+            as_good = sum(_fit_weights(z, shuffle.permutation(rank), penalty, weights)[1] >= gain
+                          for _ in range(permutations))
+        return cls(center, scale, weights, (1 + as_good) / (1 + permutations))
 
-        def loss(w: np.ndarray) -> tuple[float, np.ndarray]:
-            margin = gaps @ w
-            value = np.mean(np.logaddexp(0.0, -margin)) + penalty * float(w @ w) / width
-            grad = -(gaps * (0.5 * (1 - np.tanh(margin / 2)))[:, None]).mean(axis=0) + 2 * penalty * w / width
-            return value, grad
-
-        found = minimize(loss, np.full(width, 0.1), jac=True, method="L-BFGS-B", bounds=[(0.0, None)] * width)
-        return cls(center, scale, np.maximum(found.x, 0.0))
+    def usable(self, level: float) -> bool:
+        """Whether these weights say anything the labels support at significance `level`."""
+        return bool(self.weights.any()) and self.p_value <= level
 
     def __call__(self, cues: np.ndarray) -> np.ndarray:
         """The weighted cue score of each row of `cues`."""
         return ((np.asarray(cues, dtype=float) - self.center) / self.scale) @ self.weights
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        return {"center": self.center, "scale": self.scale, "weights": self.weights}
+        return {"center": self.center, "scale": self.scale, "weights": self.weights,
+                "p_value": np.array(self.p_value)}
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> CueWeights:
-        return cls(arrays["center"], arrays["scale"], arrays["weights"])
+        return cls(arrays["center"], arrays["scale"], arrays["weights"], float(arrays.get("p_value", 0.0)))

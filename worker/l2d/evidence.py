@@ -18,13 +18,17 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from sklearn.neighbors import NearestNeighbors
 
 from worker.l2d.cues import CueWeights, position_key, task_cues
-from worker.l2d.data import LABELS, RANK, Demo
+from worker.l2d.data import LABELS, RANK, Demo, known_labels
 from worker.l2d.propagation import propagate, signatures_of, standardised, standardised_columns
+
+if TYPE_CHECKING:
+    from worker.l2d.config import L2DConfig
 
 NOVELTY_NEIGHBOURS = 3
 # A demo's cues are read against it and this many style neighbours (`cue_view`): under half of one person's
@@ -126,19 +130,21 @@ class LabelledEvidence:
 
 def fit_evidence(labeled: Sequence[Demo], obs_keys: Sequence[str]) -> LabelledEvidence:
     """The labels' cue weights under every view (so `cue_view` may change after a fit), styles and labels."""
-    hand, labels = position_key(obs_keys), [d.label for d in labeled]
+    hand, labels = position_key(obs_keys), known_labels(labeled)
     cues, styles = np.array([task_cues(d, hand) for d in labeled]), signatures_of(labeled, hand)
     return LabelledEvidence({view: CueWeights.fit(form(cues, styles), labels) for view, form in CUE_VIEWS.items()},
                             styles, labels)
 
 
-def combine(config, demos: Sequence[Demo], critic: np.ndarray, evidence: LabelledEvidence | None) -> np.ndarray:
+def combine(config: L2DConfig, demos: Sequence[Demo], critic: np.ndarray,
+            evidence: LabelledEvidence | None) -> np.ndarray:
     """Final scores of `demos` (ranked together) from their critic scores, as `config`'s scoring fields ask."""
     critic = np.asarray(critic, dtype=float)
     evidence = evidence or LabelledEvidence({}, None, [])
-    weights = evidence.cue_weights.get(config.cue_view)
-    cues = config.task_cues and weights is not None and bool(weights.weights.any())
-    if not (cues or config.propagation > 0):
+    weights = evidence.cue_weights.get(config.cue_view) if config.task_cues else None
+    if weights is not None and not weights.usable(config.cue_significance):
+        weights = None  # no weight, or none the labels support beyond chance
+    if weights is None and config.propagation == 0:
         return critic
     hand = position_key(config.obs_keys)
     styles = signatures_of(demos, hand)
@@ -147,12 +153,12 @@ def combine(config, demos: Sequence[Demo], critic: np.ndarray, evidence: Labelle
     familiar = 1.0  # how surely the ranked demos are labelled people's
     if config.critic_gate and labeled_styles is not None:
         familiar = critic_weight(novelty(styles, labeled_styles))
-    if cues:
+    if weights is not None:
         values = CUE_VIEWS[config.cue_view](np.array([task_cues(d, hand) for d in demos]), styles)
         combined = familiar * combined + standardised(weights(values))
     if config.propagation > 0:
-        anchored = config.anchor_labels and labeled_styles is not None and familiar > 0
+        anchors = ((labeled_styles, evidence.labels)
+                   if config.anchor_labels and labeled_styles is not None and familiar > 0 else None)
         combined = propagate(combined, styles, beta=config.propagation, neighbours=config.neighbours,
-                             anchors=(labeled_styles, evidence.labels) if anchored else None,
-                             anchor_weight=familiar)
+                             anchors=anchors, anchor_weight=familiar)
     return combined
