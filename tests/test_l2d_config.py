@@ -46,10 +46,10 @@ def test_a_bad_value_is_a_config_error_naming_the_field_and_the_rule(changes, fi
 def test_tremor_pairs_need_their_key_among_the_obs_keys():
     with pytest.raises(ConfigError, match=r"tremor_key 'robot0_eef_pos' must be one of obs_keys \(object\) while "
                                           "tremor_pairs is above 0") as raised:
-        L2DConfig(obs_keys=("object",))
+        L2DConfig(obs_keys=("object",), tremor_pairs=0.5)
     assert raised.value.field == "tremor_key"
-    assert L2DConfig(obs_keys=("object",), tremor_pairs=0.0).tremor_pairs == 0.0
-    assert L2DConfig(obs_keys=("object",), tremor_key="object").tremor_key == "object"
+    assert L2DConfig(obs_keys=("object",)).tremor_pairs == 0.0  # off by default: any obs keys do
+    assert L2DConfig(obs_keys=("object",), tremor_key="object", tremor_pairs=0.5).tremor_key == "object"
 
 
 def test_hidden_size_must_split_over_the_attention_heads():
@@ -112,3 +112,7 @@ def test_a_model_saved_with_a_value_refused_today_still_loads(tmp_path):
     loaded = L2D.load(tmp_path, device="cpu")
     assert loaded.config.critic_steps == 200_000_000 and loaded.config.tremor_pairs == 0.0
     assert [s.score for s in loaded.score(demos)] == [s.score for s in model.score(demos)]
+    del meta["config"]["cue_view"], meta["config"]["cue_significance"]  # saved before the cue views and the check
+    (tmp_path / "model.json").write_text(json.dumps(meta))
+    older = L2D.load(tmp_path, device="cpu").config
+    assert (older.cue_view, older.cue_significance) == ("level", 1.0)  # the cues as it read them

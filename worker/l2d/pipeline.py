@@ -241,10 +241,12 @@ class L2D:
             raise ValueError(f"{directory}: model format {version} is not one this version reads "
                              f"(1 to {FORMAT_VERSION})")
         # models saved before the derivative channels, the tremor pairs, the ensemble, the task cues and
-        # propagation existed were trained without them; from_saved: as trained, not refused by a rule added since
+        # propagation existed were trained without them, and those saved before the cue views and the chance
+        # check read their cues as measured and unchecked; from_saved: as trained, not refused by a rule added since
         config = L2DConfig.from_saved({"use_velocities": False, "use_accelerations": False, "tremor_pairs": 0.0,
                                        "gmm_assignment": "most_probable", "ensemble_size": 1, "task_cues": False,
-                                       "propagation": 0.0, **meta["config"]})
+                                       "propagation": 0.0, "cue_view": "level", "cue_significance": 1.0,
+                                       **meta["config"]})
         if device is not None:
             config = config.replace(device=device)
         model = cls(config)
