@@ -51,11 +51,15 @@ PUBLISHED = {"use_velocities": False, "use_accelerations": False, "train_encoder
 DEPARTURES_OFF = {
     "l2d - velocity channels": {"use_velocities": False},
     "l2d - acceleration channels": {"use_accelerations": False},
-    "l2d - tremor pairs": {"tremor_pairs": 0.0},
     "l2d - mean-critic scoring": {"scoring": "fraction_good"},
     "l2d - task cues": {"task_cues": False},
     "l2d - style propagation": {"propagation": 0.0},
     "l2d - critic gate": {"critic_gate": False},
+    "l2d - cue chance check": {"cue_significance": 1.0},
+    "l2d, cues as measured": {"cue_view": "level"},
+    # the default until 2026-12-16
+    "l2d, cues as measured, unchecked, tremor pairs": {"cue_view": "level", "cue_significance": 1.0,
+                                                       "tremor_pairs": 0.5},
     "l2d - task cues - style propagation": {"task_cues": False, "critic_gate": False, "propagation": 0.0,
                                             "anchor_labels": False},
 }
@@ -63,16 +67,14 @@ DEPARTURES_OFF = {
 # Departures under trial, switched on one at a time over the default.
 CANDIDATES = {
     "l2d + encoder fine-tuning": {"train_encoder_with_critic": True},
+    "l2d + tremor pairs": {"tremor_pairs": 0.5},
     "l2d + cue spread": {"cue_view": "spread"},
-    "l2d, cues against a person's best": {"cue_view": "shortfall"},
     "l2d, propagation 0.8": {"propagation": 0.8},
     "l2d, propagation 0.9": {"propagation": 0.9},
     "l2d, 10 style neighbours": {"neighbours": 10},
     "l2d - label anchors": {"anchor_labels": False},
     "l2d + style augmentation": {"style_copies": 2},
-    "l2d + style augmentation - tremor pairs": {"style_copies": 2, "tremor_pairs": 0.0},
     "l2d + per-demo derivatives": {"derivative_scale": "per_demo"},
-    "l2d + per-demo derivatives - tremor pairs": {"derivative_scale": "per_demo", "tremor_pairs": 0.0},
 }
 
 
@@ -148,6 +150,7 @@ def run_one(path: str, split: str, method_name: str, variants: dict[str, dict],
     k = sum(truth[d.name] == "good" for d in unknown)
     purity = _style_purity(unknown, operator_of, config)
     novelty = _novelty(known, unknown, config)
+    chance = _cue_p_values(known, config) if method_name == "l2d" else None
     results = {}
     for key, variant in configs.items():
         if saved_critic:
@@ -167,7 +170,7 @@ def run_one(path: str, split: str, method_name: str, variants: dict[str, dict],
         results[key] = {"k": k, "top_k": composition(ranking.selected, truth),
                         "roc_auc": roc_auc_good_vs_rest(scores, truth), "fit_seconds": round(fit_seconds, 1),
                         "chosen_by_operator": dict(sorted(chosen.items())), "style_purity": purity,
-                        "novelty": novelty,
+                        "novelty": novelty, **({"cue_p_values": chance} if chance else {}),
                         "scores": {s.demo: round(s.score, 6) for s in scores}}
     return results
 
@@ -182,10 +185,22 @@ def _rescored(critic: dict[str, float], known: list, unknown: list, config) -> l
     return [DemoScore(d.name, float(v)) for d, v in zip(unknown, final)]
 
 
+# The row whose config is critic_only's: what every L2D fit also stores.
+CRITIC_ALONE = "l2d - task cues - style propagation"
+
+
 def critic_only(config: dict) -> dict:
     """The config of the same fit with every scoring departure off: its scores are the critic's own."""
-    return {**config, "task_cues": False, "cue_view": "level", "critic_gate": False, "propagation": 0.0,
+    return {**config, "task_cues": False, "cue_view": ADDED_SINCE["cue_view"],
+            "cue_significance": ADDED_SINCE["cue_significance"], "critic_gate": False, "propagation": 0.0,
             "anchor_labels": False}
+
+
+def _cue_p_values(known: list, config) -> dict[str, float]:
+    """The labels' cue weights' permutation p-value under each cue view (worker/l2d/cues.py)."""
+    from worker.l2d.evidence import fit_evidence
+
+    return {view: weights.p_value for view, weights in fit_evidence(known, config.obs_keys).cue_weights.items()}
 
 
 def _novelty(known: list, unknown: list, config) -> float:
@@ -240,9 +255,10 @@ def fit_key(method: str, config: dict) -> str:
     return json.dumps([method, {k: v for k, v in config.items() if k not in SCORING_FIELDS}], sort_keys=True)
 
 
-# L2DConfig fields added on by default since results were first saved, with the value that switches each off:
-# a saved run made before a field existed is what the config with that field off gives.
-ADDED_SINCE = {"task_cues": False, "critic_gate": False, "propagation": 0.0, "anchor_labels": False}
+# L2DConfig fields added since results were first saved, with the value that gives what L2D did before each
+# existed (off, or the old behaviour): a saved run made before a field existed is what that value gives.
+ADDED_SINCE = {"task_cues": False, "critic_gate": False, "propagation": 0.0, "anchor_labels": False,
+               "cue_view": "level", "cue_significance": 1.0}
 
 
 def load_results() -> dict[str, dict]:
@@ -264,7 +280,12 @@ def entry_config(method: str, overrides: dict) -> dict:
     read none, so a change of L2D's defaults must not make them run again)."""
     from worker.l2d.config import L2DConfig
 
-    return {} if is_label_free(method) else L2DConfig.from_json(overrides).to_json()
+    if is_label_free(method):
+        return {}
+    config = L2DConfig.from_json(overrides).to_json()
+    if not config["task_cues"]:  # how the cues are read and checked changes nothing then
+        config.update(cue_view=ADDED_SINCE["cue_view"], cue_significance=ADDED_SINCE["cue_significance"])
+    return config
 
 
 def precision(row: dict) -> float:
@@ -323,6 +344,14 @@ def markdown(task: str, worlds: list[int], per_operator: int, splits: list[str],
             lines += ["", "Novelty of the ranked people (`worker/l2d/evidence.py`; the critic counts fully below "
                           "1.05, not at all above 1.25), per world: "
                           + ", ".join(f"{value:.2f}" for _, value in novelty) + "."]
+        chance = {(row["world"], view): p for by_world in table.values() for row in by_world.values()
+                  if row["split"] == split for view, p in row.get("cue_p_values", {}).items()}
+        if chance:
+            views = sorted({view for _, view in chance})
+            lines += ["", "Permutation p-value of the labels' cue weights (`worker/l2d/cues.py`; they count at "
+                          "`cue_significance` 0.05 or below), largest over the worlds measured: "
+                          + ", ".join(f"{view} {max(p for (_, v), p in chance.items() if v == view):.2f}"
+                                      for view in views) + "."]
         lines.append("")
     return "\n".join(lines)
 
@@ -361,33 +390,40 @@ def main() -> None:
         running = [w for w in worlds if args.run_worlds is None or w in args.run_worlds]
         paths = {w: ensure_world(args.task, w, args.per_operator, args.jobs, log) for w in running}
         done = load_results()
-        groups: dict[tuple, dict[str, tuple]] = defaultdict(dict)  # (world, split, fit) -> key -> entry
+        # (world, split, method, fit) -> key -> (entry, config)
+        groups: dict[tuple, dict[str, tuple[str, dict]]] = defaultdict(dict)
         for w in running:
             for split in args.splits:
                 for name in chosen:
                     method = every[name][0]
                     key = job_key(args.task, w, args.per_operator, split, method, configs[name])
                     if key not in done:
-                        groups[(w, split, method, fit_key(method, configs[name]))][key] = name
+                        groups[(w, split, method, fit_key(method, configs[name]))][key] = (name, configs[name])
+        for (w, split, method, _), members in groups.items():
+            if method == "l2d":  # every L2D fit also keeps its critic's own scores, so later rows rescore them
+                alone = critic_only(next(iter(members.values()))[1])
+                key = job_key(args.task, w, args.per_operator, split, method, alone)
+                if key not in done:
+                    members.setdefault(key, (CRITIC_ALONE, alone))
         log(f"{sum(map(len, groups.values()))} runs to do in {len(groups)} fits")
         started = time.monotonic()
         def saved_critic(w: int, split: str, method: str, members: dict) -> dict | None:
             if method != "l2d":
                 return None
-            config = configs[next(iter(members.values()))]
+            config = next(iter(members.values()))[1]
             return done.get(job_key(args.task, w, args.per_operator, split, method, critic_only(config)))
 
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
             futures = {pool.submit(run_one, str(paths[w]), split, method,
-                                   {key: configs[name] for key, name in members.items()},
+                                   {key: config for key, (_, config) in members.items()},
                                    saved_critic(w, split, method, members)): (w, split, method, members)
                        for (w, split, method, _), members in groups.items()}
             for number, future in enumerate(as_completed(futures), 1):
                 w, split, method, members = futures[future]
                 for key, result in future.result().items():
-                    name = members[key]
+                    name, config = members[key]
                     row = {"key": key, "task": args.task, "world": w, "per_operator": args.per_operator,
-                           "split": split, "entry": name, "method": method, "config": configs[name], **result}
+                           "split": split, "entry": name, "method": method, "config": config, **result}
                     with RESULTS.open("a") as out:
                         out.write(json.dumps(row) + "\n")
                     log(f"[{number}/{len(groups)} {time.monotonic() - started:.0f} s] world {w} {split} {name}: "
