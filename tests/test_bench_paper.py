@@ -8,7 +8,8 @@ import pytest
 from bench.paper import ONE_MODEL, TREMOR_ROW, check_mergeable, ensemble_row, merge
 from worker.l2d.config import L2DConfig
 
-BASE = L2DConfig()  # tremor pairs and an ensemble of 3: the "+ ensemble of 3" row is `l2d`
+# tremor pairs (off by default since 2026-12-16) and an ensemble of 3: the "+ ensemble of 3" row is `l2d`
+BASE = L2DConfig(tremor_pairs=0.5)
 ENSEMBLE = ensemble_row(BASE)
 
 

@@ -118,7 +118,7 @@ def test_cue_weights_that_chance_explains_as_well_are_not_used():
     evidence = fit_evidence(known, ("robot0_eef_pos",))
     evidence.cue_weights["level"] = chance
     ranked = [_pick("clean", rng=rng), _pick("faulty", backtrack=0.8, rng=rng)]
-    config = L2DConfig(obs_keys=("robot0_eef_pos",), propagation=0.0, critic_gate=False)
+    config = L2DConfig(obs_keys=("robot0_eef_pos",), cue_view="level", propagation=0.0, critic_gate=False)
     critic = np.array([0.0, 0.0])
     np.testing.assert_array_equal(combine(config, ranked, critic, evidence), critic)
     assert combine(config.replace(cue_significance=1.0), ranked, critic, evidence).std() > 0
