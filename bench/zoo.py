@@ -129,6 +129,7 @@ def run_one(path: str, split: str, method_name: str, variants: dict[str, dict],
     from worker.demofile import DemoFile
     from worker.l2d.config import L2DConfig
     from worker.l2d.data import Ranking, labels_from_masks, load_demos
+    from worker.l2d.evidence import fit_evidence
     from worker.l2d.metrics import composition, roc_auc_good_vs_rest
     from worker.methods import make_method
 
@@ -150,11 +151,13 @@ def run_one(path: str, split: str, method_name: str, variants: dict[str, dict],
     k = sum(truth[d.name] == "good" for d in unknown)
     purity = _style_purity(unknown, operator_of, config)
     novelty = _novelty(known, unknown, config)
-    chance = _cue_p_values(known, config) if method_name == "l2d" else None
+    # the labels' evidence (cue weights under every view, with their chance check) once per fit, not per row
+    evidence = fit_evidence(known, config.obs_keys) if method_name == "l2d" else None
+    chance = {view: w.p_value for view, w in evidence.cue_weights.items()} if evidence else None
     results = {}
     for key, variant in configs.items():
         if saved_critic:
-            scores = _rescored(saved_critic["scores"], known, unknown, variant)
+            scores = _rescored(saved_critic["scores"], unknown, variant, evidence)
         elif method is None:
             scores = _fewest_faults(path, unknown)
         else:
@@ -175,13 +178,13 @@ def run_one(path: str, split: str, method_name: str, variants: dict[str, dict],
     return results
 
 
-def _rescored(critic: dict[str, float], known: list, unknown: list, config) -> list:
+def _rescored(critic: dict[str, float], unknown: list, config, evidence) -> list:
     """L2D's scores of `unknown` under `config`'s scoring fields, from saved critic scores (worker/l2d/evidence.py
     does what L2D.score does after the critic)."""
     from worker.l2d.data import DemoScore
-    from worker.l2d.evidence import combine, fit_evidence
+    from worker.l2d.evidence import combine
 
-    final = combine(config, unknown, np.array([critic[d.name] for d in unknown]), fit_evidence(known, config.obs_keys))
+    final = combine(config, unknown, np.array([critic[d.name] for d in unknown]), evidence)
     return [DemoScore(d.name, float(v)) for d, v in zip(unknown, final)]
 
 
@@ -194,13 +197,6 @@ def critic_only(config: dict) -> dict:
     return {**config, "task_cues": False, "cue_view": ADDED_SINCE["cue_view"],
             "cue_significance": ADDED_SINCE["cue_significance"], "critic_gate": False, "propagation": 0.0,
             "anchor_labels": False}
-
-
-def _cue_p_values(known: list, config) -> dict[str, float]:
-    """The labels' cue weights' permutation p-value under each cue view (worker/l2d/cues.py)."""
-    from worker.l2d.evidence import fit_evidence
-
-    return {view: weights.p_value for view, weights in fit_evidence(known, config.obs_keys).cue_weights.items()}
 
 
 def _novelty(known: list, unknown: list, config) -> float:
