@@ -39,6 +39,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from worker.demofile import DemoFile, DemoFileError
+from worker.sim.render import DEFAULT_CAMERA, RenderUnavailable, StateRenderer, image_obs_keys, open_state_renderer
 
 __all__ = [
     "DEFAULT_CAMERA",
@@ -55,15 +56,10 @@ __all__ = [
 APPLICATION_ID = "discern"
 TIMELINE = "frame"
 DEFAULT_CHANNELS = ("robot0_eef_pos", "robot0_gripper_qpos")
-DEFAULT_CAMERA = "agentview"
 LABEL_COLORS = {"good": (46, 160, 67), "okay": (230, 160, 30), "bad": (215, 50, 40)}
 CRITIC_COLOR = (120, 170, 230)
 
 ProgressFn = Callable[[float, str], None]  # (fraction done 0..1, message), as in worker.l2d
-
-
-class RenderUnavailable(RuntimeError):
-    """Frames were asked to be rendered from states, but this file or machine cannot render them."""
 
 
 @dataclass(frozen=True)
@@ -177,15 +173,6 @@ def _entity(*parts: str) -> str:
     return "/" + "/".join(rr.escape_entity_path_part(p) for p in parts)
 
 
-def _image_keys(f: DemoFile) -> list[str]:
-    """Obs keys holding (H, W, C) uint8 images, named `*_image` as robomimic names them."""
-    keys = []
-    for key, info in f.obs_keys().items():
-        if key.endswith("_image") and len(info.shape) == 3 and info.shape[-1] in (1, 3, 4) and info.dtype == "uint8":
-            keys.append(key)
-    return sorted(keys)
-
-
 def _fmt(value: float | None, digits: int = 3) -> str:
     return "–" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
 
@@ -259,54 +246,6 @@ def _log_image(rec: rr.RecordingStream, path: str, frame: int, image: np.ndarray
     rec.set_time(TIMELINE, sequence=int(frame))
     archetype = rr.Image(image)
     rec.log(path, archetype.compress(jpeg_quality=jpeg_quality) if jpeg_quality is not None else archetype)
-
-
-# --------------------------------------------------------------------------- rendering from states
-
-
-class _StateRenderer:
-    """One offscreen robosuite environment for every demo of a file; frames of restored states."""
-
-    def __init__(self, env_args: Mapping[str, Any], camera: str, size: int) -> None:
-        from worker.sim.env import make_env_from_args
-
-        self.camera, self.size = camera, size
-        self._xml: str | None = None
-        self._env = make_env_from_args(env_args, has_offscreen_renderer=True, use_camera_obs=False)
-        self._env.reset()
-        cameras = [self._env.sim.model.camera_id2name(i) for i in range(self._env.sim.model.ncam)]
-        if camera not in cameras:
-            self.close()
-            raise RenderUnavailable(f"no camera {camera!r} in the environment; its cameras: {', '.join(cameras)}")
-
-    def frames(self, states: np.ndarray, model_xml: str | None, at: np.ndarray):
-        """Yield (frame, image) for the chosen frames; the model is rebuilt only when the demo's XML differs."""
-        from worker.sim.env import localise_model_xml, restore_state
-
-        if model_xml and model_xml != self._xml:
-            self._env.reset_from_xml_string(localise_model_xml(model_xml))
-            self._xml = model_xml
-        for t in at:
-            restore_state(self._env, states[t])
-            image = self._env.sim.render(self.size, self.size, camera_name=self.camera)
-            yield int(t), np.ascontiguousarray(image[::-1])  # OpenGL rows run bottom-up
-
-    def close(self) -> None:
-        self._env.close()
-
-
-def _open_renderer(f: DemoFile, camera: str, size: int) -> _StateRenderer:
-    if f.env_args is None:
-        raise RenderUnavailable("the file has no env_args, so the environment cannot be rebuilt")
-    if not f.demo_names or not f.info(f.demo_names[0]).has_states:
-        raise RenderUnavailable("the file stores no simulator states")
-    try:
-        return _StateRenderer(f.env_args, camera, size)
-    except RenderUnavailable:
-        raise
-    except Exception as exc:  # no robosuite env of that name, no OpenGL backend, ...
-        raise RenderUnavailable(f"cannot render with robosuite (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): "
-                                f"{type(exc).__name__}: {exc}") from exc
 
 
 # --------------------------------------------------------------------------- blueprint
@@ -405,17 +344,17 @@ def write_recording(
                                     f"{', '.join(sorted(available))}")
             channel_keys = list(obs_keys)
         if image_keys is None:
-            images = _image_keys(f)
+            images = image_obs_keys(f)
         else:
             missing = [k for k in image_keys if k not in available]
             if missing:
                 raise DemoFileError(f"image keys {', '.join(missing)} are not in the file")
             images = list(image_keys)
 
-        renderer: _StateRenderer | None = None
+        renderer: StateRenderer | None = None
         if not images and render is not False:
             try:
-                renderer = _open_renderer(f, camera, image_size)
+                renderer = open_state_renderer(f, camera, image_size)
             except RenderUnavailable as exc:
                 if render is True:
                     raise
