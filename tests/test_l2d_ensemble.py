@@ -128,3 +128,16 @@ def test_a_model_of_an_unknown_format_is_refused(tmp_path):
     (tmp_path / "model.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="model format 99"):
         L2D.load(tmp_path)
+
+
+def test_members_train_all_at_once_up_to_two_per_core_then_in_rounds_of_one_per_core():
+    from worker.l2d.ensemble import processes_for
+
+    cpu = torch.device("cpu")
+    # three members on two cores side by side: done in 1.5 members' time, not 2 in rounds of two
+    assert processes_for(CONFIG.replace(ensemble_size=3, ensemble_processes=None), cpu, cores=2) == 3
+    assert processes_for(CONFIG.replace(ensemble_size=4, ensemble_processes=None), cpu, cores=2) == 4
+    assert processes_for(CONFIG.replace(ensemble_size=9, ensemble_processes=None), cpu, cores=2) == 2
+    assert processes_for(CONFIG.replace(ensemble_size=3, ensemble_processes=2), cpu, cores=2) == 2
+    assert processes_for(CONFIG.replace(ensemble_size=1, ensemble_processes=None), cpu, cores=2) == 1
+    assert processes_for(CONFIG.replace(ensemble_size=3, ensemble_processes=None), torch.device("meta"), cores=2) == 1

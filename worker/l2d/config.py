@@ -132,7 +132,8 @@ class L2DConfig:
     style_copies: int = 0
     style_speed: tuple[float, float] = (0.7, 1.4)
     style_tremor: tuple[float, float] = (0.0, 1.5)
-    # Departure: an ensemble of encoder-critic pairs from their own seeds (ensemble.py); processes None = cores.
+    # Departure: an ensemble of encoder-critic pairs from their own seeds (ensemble.py); processes None = all at
+    # once up to two per core (ensemble.processes_for).
     ensemble_size: int = 3
     ensemble_processes: int | None = None
     # -- GMM and scoring (section 4, last two paragraphs)

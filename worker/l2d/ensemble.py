@@ -3,9 +3,9 @@
 Not in the paper. A single L2D model's selection moves with its seed: on generated Lift's unseen split, the
 four members of seed 0 chose 44 to 48 good demos of 50 on their own, any three of them together 47 to 50
 (`bench/l2d_ensemble.py`; see L2DConfig.ensemble_size). Members share nothing while they
-train, so on a CPU they run in parallel processes (spawned, one torch thread each) and the ensemble costs about
-one model's time per `ensemble_processes` members. Each member is seeded on its own, so the result does not
-depend on how many processes trained it.
+train, so on a CPU they run in parallel processes (spawned, one torch thread each), by default all at once
+(`processes_for`): the ensemble costs about one model's time per core's share of the members. Each member is
+seeded on its own, so the result does not depend on how many processes trained it.
 """
 
 from __future__ import annotations
@@ -31,12 +31,26 @@ def member_configs(config: L2DConfig) -> list[L2DConfig]:
     return [config.replace(seed=member_seed(config.seed, i)) for i in range(config.ensemble_size)]
 
 
-def processes_for(config: L2DConfig, device: torch.device) -> int:
-    """How many members train at once: one process per member up to the usable cores, on a CPU only."""
+# By default every member gets a process of its own while there are at most this many members per core.
+MEMBERS_PER_CORE_AT_ONCE = 2
+
+
+def processes_for(config: L2DConfig, device: torch.device, cores: int | None = None) -> int:
+    """How many members train at once, on a CPU only (`ensemble_processes`, else the rule below).
+
+    Members are equal single-threaded jobs, so all at once finishes when the cores have done the work:
+    three members on two cores take 1.5 members' time side by side, against 2 in rounds of two. Beyond
+    `MEMBERS_PER_CORE_AT_ONCE` per core the processes' memory outweighs that, and they go in rounds of one
+    per core.
+    """
     if device.type != "cpu" or config.ensemble_size == 1:
         return 1
-    wanted = config.ensemble_processes or len(os.sched_getaffinity(0))
-    return max(1, min(wanted, config.ensemble_size))
+    if config.ensemble_processes:
+        return max(1, min(config.ensemble_processes, config.ensemble_size))
+    cores = cores or len(os.sched_getaffinity(0))
+    if config.ensemble_size <= MEMBERS_PER_CORE_AT_ONCE * cores:
+        return config.ensemble_size
+    return cores
 
 
 def train_members(config: L2DConfig, labeled: Sequence[Demo], normalizer: Normalizer, device: torch.device,
