@@ -12,6 +12,8 @@ from starlette.concurrency import run_in_threadpool
 
 from server.auth.deps import AdminDep, PrincipalDep
 from server.bounds import Id
+from server.datasets.blind import is_blind
+from server.datasets.service import get_dataset
 from server.db import Database, DatabaseDep, SessionDep
 from server.deps import QueueDep
 from server.errors import NotFound
@@ -22,8 +24,10 @@ from server.jobs.schemas import (
     JobOut,
     JobPage,
     RankedDemoOut,
+    RankingChecks,
     RankingPage,
     SegmentOut,
+    SegmentScale,
     SegmentTimeline,
 )
 from server.models import JobKind, JobStatus
@@ -135,7 +139,7 @@ async def job_events(job_id: Id, request: Request, database: DatabaseDep, _: Pri
 def get_ranking(
     job_id: Id,
     session: SessionDep,
-    _: PrincipalDep,
+    principal: PrincipalDep,
     page: PageDep,
     sort: Annotated[str, Query(pattern=_RANKING_SORT, description="rank (default: best first), score, "
                                                                   "fraction_good, name (numeric) or length; "
@@ -143,20 +147,30 @@ def get_ranking(
 ) -> RankingPage:
     """The job's ranked demos: score, share of good segments, predicted label, rank."""
     job, rows, total = service.ranking(session, job_id, offset=page.offset, limit=page.limit, sort=sort)
+    blind = is_blind(get_dataset(session, service.ranked_dataset_id(job)), principal)  # server.datasets.blind
     items = [RankedDemoOut(rank=r.rank, demo=d.name, score=r.score, fraction_good=r.fraction_good,
-                           predicted_label=r.label, label=d.label, source=d.source, length=d.length)
+                           predicted_label=r.label, label=d.label, source=None if blind else d.source,
+                           length=d.length)
              for r, d in rows]
+    metrics = job.metrics or {}
     return page.answer(RankingPage, items, total, job_id=job.id, dataset_id=service.ranked_dataset_id(job),
-                       method=job.method)
+                       method=job.method, score_meaning=metrics.get("score_meaning"),
+                       default_top_k=metrics.get("default_top_k"), scale=_scale(metrics),
+                       checks=RankingChecks.model_validate(metrics["checks"]) if "checks" in metrics else None)
+
+
+def _scale(metrics: dict) -> SegmentScale | None:
+    """The ranking's segment scale as the job stored it (jobs made before it was stored have none)."""
+    return SegmentScale.model_validate(metrics["segment_scale"]) if "segment_scale" in metrics else None
 
 
 @router.get("/{job_id}/demos/{demo}/segments", response_model=SegmentTimeline)
 def get_segments(job_id: Id, demo: str, session: SessionDep, _: PrincipalDep) -> SegmentTimeline:
     """One ranked demo's score timeline: each scored segment's frames, critic score and GMM component."""
-    ranked, row, found = service.segments(session, job_id, demo)
+    job, ranked, row, found = service.segments(session, job_id, demo)
     return SegmentTimeline(
         job_id=job_id, demo=row.name, rank=ranked.rank, score=ranked.score, fraction_good=ranked.fraction_good,
-        predicted_label=ranked.label, length=row.length,
+        predicted_label=ranked.label, length=row.length, scale=_scale(job.metrics or {}),
         segments=[SegmentOut(index=s.index, start=s.start_frame, end=s.end_frame, critic=s.critic,
                              component=s.component) for s in found],
     )

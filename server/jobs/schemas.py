@@ -35,6 +35,12 @@ class JobCreate(BaseModel):
     scope: Scope | None = Field(
         default=None, description="Which demos of the ranked dataset to rank: `unlabeled` (default for train on "
                                   "its own dataset) or `all` (default otherwise). Fixed at submit time.")
+    agreement_folds: int | None = Field(
+        default=None, ge=0, le=10,
+        description="train only: check the ranking against the labels by cross-validation over this many folds "
+                    "of the labeled demos, each fitted with a reduced budget (ensemble of one, half the steps); "
+                    "0 = no check; default 3 for a learned method. A label-free method fits nothing, so its "
+                    "check ranks the labeled demos directly whatever this says, unless it is 0.")
 
 
 class HyperparameterDefaults(BaseModel):
@@ -111,10 +117,66 @@ class RankedDemoOut(BaseModel):
     length: int
 
 
+class ScaleBoundary(BaseModel):
+    at: float = Field(description="The critic score at which the component above takes over.")
+    below: Label
+    above: Label
+
+
+class SegmentScale(BaseModel):
+    """One scale for every segment plot of a ranking, so two demos' plots compare."""
+
+    low: float = Field(description="The lowest segment critic score of the ranking (or boundary, if lower).")
+    high: float = Field(description="The highest segment critic score of the ranking (or boundary, if higher).")
+    boundaries: list[ScaleBoundary] = Field(
+        description="The GMM's boundaries between neighbouring components, lowest first; none for a method "
+                    "without a GMM.")
+    assignment: str | None = Field(description="How segments get their component: `monotone` (by these "
+                                               "boundaries) or `most_probable` (the paper's).")
+    units: str = Field(description="What the critic score is measured in.")
+
+
+class AgreementFigure(BaseModel):
+    value: float
+    low: float = Field(description="Lower end of the bootstrap interval.")
+    high: float = Field(description="Upper end of the bootstrap interval.")
+
+
+class AgreementOut(BaseModel):
+    demos: int = Field(description="Demos compared.")
+    good: int = Field(description="Of them, labeled good.")
+    groups: int = Field(description="Folds (1 against quality masks).")
+    cut_fraction: float = Field(description="Precision is of the top this share of each group.")
+    k: list[int] = Field(description="The cut in each group, in demos.")
+    roc_auc: AgreementFigure | None = Field(description="Good against okay and bad; 0.5 is chance.")
+    precision_at_k: AgreementFigure | None = Field(description="Share of good demos at the cut.")
+    interval: float = Field(description="Coverage of the bootstrap intervals.")
+    note: str = Field(description="Why a figure is missing, if one is.")
+
+
+class RankingChecks(BaseModel):
+    """What says how far to trust a ranking: agreement with the user's labels and with the file's masks."""
+
+    labels: AgreementOut | None = Field(description="The ranking's method cross-validated on the labeled demos "
+                                                    "(a label-free one: the labeled demos ranked directly).")
+    labels_note: str = Field(default="", description="Why there is no label check, if there is none.")
+    labels_folds: int = Field(default=0, description="Folds of the label check; 0 for a label-free method.")
+    masks: AgreementOut | None = Field(description="The ranking against the file's quality masks (better / okay "
+                                                   "/ worse), over the ranked demos the model was not fitted on.")
+    masks_note: str = Field(default="", description="Why there is no mask check, if there is none.")
+    seconds: float | None = Field(default=None, description="What the label check added to the job.")
+
+
 class RankingPage(BaseModel):
     job_id: int
     dataset_id: int
     method: str | None
+    score_meaning: str | None = Field(description="What the score that ranks is, in one sentence.")
+    default_top_k: int | None = Field(description="Where a top-K selection starts: the demos the GMM predicts "
+                                                  "good, or the labels' share of good demos.")
+    scale: SegmentScale | None = Field(description="The scale of every segment plot of this ranking.")
+    checks: RankingChecks | None = Field(description="Agreement with labels and masks; none for jobs made "
+                                                     "before it was measured.")
     items: list[RankedDemoOut]
     total: int
     offset: int
@@ -139,4 +201,5 @@ class SegmentTimeline(BaseModel):
     fraction_good: float | None
     predicted_label: Label | None
     length: int
+    scale: SegmentScale | None = Field(description="The ranking's scale, the same for every demo of it.")
     segments: list[SegmentOut]

@@ -144,7 +144,8 @@ def ranking(session: Session, job_id: int, *, offset: int, limit: int, sort: str
     return job, [(r, d) for r, d in rows], total
 
 
-def segments(session: Session, job_id: int, demo_name: str) -> tuple[RankedDemo, IndexedDemo, list[RankedSegment]]:
+def segments(session: Session, job_id: int, demo_name: str
+             ) -> tuple[Job, RankedDemo, IndexedDemo, list[RankedSegment]]:
     job = ranking_job(session, job_id)
     row = session.execute(
         select(RankedDemo, IndexedDemo).join(IndexedDemo, IndexedDemo.id == RankedDemo.demo_id)
@@ -157,7 +158,7 @@ def segments(session: Session, job_id: int, demo_name: str) -> tuple[RankedDemo,
     found = list(session.scalars(select(RankedSegment).where(RankedSegment.job_id == job_id,
                                                             RankedSegment.demo_id == demo.id)
                                  .order_by(RankedSegment.index)))
-    return ranked, demo, found
+    return job, ranked, demo, found
 
 
 def event_state(session: Session, job_id: int) -> dict[str, Any] | None:

@@ -11,7 +11,14 @@ from server.auth.service import Principal
 from server.errors import Conflict, Unprocessable
 from server.jobs import store
 from server.jobs.context import JobContext
-from server.jobs.kinds.ranking_common import check_obs_keys, demos_to_rank, rank_and_store, referenced_dataset, unpack
+from server.jobs.kinds.ranking_common import (
+    LabelCheck,
+    check_obs_keys,
+    demos_to_rank,
+    rank_and_store,
+    referenced_dataset,
+    unpack,
+)
 from server.jobs.queue import JobQueue
 from server.jobs.schemas import JobCreate
 from server.jobs.service import a_kind, enqueue_after_commit
@@ -49,7 +56,10 @@ def submit(session: Session, queue: JobQueue, body: JobCreate, principal: Princi
         session, kind=JobKind.score, dataset_id=dataset.id, parent_job_id=parent.id, method=parent.method,
         created_by=principal.name,
         parameters={"config": config, "model_key": parent.output_key, "scope": scope,
-                    "rank_demos": demos_to_rank(session, dataset, scope)},
+                    "rank_demos": demos_to_rank(session, dataset, scope),
+                    # the demos the model was fitted on, left out when the ranking is checked against masks
+                    "trained_on": sorted(parent.parameters.get("labels") or {}) if parent.dataset_id == dataset.id
+                    else []},
     )
     enqueue_after_commit(session, queue, job.id)
     return job
@@ -66,4 +76,7 @@ def run(job: JobContext) -> None:
     job.beat.report(0.0, "loading the model")
     model_dir = unpack(job.blobs.local_path(job.parameters["model_key"]), job.work / "model")
     method = load_saved_model(model_dir, device="auto")  # this worker's device, whatever trained the model
-    rank_and_store(job, method, inputs["ranked"]["blob_key"], {"skipped_demos": {}})
+    check = LabelCheck(note=f"a score job reuses job {job.claim.parent_job_id}'s model: that train job's page "
+                            "has its agreement with the labels")
+    rank_and_store(job, method, inputs["ranked"]["blob_key"], {"skipped_demos": {}}, label_check=check,
+                   trained_on=frozenset(job.parameters.get("trained_on", ())))

@@ -11,7 +11,6 @@ import time
 from collections import Counter
 from typing import Any
 
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.auth.service import Principal
@@ -19,27 +18,40 @@ from server.errors import Unprocessable
 from server.jobs import store
 from server.jobs.context import JobContext
 from server.jobs.hyperparameters import build_config
-from server.jobs.kinds.ranking_common import check_obs_keys, demos_to_rank, finite, rank_and_store, referenced_dataset
+from server.jobs.kinds.ranking_common import (
+    LabelCheck,
+    check_obs_keys,
+    demos_to_rank,
+    finite,
+    rank_and_store,
+    referenced_dataset,
+)
 from server.jobs.queue import JobQueue
 from server.jobs.schemas import JobCreate
 from server.jobs.service import enqueue_after_commit
-from server.models import Dataset, IndexedDemo, Job, JobKind
+from server.labeler_labels import training_labels
+from server.models import Dataset, Job, JobKind
 from worker.demofile import demo_sort_key
+from worker.l2d.agreement import cross_validate
 from worker.l2d.config import L2DConfig
-from worker.l2d.data import NotEnoughLabels, check_labels, load_demos
-from worker.methods import LABEL_FREE, SAVABLE, make_method, obs_keys_of, savable_class
+from worker.l2d.data import Demo, DemoScore, NotEnoughLabels, ProgressFn, check_labels, load_demos
+from worker.methods import LABEL_FREE, SAVABLE, make_method, obs_keys_of, savable_class, score_each
 
 TRAINABLE = SAVABLE + LABEL_FREE  # what a train job may use; the label-free ones save no model
+# The label check (agreement with the user's labels): folds of the labeled demos, each fitted with one model
+# and this share of the job's contrastive and critic steps, so the check adds about folds x (folds - 1) /
+# folds x FOLD_BUDGET / ensemble_size of the fit's time (3 folds, half the steps, the default ensemble of 3:
+# about a third more; docs/agreement.md has a measurement).
+AGREEMENT_FOLDS = 3
+FOLD_BUDGET = 0.5
 
 
 # ------------------------------------------------------------------ submit
 
 
 def _label_snapshot(session: Session, dataset: Dataset) -> dict[str, str]:
-    rows = session.execute(select(IndexedDemo.name, IndexedDemo.label).where(IndexedDemo.dataset_id == dataset.id,
-                                                                              IndexedDemo.label.is_not(None)))
-    return {name: label.value for name, label in sorted(rows, key=lambda r: demo_sort_key(r[0]))
-            if label is not None}  # none is: the WHERE; said again for the type
+    """The labels to fit on, by the dataset's consensus rule over its labelers' labels (`latest` by default)."""
+    return training_labels(session, dataset)
 
 
 def _check_labels(snapshot: dict[str, str], config: L2DConfig, dataset: Dataset) -> None:
@@ -58,6 +70,9 @@ def submit(session: Session, queue: JobQueue, body: JobCreate, principal: Princi
         raise Unprocessable(f"method: unknown or unsupported method {method!r}; jobs train one of: "
                             f"{', '.join(TRAINABLE)}")
     label_free = method in LABEL_FREE
+    folds = AGREEMENT_FOLDS if body.agreement_folds is None else body.agreement_folds
+    if folds == 1:
+        raise Unprocessable("agreement_folds: cross-validation needs at least 2 folds; 0 turns the check off")
     if label_free and body.hyperparameters:
         raise Unprocessable(f"hyperparameters: {method} needs no labels and has no hyperparameters; send none")
     config = build_config(body.hyperparameters)
@@ -77,7 +92,8 @@ def submit(session: Session, queue: JobQueue, body: JobCreate, principal: Princi
         session, kind=JobKind.train, dataset_id=dataset.id,
         target_dataset_id=None if ranked is dataset else ranked.id, method=method, created_by=principal.name,
         parameters={"config": None if label_free else config.to_json(), "hyperparameters": body.hyperparameters,
-                    "labels": snapshot, "scope": scope, "rank_demos": demos_to_rank(session, ranked, scope)},
+                    "labels": snapshot, "scope": scope, "rank_demos": demos_to_rank(session, ranked, scope),
+                    "agreement_folds": folds},
     )
     enqueue_after_commit(session, queue, job.id)
     return job
@@ -101,10 +117,13 @@ def run(job: JobContext) -> None:
                                 demos=sorted(labels, key=demo_sort_key), obs_keys=config.obs_keys,
                                 labels=labels), skipped)
     job.beat.check()
+    folds = params.get("agreement_folds", 0)  # jobs queued before the check existed have none
     method = savable_class(claim.method or "l2d")(config)  # what is not label-free keeps its model
     fit_started = time.monotonic()
-    method.fit(labeled, progress=job.beat.scaled(0.05, 0.9))
+    method.fit(labeled, progress=job.beat.scaled(0.05, 0.7 if folds else 0.9))
     fit_seconds = time.monotonic() - fit_started
+    check = _label_check(claim.method or "l2d", config, labeled, folds, job.beat.scaled(0.7, 0.9))
+    check.labels = labels
     metrics: dict[str, Any] = {
         "train_demos": len(labeled),
         "label_counts": dict(sorted(Counter(d.label for d in labeled).items())),
@@ -113,7 +132,36 @@ def run(job: JobContext) -> None:
     }
     metrics.update({f"final_{name}_loss": round(float(losses[-1]), 6)
                     for name, losses in getattr(method, "history", {}).items() if losses})
-    rank_and_store(job, method, inputs["ranked"]["blob_key"], metrics, model=method)
+    trained_on = frozenset(labels) if inputs["ranked"]["id"] == inputs["dataset"]["id"] else frozenset()
+    rank_and_store(job, method, inputs["ranked"]["blob_key"], metrics, model=method, label_check=check,
+                   trained_on=trained_on)
+
+
+def fold_config(config: L2DConfig) -> L2DConfig:
+    """The reduced budget each fold of the label check is fitted with: one model, FOLD_BUDGET of the steps."""
+    return config.replace(ensemble_size=1, contrastive_steps=max(1, round(config.contrastive_steps * FOLD_BUDGET)),
+                          critic_steps=max(1, round(config.critic_steps * FOLD_BUDGET)))
+
+
+def _label_check(method_name: str, config: L2DConfig, labeled: list[Demo], folds: int,
+                 progress: ProgressFn) -> LabelCheck:
+    """Cross-validate the method on the labeled demos (folds 0: not asked for)."""
+    if not folds:
+        return LabelCheck(note="not asked for (agreement_folds 0)")
+    reduced = fold_config(config)
+
+    def fit_and_score(train: list[Demo], test: list[Demo], fold_progress: ProgressFn) -> list[DemoScore]:
+        model = savable_class(method_name)(reduced)
+        model.fit(train, progress=fold_progress)
+        return model.score(test)
+
+    started = time.monotonic()
+    try:
+        groups = cross_validate(labeled, fit_and_score, folds=folds, min_per_level=config.min_demos_per_level,
+                                seed=config.seed, progress=progress)
+    except NotEnoughLabels as exc:
+        return LabelCheck(note=f"no cross-validation: {exc}", folds=folds)
+    return LabelCheck(groups, folds=folds, seconds=round(time.monotonic() - started, 3))
 
 
 def _rank_label_free(job: JobContext) -> None:
@@ -128,4 +176,14 @@ def _rank_label_free(job: JobContext) -> None:
     method = make_method(job.claim.method, control_rate_hz=rate)
     job.beat.report(0.05, f"{job.claim.method} needs no labels: nothing to train")
     metrics: dict[str, Any] = {"train_demos": 0, "label_counts": {}, "fit_seconds": 0.0, "skipped_demos": {}}
-    rank_and_store(job, method, ranked_key, metrics)
+    check = LabelCheck(note="not asked for (agreement_folds 0)")
+    labels: dict[str, str] = job.parameters.get("labels") or {}
+    if job.parameters.get("agreement_folds", 0) and labels:
+        # nothing is fitted, so the labeled demos are ranked directly: no fold is needed to hold them out
+        labeled = finite(load_demos(job.dataset_path(job.inputs()["dataset"]["blob_key"]),
+                                    demos=sorted(labels, key=demo_sort_key), obs_keys=obs_keys_of(method),
+                                    labels=labels), {})
+        check = LabelCheck([(score_each(method, labeled, {}), labels)], labels=labels)
+    elif not labels:
+        check.note = "no labels to compare with"
+    rank_and_store(job, method, ranked_key, metrics, label_check=check)
