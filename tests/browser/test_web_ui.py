@@ -186,6 +186,13 @@ def test_the_advanced_panel_takes_its_limits_from_the_server(page, site: Site, o
     expect(page.locator("#hp-propagation")).to_have_attribute("max", "0.999")
     expect(page.locator("#hp-learning_rate")).to_have_attribute("step", "any")
     expect(page.locator("#hp-learning_rate")).to_have_attribute("min", "0")  # above 0: the server says so
+    expect(page.locator("#hp-cue_significance")).to_have_attribute("max", "1")
+    # fields with a fixed set of values offer the server's choices, the default chosen
+    for name in ("cue_view", "device"):
+        options = page.locator(f"#hp-{name} option")
+        expect(options).to_have_text(list(limits[name]["choices"]))
+        expect(page.locator(f"#hp-{name}")).to_have_value(
+            site.api.get("/api/v1/jobs/hyperparameters").json()["defaults"][name])
 
 
 # --------------------------------------------------------------------------- the whole flow

@@ -6,7 +6,7 @@ import { api } from './api.js';
 import { datasetHeader } from './datasetnav.js';
 import { h, plural, setChildren } from './dom.js';
 import { jobList } from './jobs.js';
-import { BOOLEAN_FIELDS, DEVICES, METHOD_NAMES, NUMBER_FIELDS } from './l2dconfig.js';
+import { BOOLEAN_FIELDS, CHOICE_FIELDS, METHOD_NAMES, NUMBER_FIELDS } from './l2dconfig.js';
 import { labelBar } from './labelbar.js';
 import { navigate } from './router.js';
 import { getMe, isAdmin } from './session.js';
@@ -50,7 +50,11 @@ function trainForm(dataset, datasets, { defaults, limits = {}, methods, label_fr
   const booleans = BOOLEAN_FIELDS.map((field) => ({
     field, input: h('input', { id: `hp-${field.name}`, type: 'checkbox', checked: defaults[field.name] }),
   }));
-  const device = h('select', { id: 'hp-device' }, DEVICES.map((d) => h('option', { value: d, selected: d === defaults.device }, d)));
+  const choices = CHOICE_FIELDS.map((field) => ({
+    field,
+    input: h('select', { id: `hp-${field.name}` }, (limits[field.name]?.choices || [defaults[field.name]]).map(
+      (value) => h('option', { value, selected: value === defaults[field.name] }, value))),
+  }));
   const obsBoxes = learnable.map((key) => h('input', { type: 'checkbox', value: key, checked: initialKeys.includes(key) }));
   const error = h('div', { class: 'error-text', role: 'alert', 'data-testid': 'train-error' });
   const submit = h('button', { type: 'submit', class: 'primary' }, 'Train');
@@ -62,7 +66,7 @@ function trainForm(dataset, datasets, { defaults, limits = {}, methods, label_fr
       values[field.name] = Number(input.value); // the server says which value is out of range, and why
     }
     for (const { field, input } of booleans) if (input.checked !== defaults[field.name]) values[field.name] = input.checked;
-    if (device.value !== defaults.device) values.device = device.value;
+    for (const { field, input } of choices) if (input.value !== defaults[field.name]) values[field.name] = input.value;
     const keys = obsBoxes.filter((b) => b.checked).map((b) => b.value);
     const isDefault = keys.length === defaultKeys.length && defaultKeys.every((k) => keys.includes(k));
     if (!isDefault) values.obs_keys = keys;
@@ -109,7 +113,9 @@ function trainForm(dataset, datasets, { defaults, limits = {}, methods, label_fr
       numbers.map(({ field, input }) => [
         h('label', { for: input.id }, field.label),
         h('div', {}, input, field.help ? h('span', { class: 'muted small' }, ` ${field.help}`) : null)]),
-      h('label', { for: 'hp-device' }, 'Device'), device,
+      choices.map(({ field, input }) => [
+        h('label', { for: input.id }, field.label),
+        h('div', {}, input, field.help ? h('span', { class: 'muted small' }, ` ${field.help}`) : null)]),
       h('span', { class: 'label' }, 'Features'), h('div', {}, booleans.map(({ field, input }) => h('label', { class: 'check' }, input, field.label))),
       h('span', { class: 'label' }, 'Observation keys'),
       h('div', { role: 'group', 'aria-label': 'Observation keys' },
