@@ -47,13 +47,18 @@ function formatTick(value) {
  * `describe(frame)`.
  */
 class Plot {
-  constructor({ title, xDomain, yDomain, height = 100, legend = [], legendLabel = null, label }) {
+  constructor({ title, xDomain, yDomain, height = 100, legend = [], legendLabel = null, label, xTitle = null, yTitle = null }) {
     this.xDomain = xDomain;
     this.yDomain = yDomain;
-    this.height = height;
+    this.xTitle = xTitle;
+    this.yTitle = yTitle;
+    // Left and right stay MARGIN's so stacked plots line up frame for frame; an x title needs room below.
+    this.margin = { ...MARGIN, bottom: xTitle ? MARGIN.bottom + 14 : MARGIN.bottom };
+    this.height = height + (xTitle ? 14 : 0);
     this.cursor = null;
     this.onHover = null;
-    this.canvas = h('canvas', { role: 'img', 'aria-label': label || title });
+    const axes = [xTitle ? `x axis: ${xTitle}` : null, yTitle ? `y axis: ${yTitle}` : null].filter(Boolean);
+    this.canvas = h('canvas', { role: 'img', 'aria-label': [label || title, ...axes].join('; ') });
     this.readout = h('div', { class: 'plot-readout', 'aria-live': 'off' }, '\u00a0');
     this.element = h(
       'figure',
@@ -84,10 +89,16 @@ class Plot {
 
   frameAt(offsetX) {
     const width = this.canvas.clientWidth - MARGIN.left - MARGIN.right;
+    const value = this.valueAt(offsetX, width);
+    return value === null ? null : Math.round(value);
+  }
+
+  /** The x value under a pixel column, unrounded; null before layout. */
+  valueAt(offsetX, width = this.canvas.clientWidth - MARGIN.left - MARGIN.right) {
     if (width <= 0) return null;
     const [x0, x1] = this.xDomain;
     const t = (offsetX - MARGIN.left) / width;
-    return Math.round(Math.min(Math.max(t, 0), 1) * (x1 - x0) + x0);
+    return Math.min(Math.max(t, 0), 1) * (x1 - x0) + x0;
   }
 
   setCursor(frame) {
@@ -118,7 +129,7 @@ class Plot {
       y1 += 1;
     }
     const plotW = cssWidth - MARGIN.left - MARGIN.right;
-    const plotH = this.height - MARGIN.top - MARGIN.bottom;
+    const plotH = this.height - MARGIN.top - this.margin.bottom;
     const scale = {
       x: (v) => MARGIN.left + ((v - x0) / (x1 - x0 || 1)) * plotW,
       y: (v) => MARGIN.top + (1 - (v - y0) / (y1 - y0)) * plotH,
@@ -154,6 +165,20 @@ class Plot {
     }
     ctx.strokeStyle = cssVar('--plot-axis');
     ctx.strokeRect(MARGIN.left + 0.5, MARGIN.top + 0.5, plotW, plotH);
+    if (this.xTitle) {
+      ctx.textAlign = 'center';
+      ctx.textBaseline = 'bottom';
+      ctx.fillText(this.xTitle, MARGIN.left + plotW / 2, this.height - 1);
+    }
+    if (this.yTitle) {
+      ctx.save();
+      ctx.translate(10, MARGIN.top + plotH / 2);
+      ctx.rotate(-Math.PI / 2);
+      ctx.textAlign = 'center';
+      ctx.textBaseline = 'middle';
+      ctx.fillText(this.yTitle, 0, 0);
+      ctx.restore();
+    }
 
     ctx.save();
     ctx.beginPath();
@@ -250,24 +275,74 @@ export class LinePlot extends Plot {
 }
 
 /**
+ * A ranking's segments carrying the ranking's scale (GET /jobs/{id}/ranking `scale`: low, high, boundaries),
+ * so whatever shows the timeline draws every demo of one ranking on the same y scale.
+ */
+export function withScale(segments, scale) {
+  return Object.assign([...segments], { scale: scale || null });
+}
+
+/** The y domain of a ranking's scale: its low and high, padded a little so the extremes are not on the frame. */
+function scaleDomain(scale) {
+  const pad = (scale.high - scale.low) * 0.05 || 1;
+  return [scale.low - pad, scale.high + pad];
+}
+
+/**
  * L2D's segment scores as a step plot: each frame takes the critic score of the segment whose centre is
  * nearest (segments overlap: 48 frames every ~12), as the Rerun recording does; each step is coloured by the
- * GMM component its segment fell in.
+ * GMM component its segment fell in. On a ranking's scale (`scale`, or the segments' own, see withScale) the y
+ * axis is the same for every demo of the ranking and the GMM's boundaries are drawn as dashed lines; without
+ * one it fits this demo's scores.
  */
 export class SegmentPlot extends Plot {
-  constructor({ segments, length }) {
+  constructor({ segments, length, scale = segments.scale || null }) {
     const components = ['good', 'okay', 'bad'];
     super({
       title: 'Segment critic score',
       xDomain: [0, Math.max(length - 1, 1)],
-      yDomain: extent(segments.map((s) => s.critic)),
-      height: 100,
+      yDomain: scale ? scaleDomain(scale) : extent(segments.map((s) => s.critic)),
+      height: 110,
       legend: components.map((c) => ({ name: c, colour: `var(--${c})` })),
       legendLabel: 'GMM component',
-      label: `critic score of ${segments.length} segments over frames 0 to ${length - 1}`,
+      label: `critic score of ${segments.length} segments over frames 0 to ${length - 1}`
+        + (scale ? `, on the ranking's scale ${formatTick(scale.low)} to ${formatTick(scale.high)}` : ''),
+      xTitle: 'frame',
+      yTitle: 'critic score',
     });
+    this.scale = scale;
+    this.boundaries = scale?.boundaries || [];
     this.segments = segments;
     this.steps = stepSeries(segments, length);
+    this.element.dataset.scale = scale ? 'ranking' : 'demo';
+    if (scale) {
+      this.element.append(h('p', { class: 'plot-note muted small' },
+        `One scale for every demo of this ranking (its lowest to highest segment score); critic scores are in ${scale.units}.`,
+        this.boundaries.length
+          ? ` Dashed lines: the GMM's boundaries (${this.boundaries.map((b) => `${b.below} | ${b.above} at ${formatTick(b.at)}`).join(', ')}).`
+          : ''));
+    }
+  }
+
+  drawBoundaries(ctx, scale) {
+    if (!this.boundaries.length) return;
+    ctx.save();
+    ctx.strokeStyle = cssVar('--plot-text');
+    ctx.fillStyle = cssVar('--plot-text');
+    ctx.setLineDash([5, 4]);
+    ctx.lineWidth = 1;
+    ctx.font = '10px system-ui, sans-serif';
+    ctx.textAlign = 'right';
+    ctx.textBaseline = 'bottom';
+    for (const b of this.boundaries) {
+      const y = Math.round(scale.y(b.at)) + 0.5;
+      ctx.beginPath();
+      ctx.moveTo(MARGIN.left, y);
+      ctx.lineTo(MARGIN.left + scale.plotW, y);
+      ctx.stroke();
+      ctx.fillText(`${b.above} ↑ ${b.below} ↓`, MARGIN.left + scale.plotW - 4, y - 1);
+    }
+    ctx.restore();
   }
 
   drawData(ctx, scale) {
@@ -298,6 +373,7 @@ export class SegmentPlot extends Plot {
       ctx.fillStyle = colour;
       ctx.fillRect(scale.x(step.from), MARGIN.top + scale.plotH - 5, scale.x(step.to) - scale.x(step.from), 5);
     }
+    this.drawBoundaries(ctx, scale);
   }
 
   segmentAt(frame) {
@@ -333,4 +409,115 @@ export function stepSeries(segments, length) {
     }
   }
   return runs;
+}
+
+/**
+ * How the ranked demos' scores are spread: a histogram (bars of `bins` equal widths; the part of each bar
+ * that is in the selection drawn in the accent colour), with vertical marks: the selection's cut and, where
+ * the score is in the segment scale's units, the GMM's boundaries.
+ */
+export class ScoreHistogram extends Plot {
+  constructor({ values, title, xTitle, bins = 20, label }) {
+    const finite = values.filter((v) => Number.isFinite(v.value));
+    const [lo, hi] = extent(finite.map((v) => v.value));
+    super({
+      title, xDomain: [lo, hi], yDomain: [0, 1], height: 120, label,
+      legend: [{ name: 'selected', colour: 'var(--accent)' }, { name: 'not selected', colour: 'var(--plot-grid)' }],
+      xTitle, yTitle: 'demos',
+    });
+    this.values = finite;
+    this.baseDomain = [lo, hi];
+    this.bins = bins;
+    this.marks = [];
+    // Not a `.plot`: those are a demo's stacked plots over its frames, which this is not one of.
+    this.element.className = 'histogram';
+    this.canvas.addEventListener('mousemove', (event) => {
+      const value = this.valueAt(event.offsetX);
+      if (value !== null) this.setCursor(value);
+    });
+    this.count();
+  }
+
+  /** The cut and the boundaries: [{at, label, kind: 'cut' | 'boundary'}]. */
+  setMarks(marks) {
+    this.marks = marks.filter((m) => Number.isFinite(m.at));
+    const cut = this.marks.find((m) => m.kind === 'cut');
+    this.element.dataset.cut = cut ? String(cut.at) : '';
+    this.element.dataset.boundaries = String(this.marks.filter((m) => m.kind === 'boundary').length);
+    const [lo, hi] = this.baseDomain;
+    const all = [lo, hi, ...this.marks.map((m) => m.at)];
+    this.xDomain = [Math.min(...all), Math.max(...all)];
+    this.count();
+    this.draw();
+  }
+
+  /** Which demos are selected: a Set of names (values carry `demo`). */
+  setSelected(selected) {
+    this.selected = selected;
+    this.element.dataset.selected = String(this.values.filter((v) => selected.has(v.demo)).length);
+    this.count();
+    this.draw();
+  }
+
+  count() {
+    const [lo, hi] = this.xDomain;
+    const width = (hi - lo) / this.bins || 1;
+    this.counts = Array.from({ length: this.bins }, () => ({ all: 0, selected: 0 }));
+    for (const v of this.values) {
+      const i = Math.min(this.bins - 1, Math.max(0, Math.floor((v.value - lo) / width)));
+      this.counts[i].all += 1;
+      if (this.selected?.has(v.demo)) this.counts[i].selected += 1;
+    }
+    const top = Math.max(1, ...this.counts.map((c) => c.all));
+    this.yDomain = [0, top];
+    this.binWidth = width;
+  }
+
+  // Frames are not this plot's x: the frame cursor of a demo's other plots never moves it.
+  frameAt() {
+    return null;
+  }
+
+  drawData(ctx, scale) {
+    const [lo] = this.xDomain;
+    const accent = cssVar('--accent');
+    const rest = cssVar('--plot-grid');
+    this.counts.forEach((c, i) => {
+      const x0 = scale.x(lo + i * this.binWidth) + 1;
+      const x1 = scale.x(lo + (i + 1) * this.binWidth) - 1;
+      ctx.fillStyle = rest;
+      ctx.fillRect(x0, scale.y(c.all), Math.max(1, x1 - x0), scale.y(0) - scale.y(c.all));
+      ctx.fillStyle = accent;
+      ctx.fillRect(x0, scale.y(c.selected), Math.max(1, x1 - x0), scale.y(0) - scale.y(c.selected));
+    });
+    ctx.font = '10px system-ui, sans-serif';
+    ctx.textBaseline = 'top';
+    for (const mark of this.marks) {
+      const x = Math.round(scale.x(mark.at)) + 0.5;
+      ctx.strokeStyle = mark.kind === 'cut' ? accent : cssVar('--plot-text');
+      ctx.fillStyle = ctx.strokeStyle;
+      ctx.lineWidth = mark.kind === 'cut' ? 2 : 1;
+      ctx.setLineDash(mark.kind === 'cut' ? [] : [5, 4]);
+      ctx.beginPath();
+      ctx.moveTo(x, MARGIN.top);
+      ctx.lineTo(x, MARGIN.top + scale.plotH);
+      ctx.stroke();
+      ctx.setLineDash([]);
+      ctx.textAlign = x > MARGIN.left + scale.plotW * 0.7 ? 'right' : 'left';
+      ctx.fillText(mark.label, x + (ctx.textAlign === 'left' ? 3 : -3), MARGIN.top + 2);
+    }
+  }
+
+  setCursor(value) {
+    this.cursor = null; // no frame cursor line; the readout names the bar under the pointer
+    if (value === null || this.binWidth === undefined) {
+      this.readout.textContent = '\u00a0';
+      return;
+    }
+    const [lo] = this.xDomain;
+    const i = Math.min(this.bins - 1, Math.max(0, Math.floor((value - lo) / this.binWidth)));
+    const c = this.counts[i];
+    this.readout.textContent = `score ${formatTick(lo + i * this.binWidth)} to ${formatTick(lo + (i + 1) * this.binWidth)}: `
+      + `${c.all} demo${c.all === 1 ? '' : 's'}, ${c.selected} selected`;
+  }
 }

@@ -4,6 +4,7 @@
 
 import { api, fetchAll } from './api.js';
 import { DemoView } from './demoview.js';
+import { ScoreHistogram, withScale } from './plots.js';
 import { formatDate, formatScore, h, labelChip, percent, plural, scrollRowIntoView, setChildren } from './dom.js';
 import { FINISHED, watchJob } from './events.js';
 import { exportPanel } from './exports.js';
@@ -14,15 +15,68 @@ import { isAdmin } from './session.js';
 import { showError } from './toast.js';
 
 const PAGE_SIZE = 25;
-const COLUMNS = [
-  { key: 'rank', title: 'Rank', num: true },
-  { key: 'name', title: 'Demo' },
-  { key: 'score', title: 'Score', num: true },
-  { key: 'fraction_good', title: 'Frac. good', num: true, help: 'fraction of good segments' },
-  { key: null, title: 'Predicted', help: 'predicted label' },
-  { key: null, title: 'Human', help: 'human label' },
-  { key: null, title: 'Source' },
-];
+/** The table's columns. The share of good segments only where it is what ranks (scoring fraction_good): beside
+ * another score it orders the demos differently and reads as a second, conflicting ranking. */
+function columns(job) {
+  const byFraction = job.config?.scoring === 'fraction_good';
+  return [
+    { key: 'rank', title: 'Rank', num: true },
+    { key: 'name', title: 'Demo' },
+    { key: 'score', title: 'Score', num: true, help: 'the score that ranks (higher is better)' },
+    byFraction ? { key: 'fraction_good', title: 'Frac. good', num: true, help: 'fraction of good segments' } : null,
+    { key: null, title: 'Predicted', help: 'predicted label' },
+    { key: null, title: 'Human', help: 'human label' },
+    { key: null, title: 'Source' },
+  ].filter(Boolean);
+}
+
+function figureText(figure) {
+  if (!figure) return '—';
+  return `${figure.value.toFixed(2)} (${figure.low.toFixed(2)}–${figure.high.toFixed(2)})`;
+}
+
+/** One row of the agreement table: what was compared, then ROC-AUC and precision at the cut, or why not. */
+function agreementRow(what, figures, note, testid) {
+  if (!figures) {
+    return h('tr', { 'data-testid': testid }, h('th', { scope: 'row' }, what),
+      h('td', { colspan: 2, class: 'muted' }, note || 'not measured'));
+  }
+  const cut = `top ${Math.round(figures.cut_fraction * 100)} %`;
+  return h('tr', { 'data-testid': testid },
+    h('th', { scope: 'row' }, what,
+      h('div', { class: 'muted small' }, `${plural(figures.demos, 'demo')}, ${figures.good} good`
+        + (figures.groups > 1 ? `, ${figures.groups} folds` : '') + `; precision of the ${cut} of each`
+        + (figures.groups > 1 ? ' fold' : '') + (figures.note ? `; ${figures.note}` : ''))),
+    h('td', { class: 'num' }, figureText(figures.roc_auc)),
+    h('td', { class: 'num' }, figureText(figures.precision_at_k)));
+}
+
+/** What makes the ranking checkable: what the score is, its agreement with labels and masks, a histogram. */
+function checksCard(job, ranking, histogram) {
+  const checks = ranking.checks;
+  const folds = checks?.labels_folds;
+  const labelsWhat = folds ? `Your labels (${folds}-fold cross-validation)` : 'Your labels';
+  return h('section', { class: 'card ranking-checks', 'aria-labelledby': 'checks-title', 'data-testid': 'ranking-checks' },
+    h('h2', { id: 'checks-title' }, 'Can this ranking be trusted?'),
+    ranking.score_meaning ? h('p', { class: 'score-meaning', 'data-testid': 'score-meaning' }, ranking.score_meaning) : null,
+    h('div', { class: 'checks-grid' },
+      checks
+        ? h('div', {},
+          h('table', { class: 'data-table compact agreement', 'aria-label': 'Agreement', 'data-testid': 'agreement' },
+            h('thead', {}, h('tr', {}, h('th', { scope: 'col' }, 'Compared with'),
+              h('th', { scope: 'col', class: 'num', title: 'good against okay and bad; 0.5 is chance, 1 a perfect order' }, 'ROC-AUC'),
+              h('th', { scope: 'col', class: 'num', title: 'share of good demos at the cut' }, 'Precision at the cut'))),
+            h('tbody', {},
+              agreementRow(labelsWhat, checks.labels, checks.labels_note, 'agreement-labels'),
+              agreementRow("The file's quality masks", checks.masks, checks.masks_note, 'agreement-masks'))),
+          h('p', { class: 'muted small' },
+            `In brackets: ${Math.round((checks.labels?.interval || checks.masks?.interval || 0.95) * 100)} % bootstrap intervals. `,
+            'The cut is the share of demos the top-K box starts at. ',
+            checks.seconds ? `The cross-validation added ${checks.seconds.toFixed(1)} s to the job. ` : '',
+            'docs/agreement.md in the repository says how they are measured.'))
+        : h('p', { class: 'muted' }, 'This ranking was made before agreement was measured.'),
+      histogram ? histogram.element : null));
+}
 
 /** Which demos a rule picks, from every ranked demo's score (the count shown beside the control). */
 function selectedNames(all, rule) {
@@ -33,6 +87,8 @@ function selectedNames(all, rule) {
 class Results {
   constructor(job, ranking, all, dataset, initialDemo, rerunSlot) {
     this.job = job;
+    this.ranking = ranking; // the first page, with the ranking's scale, default cut and checks
+    this.columns = columns(job);
     this.dataset = dataset;
     this.all = all; // every ranked demo, best first: for the selection count
     this.total = ranking.total;
@@ -50,7 +106,9 @@ class Results {
 
     // The median score to start from: about half the ranking, whatever the scale or sign of the scores.
     const median = all.length ? all[Math.floor((all.length - 1) / 2)].score : 0;
-    this.topK = h('input', { id: 'sel-topk', type: 'number', min: 1, step: 1, value: Math.min(50, Math.max(all.length, 1)), 'aria-label': 'Top K' });
+    // The top K starts at the ranking's default cut (the GMM's good count, or the labels' share of good).
+    const startK = ranking.default_top_k || Math.min(50, Math.max(all.length, 1));
+    this.topK = h('input', { id: 'sel-topk', type: 'number', min: 1, step: 1, value: Math.min(startK, Math.max(all.length, 1)), 'aria-label': 'Top K' });
     this.minScore = h('input', { id: 'sel-min', type: 'number', step: 'any', value: formatScore(median), 'aria-label': 'Minimum score' });
     this.ruleTopK = h('input', { type: 'radio', name: 'rule', value: 'top_k', checked: true, 'aria-label': 'Select the top K' });
     this.ruleMin = h('input', { type: 'radio', name: 'rule', value: 'min_score', 'aria-label': 'Select by minimum score' });
@@ -66,9 +124,18 @@ class Results {
     rerunSlot.replaceChildren(this.rerun.element);
     this.stops.push(() => this.exports.stop(), () => this.rerun.stop());
 
+    this.histogram = all.length > 1 ? new ScoreHistogram({
+      values: all.map((d) => ({ demo: d.demo, value: d.score })),
+      title: `Scores of the ${plural(all.length, 'ranked demo')}`,
+      xTitle: 'score',
+      label: `histogram of the scores of ${all.length} ranked demos`,
+    }) : null;
+    this.stops.push(() => this.histogram?.destroy());
+
     // {demo: reason}: demos whose observations hold NaN or infinite values are left out, not ranked.
     const skipped = Object.entries(job.metrics?.skipped_demos || {});
     this.element = h('div', { class: 'results' },
+      checksCard(job, ranking, this.histogram),
       h('div', { class: 'split results-split' },
         h('section', { class: 'card ranking', 'aria-labelledby': 'ranking-title' },
           h('h2', { id: 'ranking-title' }, `Ranking of ${plural(this.total, 'demo')}`),
@@ -103,12 +170,32 @@ class Results {
     this.selected = selectedNames(this.all, rule);
     const n = this.selected.size;
     this.selectionText.textContent = `selects ${plural(n, 'demo')} of ${this.all.length}`;
+    this.markHistogram(rule);
     this.exports.refresh(n);
     for (const row of this.tableBody.querySelectorAll('tr[data-demo]')) {
       const on = this.selected.has(row.dataset.demo);
       row.classList.toggle('in-selection', on);
       row.querySelector('.sel-mark').textContent = on ? '✓' : '';
     }
+  }
+
+  /** The histogram's marks: where the selection cuts, and the GMM's boundaries where the score is in their units. */
+  markHistogram(rule) {
+    if (!this.histogram) return;
+    const marks = [];
+    if (rule.top_k !== undefined) {
+      const last = this.all[Math.min(rule.top_k, this.all.length) - 1];
+      if (last) marks.push({ at: last.score, label: `cut: top ${Math.min(rule.top_k, this.all.length)}`, kind: 'cut' });
+    } else {
+      marks.push({ at: rule.min_score, label: `cut: score ≥ ${formatScore(rule.min_score)}`, kind: 'cut' });
+    }
+    if (this.ranking.score_in_critic_units) {
+      for (const b of this.ranking.scale?.boundaries || []) {
+        marks.push({ at: b.at, label: `GMM ${b.below} | ${b.above}`, kind: 'boundary' });
+      }
+    }
+    this.histogram.setSelected(this.selected);
+    this.histogram.setMarks(marks);
   }
 
   async load(offset) {
@@ -127,7 +214,7 @@ class Results {
     const [desc, key] = this.sort.startsWith('-') ? [true, this.sort.slice(1)] : [false, this.sort];
     setChildren(this.tableHead, h('tr', {},
       h('th', { scope: 'col', class: 'sel-col' }, h('span', { class: 'visually-hidden' }, 'In selection')),
-      COLUMNS.map((c) => h('th', {
+      this.columns.map((c) => h('th', {
         scope: 'col', class: c.num ? 'num' : null, title: c.help || null,
         'aria-sort': c.key && c.key === key ? (desc ? 'descending' : 'ascending') : null,
       }, c.key
@@ -151,7 +238,8 @@ class Results {
       h('td', { class: 'num' }, d.rank),
       h('td', {}, h('button', { type: 'button', class: 'link', onclick: (e) => { e.stopPropagation(); this.select(d.demo); } }, d.demo)),
       h('td', { class: 'num' }, formatScore(d.score)),
-      h('td', { class: 'num' }, d.fraction_good === null ? '—' : percent(d.fraction_good)),
+      this.columns.some((c) => c.key === 'fraction_good')
+        ? h('td', { class: 'num' }, d.fraction_good === null ? '—' : percent(d.fraction_good)) : null,
       h('td', {}, d.predicted_label ? labelChip(d.predicted_label) : '—'),
       h('td', {}, d.label ? labelChip(d.label) : h('span', { class: 'muted', title: 'unlabeled' }, '—')),
       h('td', { class: 'small' }, d.source || '—'));
@@ -194,7 +282,8 @@ class Results {
         'predicted ',
         timeline.predicted_label ? labelChip(timeline.predicted_label) : '—', ' · human ', labelChip(ranked.label)),
       this.demoView.element);
-    this.demoView.show(demo, { length: timeline.length, segments: timeline.segments });
+    // Every demo of the ranking on the ranking's one scale, not zoomed to its own scores.
+    this.demoView.show(demo, { length: timeline.length, segments: withScale(timeline.segments, timeline.scale || this.ranking.scale) });
   }
 
   destroy() {
