@@ -156,6 +156,7 @@ def get_ranking(
     return page.answer(RankingPage, items, total, job_id=job.id, dataset_id=service.ranked_dataset_id(job),
                        method=job.method, score_meaning=metrics.get("score_meaning"),
                        default_top_k=metrics.get("default_top_k"), scale=_scale(metrics),
+                       score_in_critic_units=metrics.get("score_in_critic_units", False),
                        checks=RankingChecks.model_validate(metrics["checks"]) if "checks" in metrics else None)
 
 

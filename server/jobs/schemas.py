@@ -172,6 +172,8 @@ class RankingPage(BaseModel):
     dataset_id: int
     method: str | None
     score_meaning: str | None = Field(description="What the score that ranks is, in one sentence.")
+    score_in_critic_units: bool = Field(default=False, description="Whether the score is in the units of the "
+                                                                   "segment scale, so its boundaries apply to it.")
     default_top_k: int | None = Field(description="Where a top-K selection starts: the demos the GMM predicts "
                                                   "good, or the labels' share of good demos.")
     scale: SegmentScale | None = Field(description="The scale of every segment plot of this ranking.")

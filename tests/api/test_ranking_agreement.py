@@ -77,7 +77,9 @@ def test_a_ranking_carries_its_scale_cut_meaning_and_agreement(api_with_worker: 
     # The cut a top-K box starts at: the demos the GMM predicts good, or else the labels' share of them.
     predicted_good = sum(i["predicted_label"] == "good" for i in ranking["items"])
     assert ranking["default_top_k"] == (predicted_good or 3)  # a third of the labels are good: 8 / 3 -> 3
-    assert "mean critic score" in ranking["score_meaning"]
+    # The default scoring moves scores off the critic's units (task cues, propagation), and says so.
+    assert "mean critic score" in ranking["score_meaning"] and "not in the units" in ranking["score_meaning"]
+    assert ranking["score_in_critic_units"] is False
 
     # Agreement with the labels: 3 folds of the 9 labelled demos (3 of each level, one of each held out per fold).
     checks = ranking["checks"]
@@ -113,6 +115,10 @@ def test_the_check_follows_what_the_job_asks(api_with_worker: Api, eighteen_demo
     assert f"reuses job {job['id']}'s model" in checks["labels_note"]
 
     # A label-free method fits nothing: the labelled demos are ranked directly, one group.
+    plain = {**SMALL, "task_cues": False, "propagation": 0.0}
+    _, ranking = _run(api, {"dataset_id": ds, "hyperparameters": plain, "scope": "all", "agreement_folds": 0})
+    assert ranking["score_in_critic_units"] is True
+    assert ranking["score_meaning"] == "The score is the mean critic score of the demo's segments (higher is better)."
     _, ranking = _run(api, {"dataset_id": ds, "method": "length", "scope": "all"})
     assert ranking["checks"]["labels_folds"] == 0
     _check_figures(ranking["checks"]["labels"], demos=18, groups=1)  # length reads no obs: demo_1 too

@@ -209,6 +209,15 @@ def segment_scale(method: RankingMethod, timelines: list[SegmentScores]) -> dict
             "units": CRITIC_UNITS}
 
 
+def in_critic_units(method: RankingMethod, scores: list[DemoScore]) -> bool:
+    """Whether each demo's score is its mean segment critic score, so the segment scale's GMM boundaries can be
+    drawn on a histogram of the scores: scoring mean_critic with no departure that changed a score."""
+    config = getattr(method, "config", None)
+    return (method.name not in LABEL_FREE and config is not None and config.scoring == "mean_critic"
+            and all(s.mean_critic is not None and math.isclose(s.score, s.mean_critic, abs_tol=1e-9)
+                    for s in scores))
+
+
 def score_meaning(method: RankingMethod, scores: list[DemoScore]) -> str:
     """One sentence on what the score that ranks is, for the scoring this job used."""
     config = getattr(method, "config", None)
@@ -221,8 +230,7 @@ def score_meaning(method: RankingMethod, scores: list[DemoScore]) -> str:
     if config.scoring == "rank_gmm":
         return ("The score is the probability, under a GMM of the demos' mean and variance of segment ranks, "
                 "that the demo is good.")
-    plain = all(s.mean_critic is not None and math.isclose(s.score, s.mean_critic, abs_tol=1e-9) for s in scores)
-    if plain:
+    if in_critic_units(method, scores):
         return "The score is the mean critic score of the demo's segments (higher is better)."
     parts = []
     if config.task_cues:
@@ -273,7 +281,7 @@ def ranking_checks(method: RankingMethod, ranking: Ranking, timelines: list[Segm
     elif not checks["masks_note"]:
         checks["masks_note"] = "the file has no quality masks (better / okay / worse)"
     out: dict[str, Any] = {"default_top_k": k, "score_meaning": score_meaning(method, ranking.scores),
-                           "checks": checks}
+                           "score_in_critic_units": in_critic_units(method, ranking.scores), "checks": checks}
     scale = segment_scale(method, timelines)
     if scale is not None:
         out["segment_scale"] = scale
