@@ -9,6 +9,7 @@ from typing import Any
 from sqlalchemy import (
     JSON,
     BigInteger,
+    Boolean,
     DateTime,
     Enum,
     Float,
@@ -20,6 +21,7 @@ from sqlalchemy import (
     Text,
     TypeDecorator,
     UniqueConstraint,
+    true,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
@@ -78,6 +80,7 @@ class JobKind(enum.StrEnum):
     score = "score"  # rank a dataset's demos with the model of an earlier train job
     export = "export"  # write the selected demos of a ranking into a new HDF5 file
     recording = "recording"  # a Rerun .rrd of a ranking's score timelines
+    video = "video"  # an MP4 of each of a dataset's demos, cached in the blob store
 
 
 class JobStatus(enum.StrEnum):
@@ -121,6 +124,10 @@ class Dataset(Base):
     """obs key -> {"shape", "dtype"}, over all demos (the first demo's shape where they differ)."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
     created_by: Mapped[str] = mapped_column(String(100))
+    blind_labeling: Mapped[bool] = mapped_column(Boolean, default=True, server_default=true())
+    """Labelers (not admins) see no demo's source, operator or filter keys: those would give the answer away."""
+    label_consensus: Mapped[str] = mapped_column(String(16), default="latest", server_default="latest")
+    """How a train job turns each labeler's label into one (`server.labeler_labels.CONSENSUS_RULES`)."""
 
     # passive_deletes: ON DELETE CASCADE removes children the session has not loaded.
     demos: Mapped[list[IndexedDemo]] = relationship(back_populates="dataset", cascade="all, delete-orphan",
@@ -197,6 +204,26 @@ class LabelEvent(Base):
     token_id: Mapped[int | None] = mapped_column(ForeignKey("tokens.id", ondelete="SET NULL"), index=True)
     origin: Mapped[str] = mapped_column(String(300))
     """`api`, or `mask:<filter key>` for labels imported from the file."""
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
+    action_id: Mapped[int | None] = mapped_column(Integer, index=True)
+    """The `label_actions` row this event is part of (None before actions were recorded). No foreign key: SQLite
+    cannot add one to an existing table without rebuilding it, and an action goes only with its dataset, whose
+    demos and so these events go with it."""
+
+
+class LabelAction(Base):
+    """One request that labeled demos (one label, a batch, an import, an undo): what an undo takes back whole."""
+
+    __tablename__ = "label_actions"
+    __table_args__ = ({"sqlite_autoincrement": True},)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    dataset_id: Mapped[int] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"), index=True)
+    labeler: Mapped[str] = mapped_column(String(100))
+    kind: Mapped[str] = mapped_column(String(16))
+    """`label`, `batch`, `import` or `undo`."""
+    undoes: Mapped[int | None] = mapped_column(ForeignKey("label_actions.id", ondelete="CASCADE"), unique=True)
+    """For an undo, the action it took back; unique, so two concurrent undos cannot take back the same one."""
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 

@@ -7,8 +7,10 @@ from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from server.auth.deps import AdminDep, PrincipalDep
+from server.auth.service import Principal
 from server.bounds import Id
 from server.datasets import service
+from server.datasets.blind import is_blind
 from server.datasets.schemas import DatasetOut
 from server.datasets.upload import receive_upload
 from server.db import SessionDep
@@ -66,7 +68,7 @@ async def upload_dataset(
 
     def store() -> tuple[DatasetOut, bool]:
         dataset, created = service.add_dataset(session, blobs, staged, principal, settings.file_limits())
-        return _described(session, [dataset])[0], created
+        return _described(session, [dataset], principal)[0], created
 
     try:
         out, created = await run_in_threadpool(store)
@@ -77,23 +79,23 @@ async def upload_dataset(
     return out
 
 
-def _described(session: Session, datasets: list[Dataset]) -> list[DatasetOut]:
+def _described(session: Session, datasets: list[Dataset], principal: Principal) -> list[DatasetOut]:
     """Datasets with their sources, label counts and default label mapping, two grouped queries however many there
-    are."""
+    are; for a labeler of a blind dataset without its sources, filter keys and mapping (`server.datasets.blind`)."""
     ids = [d.id for d in datasets]
     sources, counts = service.sources_of(session, ids), service.label_counts_of(session, ids)
-    return [DatasetOut.build(d, sources[d.id], counts[d.id],
-                             service.default_mapping({k.name for k in d.filter_keys})) for d in datasets]
+    return [DatasetOut.build(d, sources[d.id], counts[d.id], service.default_mapping({k.name for k in d.filter_keys}),
+                             blind=is_blind(d, principal)) for d in datasets]
 
 
 @router.get("", response_model=list[DatasetOut])
-def list_datasets(session: SessionDep, _: PrincipalDep) -> list[DatasetOut]:
-    return _described(session, service.list_datasets(session))
+def list_datasets(session: SessionDep, principal: PrincipalDep) -> list[DatasetOut]:
+    return _described(session, service.list_datasets(session), principal)
 
 
 @router.get("/{dataset_id}", response_model=DatasetOut)
-def get_dataset(dataset_id: Id, session: SessionDep, _: PrincipalDep) -> DatasetOut:
-    return _described(session, [service.get_dataset(session, dataset_id)])[0]
+def get_dataset(dataset_id: Id, session: SessionDep, principal: PrincipalDep) -> DatasetOut:
+    return _described(session, [service.get_dataset(session, dataset_id)], principal)[0]
 
 
 @router.delete("/{dataset_id}", status_code=status.HTTP_204_NO_CONTENT,

@@ -7,6 +7,7 @@ from fastapi.responses import JSONResponse
 
 from server.auth.deps import PrincipalDep
 from server.bounds import Id, Index
+from server.datasets.blind import is_blind, refuse_revealing_query
 from server.datasets.service import get_dataset
 from server.db import SessionDep
 from server.demos import service
@@ -24,7 +25,7 @@ _SORT = "^-?(" + "|".join(service.SORT_KEYS) + ")$"
 def list_demos(
     dataset_id: Id,
     session: SessionDep,
-    _: PrincipalDep,
+    principal: PrincipalDep,
     page: PageDep,
     sort: Annotated[str, Query(pattern=_SORT, description="name (numeric), length, label or source; "
                                                           "'-' in front for descending.")] = "name",
@@ -34,17 +35,24 @@ def list_demos(
     source: Annotated[str | None, Query(max_length=255)] = None,
     filter_key: Annotated[str | None, Query(max_length=255, description="Only demos in this filter key.")] = None,
 ) -> DemoPage:
+    """A page of the dataset's demos; a labeler of a blind dataset gets no sources and may not filter or sort by
+    source or filter key (403)."""
+    dataset = get_dataset(session, dataset_id)
+    refuse_revealing_query(dataset, principal, source=source, filter_key=filter_key, sort=sort)
     items, total = service.list_demos(session, dataset_id, offset=page.offset, limit=page.limit, sort=sort,
                                       labels=label or [], unlabeled=unlabeled, source=source,
                                       filter_key=filter_key)
-    return page.answer(DemoPage, [DemoOut.model_validate(d) for d in items], total)
+    blind = is_blind(dataset, principal)
+    return page.answer(DemoPage, [DemoOut.shown(d, blind) for d in items], total)
 
 
 @router.get("/{demo}", response_model=DemoDetail)
-def get_demo(dataset_id: Id, demo: str, session: SessionDep, _: PrincipalDep) -> DemoDetail:
+def get_demo(dataset_id: Id, demo: str, session: SessionDep, principal: PrincipalDep) -> DemoDetail:
+    """One demo with its filter keys; for a labeler of a blind dataset, with neither source nor filter keys."""
     row = service.get_demo(session, dataset_id, demo)
-    return DemoDetail.model_validate({**DemoOut.model_validate(row).model_dump(),
-                                      "filter_keys": service.demo_filter_keys(session, row)})
+    blind = is_blind(get_dataset(session, dataset_id), principal)
+    return DemoDetail.model_validate({**DemoOut.shown(row, blind).model_dump(),
+                                      "filter_keys": [] if blind else service.demo_filter_keys(session, row)})
 
 
 @router.get("/{demo}/trajectory", response_model=Trajectory)

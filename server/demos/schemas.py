@@ -20,6 +20,12 @@ class DemoOut(BaseModel):
     obs: dict[str, ArrayShape]
     action: ArrayShape
 
+    @classmethod
+    def shown(cls, demo: Any, blind: bool) -> DemoOut:
+        """The demo as the caller may see it: without its source when they label blind (`server.datasets.blind`)."""
+        out = cls.model_validate(demo)
+        return out.model_copy(update={"source": None}) if blind else out
+
 
 class DemoDetail(DemoOut):
     filter_keys: list[str]

@@ -1,18 +1,36 @@
 from __future__ import annotations
 
-from fastapi import APIRouter
+from typing import Annotated
+
+from fastapi import APIRouter, Query
 
 from server.auth.deps import AdminDep, PrincipalDep
-from server.bounds import Id
+from server.bounds import MAX_PAGE, Id
+from server.datasets.blind import is_blind, origin_shown
+from server.datasets.service import get_dataset
 from server.db import SessionDep
+from server.labeler_labels import RULE_TEXT
 from server.labels import service
+from server.labels.agreement import agreement
 from server.labels.schemas import (
+    AgreementOut,
     DemoLabel,
+    Disagreement,
+    GroupAgreement,
+    KeptLabel,
+    LabelBatch,
+    LabelBatchOut,
     LabelCounts,
+    LabelerCount,
     LabelEventOut,
     LabelImport,
     LabelImportOut,
+    LabelingSettings,
+    LabelingSettingsUpdate,
     LabelSet,
+    PairAgreement,
+    RestoredLabel,
+    UndoOut,
 )
 from server.models import IndexedDemo, LabelEvent
 
@@ -36,9 +54,12 @@ def clear_label(dataset_id: Id, demo: str, session: SessionDep, principal: Princ
 
 
 @router.get("/demos/{demo}/labels", response_model=list[LabelEventOut])
-def label_history(dataset_id: Id, demo: str, session: SessionDep, _: PrincipalDep) -> list[LabelEventOut]:
-    """Every labeling act on the demo, oldest first; the last one is the current label."""
-    return [LabelEventOut.model_validate(e) for e in service.history(session, dataset_id, demo)]
+def label_history(dataset_id: Id, demo: str, session: SessionDep, principal: PrincipalDep) -> list[LabelEventOut]:
+    """Every labeling act on the demo, oldest first; the last one is the current label. A labeler of a blind
+    dataset reads an imported label's origin as `mask`, without the filter key."""
+    events = [LabelEventOut.model_validate(e) for e in service.history(session, dataset_id, demo)]
+    blind = is_blind(get_dataset(session, dataset_id), principal)
+    return [e.model_copy(update={"origin": origin_shown(e.origin, blind)}) for e in events]
 
 
 @router.get("/label-counts", response_model=LabelCounts)
@@ -53,3 +74,61 @@ def import_labels(dataset_id: Id, body: LabelImport, session: SessionDep, princi
                                        principal)
     return LabelImportOut(labeled=result.labeled, unchanged=result.unchanged, cleared=result.cleared,
                           counts=LabelCounts(**service.counts(session, dataset_id)))
+
+
+@router.post("/label-batches", response_model=LabelBatchOut,
+             responses={422: {"description": "A demo the dataset lacks, or named twice: nothing is labeled."}})
+def label_batch(dataset_id: Id, body: LabelBatch, session: SessionDep, principal: PrincipalDep) -> LabelBatchOut:
+    """Give many demos one label in one act, all or none (the page's multi-select); one undo takes it back."""
+    action, demos = service.set_labels(session, dataset_id, body.demos, body.label, principal)
+    return LabelBatchOut(action_id=action.id, label=body.label, demos=[d.name for d in demos],
+                         counts=LabelCounts(**service.counts(session, dataset_id)))
+
+
+@router.post("/label-undo", response_model=UndoOut,
+             responses={409: {"description": "Nothing of the caller's is left to undo."}})
+def undo_label(dataset_id: Id, session: SessionDep, principal: PrincipalDep) -> UndoOut:
+    """Take back the caller's latest label act on this dataset (one label, a batch or an import): each demo gets
+    back the label it had before, unless someone else has labeled it since. Again undoes the act before."""
+    result = service.undo_last(session, dataset_id, principal)
+    return UndoOut(action_id=result.action.id, undid=result.undone.id, undid_kind=result.undone.kind,
+                   restored=[RestoredLabel(demo=d.name, label=label) for d, label in result.restored],
+                   kept=[KeptLabel(demo=demo, labeler=labeler) for demo, labeler in result.kept],
+                   counts=LabelCounts(**service.counts(session, dataset_id)))
+
+
+def _settings(blind: bool, consensus: str) -> LabelingSettings:
+    return LabelingSettings(blind_labeling=blind, label_consensus=consensus,  # type: ignore[arg-type]
+                            consensus_meaning=RULE_TEXT[consensus])
+
+
+@router.get("/labeling-settings", response_model=LabelingSettings)
+def labeling_settings(dataset_id: Id, session: SessionDep, _: PrincipalDep) -> LabelingSettings:
+    dataset = get_dataset(session, dataset_id)
+    return _settings(dataset.blind_labeling, dataset.label_consensus)
+
+
+@router.put("/labeling-settings", response_model=LabelingSettings)
+def set_labeling_settings(dataset_id: Id, body: LabelingSettingsUpdate, session: SessionDep, _: AdminDep
+                          ) -> LabelingSettings:
+    """Switch blind labeling (on by default) and choose the consensus rule train jobs read labels by."""
+    return _settings(*service.set_settings(session, dataset_id, body.blind_labeling, body.label_consensus))
+
+
+@router.get("/label-agreement", response_model=AgreementOut)
+def label_agreement(dataset_id: Id, session: SessionDep, _: PrincipalDep,
+                    limit: Annotated[int, Query(ge=1, le=MAX_PAGE, description="Disagreements listed.")] = 100,
+                    ) -> AgreementOut:
+    """How well the labelers agree (Cohen's kappa per pair, Fleiss' for all) and the demos they disagree on."""
+    found = agreement(session, dataset_id)
+    return AgreementOut(
+        labelers=[LabelerCount(name=n, labeled=c) for n, c in found.labelers.items()],
+        pairs=[PairAgreement(labelers=p.labelers, demos=p.demos, agreement=p.agreement, cohen_kappa=p.cohen_kappa)
+               for p in found.pairs],
+        all_labelers=None if found.group is None else GroupAgreement(
+            labelers=found.group[0], demos=found.group[1], fleiss_kappa=found.group[2]),
+        label_consensus=found.rule,  # type: ignore[arg-type]
+        training_demos=found.training_demos,
+        disagreements_total=len(found.disagreements),
+        disagreements=[Disagreement(demo=d, labels=given, consensus=c) for d, given, c in found.disagreements[:limit]],
+    )

@@ -6,6 +6,8 @@ from fastapi import APIRouter, Query
 
 from server.auth.deps import PrincipalDep
 from server.bounds import Id
+from server.datasets.blind import is_blind, refuse_revealing_query
+from server.datasets.service import get_dataset
 from server.db import DatabaseDep
 from server.demos.schemas import DemoOut
 from server.deps import BlobsDep, SettingsDep
@@ -26,7 +28,7 @@ def get_suggested_order(
     database: DatabaseDep,
     blobs: BlobsDep,
     settings: SettingsDep,
-    _: PrincipalDep,
+    principal: PrincipalDep,
     page: PageDep,
     method: Annotated[SuggestMethod, Query(description="A label-free method; sparc (default): smoothest "
                                                        "end-effector motion first.")] = "sparc",
@@ -39,10 +41,13 @@ def get_suggested_order(
     """The dataset's demos best first by a label-free method, usable before any demo is labeled, with the demo
     listing's filters. The first request computes the order from the stored file (in a worker thread, so the
     server keeps answering) and keeps it; later pages and filters read it back."""
+    with database.transaction(write=False) as session:
+        blind = is_blind(get_dataset(session, dataset_id), principal)
+        refuse_revealing_query(get_dataset(session, dataset_id), principal, source=source, filter_key=filter_key)
     filters = service.Filters(labels=label or [], unlabeled=unlabeled, source=source, filter_key=filter_key)
     rows, total = service.suggested_order(database, blobs, dataset_id, method, filters, offset=page.offset,
                                           limit=page.limit, max_values=settings.max_suggested_order_values)
-    items = [SuggestedDemoOut.model_validate({**DemoOut.model_validate(d).model_dump(), "rank": s.rank,
+    items = [SuggestedDemoOut.model_validate({**DemoOut.shown(d, blind).model_dump(), "rank": s.rank,
                                               "score": s.score, "problem": s.problem}) for s, d in rows]
     return page.answer(SuggestedOrderPage, items, total, dataset_id=dataset_id, method=method,
                        description=DESCRIPTIONS[method])

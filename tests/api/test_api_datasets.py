@@ -79,10 +79,11 @@ def test_list_and_get(api: Api, demo_file, other_demo_file) -> None:
     assert api.client.get("/api/v1/datasets", headers=api.labeler).json() == []
     a = api.upload(demo_file)
     b = api.upload(other_demo_file)
-    listed = api.client.get("/api/v1/datasets", headers=api.labeler).json()
+    # An admin's view, as the upload answered; a labeler's blind view is tests/api/test_blind_mode.py's.
+    listed = api.client.get("/api/v1/datasets", headers=api.admin).json()
     assert [d["id"] for d in listed] == [a["id"], b["id"]]
     assert listed[0] == a
-    got = api.client.get(f"/api/v1/datasets/{b['id']}", headers=api.labeler)
+    got = api.client.get(f"/api/v1/datasets/{b['id']}", headers=api.admin)
     assert got.status_code == 200
     assert got.json() == b
     assert b["label_counts"] == {"good": 0, "okay": 0, "bad": 0, "unlabeled": 6, "total": 6}

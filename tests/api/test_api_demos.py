@@ -16,6 +16,9 @@ LENGTH = {f"demo_{i}": 20 + 3 * i for i in range(12)}
 @pytest.fixture
 def dataset(api: Api, demo_file) -> dict:
     dataset = api.upload(demo_file)
+    # These tests read sources and filter keys as a labeler: blind labeling (tests/api/test_blind_mode.py) off.
+    api.client.put(f"/api/v1/datasets/{dataset['id']}/labeling-settings", json={"blind_labeling": False},
+                   headers=api.admin)
     labels = {"demo_3": "good", "demo_10": "bad", "demo_5": "okay", "demo_0": "good", "demo_7": "bad"}
     for name, label in labels.items():
         response = api.client.put(f"/api/v1/datasets/{dataset['id']}/demos/{name}/label", json={"label": label},

@@ -82,7 +82,7 @@ def test_import_from_masks_with_the_default_mapping(api: Api, dataset) -> None:
     """The dataset says which mapping the default is (the UI's import dialog starts from it), and imports by it."""
     default = {"better": "good", "okay": "okay", "worse": "bad"}
     assert dataset["default_label_mapping"] == default
-    listed = api.client.get("/api/v1/datasets", headers=api.labeler).json()
+    listed = api.client.get("/api/v1/datasets", headers=api.admin).json()  # a blind labeler is shown none
     assert [d["default_label_mapping"] for d in listed] == [default]
     url = f"/api/v1/datasets/{dataset['id']}/label-imports"
     api.client.put(f"{_url(dataset, 'demo_0')}/label", json={"label": "good"}, headers=api.labeler)
@@ -90,7 +90,7 @@ def test_import_from_masks_with_the_default_mapping(api: Api, dataset) -> None:
     assert response.status_code == 200, response.text
     assert response.json() == {"labeled": 11, "unchanged": 1, "cleared": 0,
                                "counts": {"good": 4, "okay": 4, "bad": 4, "unlabeled": 0, "total": 12}}
-    history = api.client.get(f"{_url(dataset, 'demo_9')}/labels", headers=api.labeler).json()
+    history = api.client.get(f"{_url(dataset, 'demo_9')}/labels", headers=api.admin).json()
     assert [(e["label"], e["origin"], e["labeler"]) for e in history] == [("bad", "mask:worse", "root")]
     # Importing again changes nothing and adds no history.
     again = api.client.post(url, json={}, headers=api.admin).json()
@@ -108,7 +108,7 @@ def test_the_default_import_reads_good_and_bad_keys_as_the_cli_does(api: Api, de
         f.move("mask/better", "mask/good")
         f.move("mask/worse", "mask/bad")
     dataset = api.upload(plain)
-    shown = api.client.get(f"/api/v1/datasets/{dataset['id']}", headers=api.labeler).json()
+    shown = api.client.get(f"/api/v1/datasets/{dataset['id']}", headers=api.admin).json()
     assert shown["default_label_mapping"] == {"good": "good", "okay": "okay", "bad": "bad"}
     response = api.client.post(f"/api/v1/datasets/{dataset['id']}/label-imports", json={}, headers=api.admin)
     assert response.status_code == 200, response.text
@@ -145,7 +145,7 @@ def test_import_sets_up_a_known_unknown_split(api: Api, dataset) -> None:
     assert [(d["name"], d["label"]) for d in demos] == [
         ("demo_0", "good"), ("demo_2", "good"), ("demo_4", "okay"), ("demo_6", "okay"),
         ("demo_8", "bad"), ("demo_10", "bad")]
-    history = api.client.get(f"{_url(dataset, 'demo_1')}/labels", headers=api.labeler).json()
+    history = api.client.get(f"{_url(dataset, 'demo_1')}/labels", headers=api.admin).json()
     assert [(e["label"], e["origin"]) for e in history] == [("good", "mask:better"), (None, "import:cleared")]
 
 

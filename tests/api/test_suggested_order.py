@@ -58,6 +58,9 @@ def test_a_dataset_without_labels_gets_a_suggested_order(api: Api, demo_file: Pa
 
 def test_the_order_is_kept_paged_and_filtered_without_reading_the_file_again(api: Api, demo_file: Path) -> None:
     dataset = api.upload(demo_file)
+    # It filters by filter key and source as a labeler: blind labeling (tests/api/test_blind_mode.py) off.
+    api.client.put(f"/api/v1/datasets/{dataset['id']}/labeling-settings", json={"blind_labeling": False},
+                   headers=api.admin)
     whole = order(api, dataset["id"], method="jerk", limit=1000).json()["items"]
     # Kept: with the stored file gone, every page and filter still answers from SQL.
     with api.database.transaction(write=False) as session:
@@ -103,6 +106,9 @@ def test_every_label_free_method_and_what_each_order_means(api: Api, demo_file: 
 
 def test_refusals_say_why_and_store_nothing(api: Api, demo_file: Path, tmp_path: Path) -> None:
     dataset = api.upload(demo_file)
+    # It filters by filter key and source as a labeler: blind labeling (tests/api/test_blind_mode.py) off.
+    api.client.put(f"/api/v1/datasets/{dataset['id']}/labeling-settings", json={"blind_labeling": False},
+                   headers=api.admin)
     no_eef = tmp_path / "no_eef.hdf5"
     with DemoWriter(no_eef, {"env_name": "Lift", "type": 1, "env_kwargs": {}}) as writer:
         for steps in (10, 12):
