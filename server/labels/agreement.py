@@ -88,7 +88,7 @@ def agreement(session: Session, dataset_id: int) -> Agreement:
     disagreeing = sorted((demo for demo, given in labels.items() if len(set(given.values())) > 1), key=demo_sort_key)
     if rule == "latest":  # the demo's own label column: the latest act of anyone
         current = dict(session.execute(select(IndexedDemo.name, IndexedDemo.label).where(
-            IndexedDemo.dataset_id == dataset_id, IndexedDemo.label.is_not(None))).tuples().all())
+            IndexedDemo.dataset_id == dataset_id, IndexedDemo.label.is_not(None))).all())
         counts = label_counts_of(session, [dataset_id])[dataset_id]
         training = counts["total"] - counts["unlabeled"]
         chosen = {demo: current.get(demo) for demo in disagreeing}

@@ -163,7 +163,8 @@ def set_labels(session: Session, dataset_id: int, demo_names: list[str], label: 
     if repeated:
         raise Unprocessable(f"demos: named more than once: {abbreviated(repeated)}")
     demos = _locked_demos(session, dataset_id, demo_names)
-    missing = sorted(set(demo_names) - {d.name for d in demos}, key=lambda n: (len(n), n))
+    found = {d.name for d in demos}
+    missing = [name for name in demo_names if name not in found]  # in the order asked
     if missing:
         raise Unprocessable(f"demos: dataset {dataset_id} has no demo {abbreviated(missing)}; nothing was labeled")
     action = _new_action(session, dataset_id, principal, "batch")
