@@ -7,7 +7,6 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
-import time
 from pathlib import Path
 from typing import Any
 
@@ -95,12 +94,10 @@ def _one_error_line(result: Any) -> str:
 ])
 def test_a_bad_key_fails_at_once_naming_it_before_any_training(small: Path, no_training: None,
                                                               args: list[str], message: str) -> None:
-    started = time.monotonic()
+    # `no_training` fails the test if a method is built: the check comes before any training, whatever the load
     result = run("rank", small, *args, "--top-k", 3)
-    elapsed = time.monotonic() - started
     assert message in _one_error_line(result)
     assert "training" not in result.stderr
-    assert elapsed < 1.0, f"the check took {elapsed:.2f} s"
 
 
 def test_a_label_free_method_checks_its_keys_before_scoring(small: Path, tmp_path: Path) -> None:

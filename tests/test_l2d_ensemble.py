@@ -141,3 +141,16 @@ def test_members_train_all_at_once_up_to_two_per_core_then_in_rounds_of_one_per_
     assert processes_for(CONFIG.replace(ensemble_size=3, ensemble_processes=2), cpu, cores=2) == 2
     assert processes_for(CONFIG.replace(ensemble_size=1, ensemble_processes=None), cpu, cores=2) == 1
     assert processes_for(CONFIG.replace(ensemble_size=3, ensemble_processes=None), torch.device("meta"), cores=2) == 1
+
+
+def test_progress_weighs_the_contrastive_steps_by_their_cost_so_the_time_left_is_not_tripled():
+    from worker.l2d.member import member_work
+
+    config = CONFIG.replace(ensemble_size=1, contrastive_steps=40, critic_steps=80)
+    seen: list[tuple[float, str]] = []
+    L2D(config).fit(DEMOS, progress=lambda fraction, message: seen.append((fraction, message)))
+    last_contrastive = max(f for f, m in seen if m.startswith("contrastive step 40/40"))
+    # counted in steps, the encoder's 40 of 120 would say a third; they are most of the work
+    assert last_contrastive > 0.8
+    assert [f for f, _ in seen] == sorted(f for f, _ in seen) and seen[-1][0] == 1.0
+    assert member_work(config.replace(train_encoder_with_critic=True)) > member_work(config)

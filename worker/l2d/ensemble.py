@@ -22,9 +22,9 @@ import torch
 from worker.l2d.config import L2DConfig
 from worker.l2d.data import Demo
 from worker.l2d.features import Normalizer
-from worker.l2d.member import Member, build_networks, member_seed, member_steps, train_member
+from worker.l2d.member import Member, build_networks, member_seed, member_work, train_member
 
-StepFn = Callable[[int, str], None]  # (steps done over all members, message)
+StepFn = Callable[[float, str], None]  # (work done over all members, member_work's units; message)
 
 
 def member_configs(config: L2DConfig) -> list[L2DConfig]:
@@ -69,13 +69,14 @@ def _label(index: int, count: int, message: str) -> str:
 
 def _train_here(configs: list[L2DConfig], labeled: Sequence[Demo], normalizer: Normalizer, device: torch.device,
                 progress: StepFn | None) -> list[Member]:
-    members, before = [], 0
+    members: list[Member] = []
+    before = 0.0
     for i, cfg in enumerate(configs):
-        def report(done: int, message: str, i: int = i, before: int = before) -> None:
+        def report(done: float, message: str, i: int = i, before: float = before) -> None:
             if progress:
                 progress(before + done, _label(i, len(configs), message))
         members.append(train_member(cfg, labeled, normalizer, device, report))
-        before += member_steps(cfg)
+        before += member_work(cfg)
     return members
 
 
@@ -106,7 +107,7 @@ def _train_in_processes(configs: list[L2DConfig], labeled: Sequence[Demo], norma
     waiting = list(range(len(configs)))
     running: dict[int, multiprocessing.process.BaseProcess] = {}
     results: dict[int, tuple[bytes, dict[str, list[float]]]] = {}
-    done = [0] * len(configs)
+    done = [0.0] * len(configs)
 
     def handle(index: int, kind: str, payload: Any, extra: Any) -> None:
         if kind == "error":

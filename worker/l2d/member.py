@@ -24,7 +24,7 @@ from worker.l2d.restyle import restyled_copies
 from worker.l2d.segments import SegmentBank
 from worker.l2d.tremor import with_tremor
 
-StepFn = Callable[[int, str], None]  # (steps done, message); raising from it stops training
+StepFn = Callable[[float, str], None]  # (work done, member_work's units; message); raising stops training
 
 
 @dataclass
@@ -46,9 +46,29 @@ def member_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, index]).generate_state(1)[0] & 0x7FFFFFFF)
 
 
-def member_steps(config: L2DConfig) -> int:
-    """Training steps of one member, for progress."""
-    return config.contrastive_steps * (config.use_s1 or config.use_s2) + config.critic_steps
+# What each part of a member's training costs beside one contrastive step (3 x batch_size segments through the
+# encoder and back), timed on a CPU with one thread; used only for progress, so that the time left is not read
+# off critic steps that are fifty times cheaper than the contrastive steps before them.
+CRITIC_STEP_COST = 0.02  # a critic step on the frozen encoder's cached embeddings
+END_TO_END_CRITIC_STEP_COST = 0.35  # a critic step that also trains the encoder
+POOL_SEGMENT_COST = 0.32  # embedding one pooled segment (forward only), against one segment of a contrastive step
+
+
+def member_work(config: L2DConfig) -> float:
+    """One member's training in contrastive steps' worth of work, for progress."""
+    return _critic_start(config) + config.critic_steps * _critic_step_cost(config)
+
+
+def _critic_start(config: L2DConfig) -> float:
+    """The work done when the critic's first step begins: the contrastive stage and the pool's embedding."""
+    contrastive = config.contrastive_steps * (config.use_s1 or config.use_s2)
+    if config.train_encoder_with_critic:
+        return contrastive
+    return contrastive + config.num_segments * POOL_SEGMENT_COST / (3 * config.batch_size)
+
+
+def _critic_step_cost(config: L2DConfig) -> float:
+    return END_TO_END_CRITIC_STEP_COST if config.train_encoder_with_critic else CRITIC_STEP_COST
 
 
 def build_networks(config: L2DConfig, width: int, device: torch.device) -> tuple[SegmentEncoder, QualityCritic]:
@@ -71,14 +91,14 @@ def train_member(config: L2DConfig, labeled: Sequence[Demo], normalizer: Normali
     bank = SegmentBank([spec.build(d, normalizer) for d in training], config.segment_length)
     encoder, critic = build_networks(config, bank.width, device)
 
-    def report(done: int, message: str) -> None:
+    def report(done: float, message: str) -> None:
         if progress:
             progress(done, message)
 
     # S1 / S2 triplets shape the latent space
     sampler = TripletSampler(bank, labels, config, rng)
     history = {"contrastive": train_encoder(encoder, sampler, config, device, progress=report)}
-    done = len(history["contrastive"])
+    start, cost = _critic_start(config), _critic_step_cost(config)
     # the quality critic, Bradley-Terry on segment pairs from sets A > B (and clean > trembling copy)
     pool = SegmentPool(bank, labels, config.num_segments, rng)
     trembling = None
@@ -87,7 +107,7 @@ def train_member(config: L2DConfig, labeled: Sequence[Demo], normalizer: Normali
                             np.random.default_rng([config.seed, 1]))  # its own stream: other draws stay put
         trembling = SegmentBank([spec.build(d, normalizer) for d in shaky], config.segment_length)
     history["critic"] = _train_critic(encoder, critic, config, device, bank, pool, trembling, rng,
-                                      lambda n, m: report(done + n, m))
+                                      lambda n, m: report(start + n * cost, m))
     return Member(encoder, critic, history=history)
 
 

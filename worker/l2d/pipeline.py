@@ -39,7 +39,7 @@ from worker.l2d.ensemble import train_members
 from worker.l2d.evidence import LabelledEvidence, combine, fit_evidence
 from worker.l2d.features import FeatureSpec, Normalizer
 from worker.l2d.gmm import QualityGMM
-from worker.l2d.member import Member, build_networks, member_steps
+from worker.l2d.member import Member, build_networks, member_work
 from worker.l2d.scoring import (
     critic_scores,
     fraction_good_scores,
@@ -119,9 +119,9 @@ class L2D:
     def fit(self, labeled: Sequence[Demo], *, progress: ProgressFn | None = None) -> L2D:
         cfg = self.config
         self.labels_seen = check_labels(labels_of(labeled), cfg.min_demos_per_level)
-        total = cfg.ensemble_size * member_steps(cfg) + 1
+        total = cfg.ensemble_size * member_work(cfg) + 1
 
-        def report(done: int, message: str) -> None:
+        def report(done: float, message: str) -> None:
             if progress:
                 progress(min(done / total, 1.0), message)
 
