@@ -4,6 +4,7 @@ every file, frames from image obs or rendered from states, `discern record`, and
 from __future__ import annotations
 
 import base64
+import dataclasses
 import io
 import json
 import os
@@ -174,8 +175,9 @@ def test_recording_without_frames_holds_scores_labels_channels_and_verdicts(lift
     data = read_rrd(out)
     assert not any("/frames" in entity for entity in data)
     assert "| 1 | demo_4 |" in static(data, "/ranking", "TextDocument:text")[0]
-    fractions = static(data, "/ranking/fraction_good", "BarChart:values")
-    assert fractions is not None
+    # the overview plots the score that ranks, by rank, in a neutral colour
+    assert static(data, "/ranking/score", "BarChart:values")[0]["buffer"] == pytest.approx([r.score for r in records])
+    assert "/ranking/fraction_good" not in data
     with DemoFile(lift_file) as f:
         for record in records:
             base = f"/demos/{record.name}"
@@ -194,6 +196,9 @@ def test_recording_without_frames_holds_scores_labels_channels_and_verdicts(lift
                 assert [p[0] for p in pts] == pytest.approx(record.critic[chosen].tolist())
             at, text = series(data, f"{base}/segments", "TextLog:text")
             assert len(text) == len(record.starts) and f"[{record.starts[0]}, {record.ends[0]})" in text[0][0]
+            # each segment's level is its label, never ERROR or WARN
+            _, levels = series(data, f"{base}/segments", "TextLog:level")
+            assert [x[0] for x in levels] == [label.upper() for label in record.labels]
             # channels: every frame, every component
             frames, eef = series(data, f"{base}/channels/robot0_eef_pos", "Scalars:scalars")
             assert frames.tolist() == list(range(length))
@@ -201,6 +206,10 @@ def test_recording_without_frames_holds_scores_labels_channels_and_verdicts(lift
             assert static(data, f"{base}/channels/robot0_eef_pos", "SeriesLines:names") == ["x", "y", "z"]
             frames, grip = series(data, f"{base}/channels/robot0_gripper_qpos", "Scalars:scalars")
             np.testing.assert_allclose(np.asarray(grip), f.obs(record.name, "robot0_gripper_qpos"))
+            # the gripper's two fingers (and x, y, z) each have a colour of their own
+            for key, width in (("robot0_gripper_qpos", 2), ("robot0_eef_pos", 3)):
+                colours = static(data, f"{base}/channels/{key}", "SeriesLines:colors")
+                assert len(colours) == width and len(set(colours)) == width, (key, colours)
             # the verdict, as numbers and as text
             assert static(data, f"{base}/summary", "rank") == [record.rank]
             assert static(data, f"{base}/summary", "fraction_good") == pytest.approx([record.fraction_good])
@@ -209,6 +218,7 @@ def test_recording_without_frames_holds_scores_labels_channels_and_verdicts(lift
             assert f"rank {record.rank} of 3" in static(data, f"{base}/summary", "TextDocument:text")[0]
 
     origins = blueprint_origins(out)
+    assert "/ranking/score" in origins
     for name in names:
         assert f"/demos/{name}/score" in origins and f"/demos/{name}/channels/robot0_eef_pos" in origins
     assert "/ranking" in origins and not any("/frames" in o for o in origins)
@@ -531,3 +541,14 @@ def test_the_web_viewer_draws_the_score_plot_in_a_browser(tmp_path):
     finally:
         _stop(browser)
         files.shutdown()
+
+
+def test_a_recording_of_one_demo_of_a_ranking_names_its_rank_truly(lift_file, tmp_path):
+    """One demo of a larger ranking: "rank 8", or "rank 8 of 20" when told the ranking's size; never "of 1"."""
+    [record] = hand_made(lift_file, ["demo_3"])
+    record = dataclasses.replace(record, rank=8)
+    for total, expected in ((None, "### demo_3: rank 8\n"), (20, "### demo_3: rank 8 of 20\n")):
+        out = tmp_path / f"one_{total}.rrd"
+        write_recording(out, lift_file, [record], render=False, ranked_total=total)
+        text = static(read_rrd(out), "/demos/demo_3/summary", "TextDocument:text")[0]
+        assert text.startswith(expected) and "of 1" not in text, text

@@ -19,8 +19,8 @@ Entity layout, under ``demos/<demo>/``:
 - ``channels/<obs key>``: the observation per frame, one series per component.
 - ``frames/<image key or camera>``: JPEG frames every `frame_stride` frames (and the last frame).
 
-Recordings of several demos add ``ranking`` (static markdown table) and ``ranking/fraction_good`` (bar chart by
-rank).
+Recordings of several demos add ``ranking`` (static markdown table) and ``ranking/score`` (bar chart of the score
+that ranks, by rank).
 """
 
 from __future__ import annotations
@@ -58,6 +58,10 @@ TIMELINE = "frame"
 DEFAULT_CHANNELS = ("robot0_eef_pos", "robot0_gripper_qpos")
 LABEL_COLORS = {"good": (46, 160, 67), "okay": (230, 160, 30), "bad": (215, 50, 40)}
 CRITIC_COLOR = (120, 170, 230)
+# One colour per component of a channel (x, y, z; a gripper's two fingers): Rerun gives every series under one
+# entity the same colour otherwise. Okabe-Ito's colour-blind-safe palette, without its black.
+COMPONENT_COLORS = ((0, 114, 178), (230, 159, 0), (0, 158, 115), (204, 121, 167), (86, 180, 233), (213, 94, 0),
+                    (240, 228, 66))
 
 ProgressFn = Callable[[float, str], None]  # (fraction done 0..1, message), as in worker.l2d
 
@@ -177,8 +181,15 @@ def _fmt(value: float | None, digits: int = 3) -> str:
     return "–" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
 
 
-def _summary_markdown(record: DemoRecord, total: int, length: int, frames_note: str) -> str:
-    rank = f"rank {record.rank} of {total}" if record.rank is not None else f"{total} demo(s)"
+def _rank_text(record: DemoRecord, total: int | None) -> str:
+    """"rank 8 of 120" where the ranking's size is known, "rank 8" where the recording holds only some of it."""
+    if record.rank is None:
+        return "not ranked"
+    return f"rank {record.rank} of {total}" if total is not None else f"rank {record.rank}"
+
+
+def _summary_markdown(record: DemoRecord, total: int | None, length: int, frames_note: str) -> str:
+    rank = _rank_text(record, total)
     lengths = record.ends - record.starts
     return "\n".join([
         f"### {record.name}: {rank}",
@@ -200,10 +211,10 @@ def _ranking_markdown(records: Sequence[DemoRecord], tabs: int) -> str:
         note = (f"Tabs show the best {tabs} of {len(records)} demos; every demo's data is in the recording "
                 "(streams panel), and each demo has a recording of its own.")
         rows += [note, ""]
-    rows += ["| rank | demo | label | fraction good | score |", "| ---: | --- | --- | ---: | ---: |"]
+    rows += ["| rank | demo | score | label | share of good segments |", "| ---: | --- | ---: | --- | ---: |"]
     for r in records:
-        rows.append(f"| {r.rank if r.rank is not None else ''} | {r.name} | {r.label or ''} | "
-                    f"{_fmt(r.fraction_good, 2)} | {_fmt(r.score, 4)} |")
+        rows.append(f"| {r.rank if r.rank is not None else ''} | {r.name} | {_fmt(r.score, 4)} | {r.label or ''} | "
+                    f"{_fmt(r.fraction_good, 2)} |")
     return "\n".join(rows)
 
 
@@ -227,8 +238,9 @@ def _log_scores(rec: rr.RecordingStream, record: DemoRecord, length: int) -> Non
                          columns=rr.Scalars.columns(scalars=np.asarray(record.critic, dtype=np.float64)[chosen]))
     text = [f"segment [{s}, {e}): critic {c:.3f}, label {label or 'unknown'}"
             for s, e, c, label in zip(record.starts, record.ends, record.critic, labels)]
-    level = ["INFO" if label == "good" else "WARN" if label == "okay" else "ERROR" if label == "bad" else "DEBUG"
-             for label in labels]
+    # The segment's label as its level, so the viewer can filter by it; not ERROR / WARN, which would colour a
+    # segment the GMM calls bad like a fault of the recording and drown real errors.
+    level = [label.upper() if label else "UNLABELLED" for label in labels]
     rec.send_columns(_entity(*base, "segments"), indexes=[rr.TimeColumn(TIMELINE, sequence=centres)],
                      columns=rr.TextLog.columns(text=text, level=level))
 
@@ -237,7 +249,10 @@ def _log_channels(rec: rr.RecordingStream, name: str, channels: Mapping[str, np.
     for key, array in channels.items():
         values = np.asarray(array, dtype=np.float64).reshape(len(array), -1)
         path = _entity("demos", name, "channels", key)
-        rec.log(path, rr.SeriesLines(names=_component_names(key, values.shape[1])), static=True)
+        width = values.shape[1]
+        rec.log(path, rr.SeriesLines(names=_component_names(key, width),
+                                     colors=[COMPONENT_COLORS[i % len(COMPONENT_COLORS)] for i in range(width)]),
+                static=True)
         rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, sequence=np.arange(len(values)))],
                          columns=rr.Scalars.columns(scalars=values))
 
@@ -275,7 +290,7 @@ def _blueprint(records: Sequence[DemoRecord], channel_keys: Sequence[str],
     else:
         overview = rrb.Horizontal(
             rrb.TextDocumentView(origin="/ranking", contents="/ranking", name="ranking"),
-            rrb.BarChartView(origin="/ranking/fraction_good", name="fraction good by rank"),
+            rrb.BarChartView(origin="/ranking/score", name="score by rank"),
             name="ranking",
         )
         root = rrb.Tabs(overview, *layouts, active_tab=0)
@@ -303,6 +318,7 @@ def write_recording(
     recording_id: str | None = None,
     name: str | None = None,
     progress: ProgressFn | None = None,
+    ranked_total: int | None = None,
 ) -> RecordingReport:
     """Write a Rerun recording of `demos` (best rank first in the blueprint) from `dataset_path` to `path_out`.
 
@@ -312,7 +328,9 @@ def write_recording(
     does the same but notes why and goes on without frames; False never renders (rendering costs ~0.1 s a
     frame on one core). Channels: `obs_keys` (default: those of DEFAULT_CHANNELS the file has). One demo gives
     that demo's layout alone, for the per-demo endpoint; several get a ranking tab and a tab each for the best
-    `max_tabs`. The file is written next to `path_out` and moved into place only when complete.
+    `max_tabs`. `ranked_total`: how many demos the whole ranking holds, for "rank r of N" (default: the demos
+    given, where they are ranks 1 to n). The file is written next to `path_out` and moved into place only when
+    complete.
     """
     started = time.perf_counter()
     if not demos:
@@ -330,6 +348,11 @@ def write_recording(
     path_out = Path(path_out)
     ordered = sorted(demos, key=lambda d: (d.rank is None, d.rank if d.rank is not None else 0))
     report = RecordingReport(path_out, [d.name for d in ordered], {}, {})
+    # How many demos the ranking holds: as given, or where the recording holds ranks 1..n, n; else unknown (a
+    # recording of one demo of a larger ranking must not say "rank 8 of 1").
+    ranks = [d.rank for d in ordered]
+    total = ranked_total if ranked_total is not None else (
+        len(ordered) if ranks == list(range(1, len(ordered) + 1)) else None)
 
     with DemoFile(dataset_path) as f:
         for d in ordered:
@@ -380,15 +403,15 @@ def write_recording(
             if len(ordered) > 1:
                 rec.log("/ranking", rr.TextDocument(_ranking_markdown(ordered, tabs), media_type="text/markdown"),
                         static=True)
-                fractions = [d.fraction_good if d.fraction_good is not None else d.score for d in ordered]
-                rec.log("/ranking/fraction_good",
-                        rr.BarChart(np.asarray(fractions, dtype=np.float64), color=LABEL_COLORS["good"],
+                # the score that ranks, by rank (the share of good segments is in each demo's summary)
+                rec.log("/ranking/score",
+                        rr.BarChart(np.asarray([d.score for d in ordered], dtype=np.float64), color=CRITIC_COLOR,
                                     abscissa=np.arange(1, len(ordered) + 1, dtype=np.float64)), static=True)
             for i, d in enumerate(ordered):
                 length = f.length(d.name)
                 base = ("demos", d.name)
                 rec.log(_entity(*base, "summary"),
-                        rr.TextDocument(_summary_markdown(d, len(ordered), length, frames_note),
+                        rr.TextDocument(_summary_markdown(d, total, length, frames_note),
                                         media_type="text/markdown"),
                         rr.AnyValues(rank=d.rank, score=float(d.score), fraction_good=d.fraction_good,
                                      label=d.label, length=length, segments=len(d.starts)),
