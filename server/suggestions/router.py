@@ -5,7 +5,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query
 
 from server.auth.deps import PrincipalDep
-from server.bounds import Id
+from server.bounds import MAX_PAGE, Id
 from server.datasets.blind import is_blind, refuse_revealing_query
 from server.datasets.service import get_dataset
 from server.db import DatabaseDep
@@ -14,13 +14,34 @@ from server.deps import BlobsDep, SettingsDep
 from server.models import Label
 from server.paging import PageDep
 from server.suggestions import service
-from server.suggestions.schemas import SuggestedDemoOut, SuggestedOrderPage, SuggestMethod
+from server.suggestions.label_next import label_next
+from server.suggestions.schemas import LabelNext, LabelNextItem, SuggestedDemoOut, SuggestedOrderPage, SuggestMethod
 from worker.suggested_order import DESCRIPTIONS
 
-router = APIRouter(prefix="/datasets/{dataset_id}/suggested-order", tags=["suggested order"])
+router = APIRouter(prefix="/datasets/{dataset_id}", tags=["suggested order"])
 
 
-@router.get("", response_model=SuggestedOrderPage,
+@router.get("/label-next", response_model=LabelNext)
+def get_label_next(
+    dataset_id: Id,
+    database: DatabaseDep,
+    blobs: BlobsDep,
+    settings: SettingsDep,
+    _: PrincipalDep,
+    limit: Annotated[int, Query(ge=1, le=MAX_PAGE, description="How many suggestions.")] = 20,
+    method: Annotated[SuggestMethod, Query(description="The label-free order used before any job has ranked "
+                                                       "the dataset.")] = "sparc",
+) -> LabelNext:
+    """The unlabeled demos to label next, so each label teaches the most: before any ranking, a label-free order;
+    after a train or score job, the demos its model is least sure of (nearest a GMM boundary)."""
+    found = label_next(database, blobs, dataset_id, limit=limit, method=method,
+                       max_values=settings.max_suggested_order_values)
+    return LabelNext(dataset_id=dataset_id, basis=found.basis, job_id=found.job_id,  # type: ignore[arg-type]
+                     method=found.method, note=found.note, unlabeled=found.unlabeled,
+                     items=[LabelNextItem(demo=s.demo, why=s.why, uncertainty=s.uncertainty) for s in found.items])
+
+
+@router.get("/suggested-order", response_model=SuggestedOrderPage,
             responses={413: {"description": "The dataset is larger than DISCERN_MAX_SUGGESTED_ORDER_VALUES."},
                        422: {"description": "Unknown method, unknown filter key, or the obs key it reads missing."}})
 def get_suggested_order(

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import BaseModel, Field
 
 from server.demos.schemas import DemoOut
 from server.paging import Page
@@ -23,3 +23,22 @@ class SuggestedOrderPage(Page[SuggestedDemoOut]):
     dataset_id: int
     method: str
     description: str = Field(description="What the order means, in a line.")
+
+
+class LabelNextItem(BaseModel):
+    demo: str
+    why: str = Field(description="Why it is suggested, in words.")
+    uncertainty: float | None = Field(description="After a ranking: 1 on a GMM boundary (or at the cut), 0 as "
+                                                  "far from one as the ranking goes; null for a label-free order.")
+
+
+class LabelNext(BaseModel):
+    dataset_id: int
+    basis: Literal["ranking", "order", "dataset order"] = Field(
+        description="ranking: the latest job's least sure demos; order: a label-free order (no job yet); "
+                    "dataset order: neither was possible.")
+    job_id: int | None
+    method: str | None
+    note: str = Field(description="What the suggestions are, in a sentence.")
+    unlabeled: int = Field(description="Unlabeled demos the basis covers.")
+    items: list[LabelNextItem]

@@ -1,0 +1,110 @@
+"""Which demo to label next, so each new label teaches the most.
+
+Before any model has ranked the dataset, the unlabeled demos in a label-free order (`sparc` by default: the
+suggested order of `server.suggestions.service`, best first), so the first labels spread over clearly good demos
+and the rest. After a train or score job has ranked it, the unlabeled demos the model is least sure of, from what
+the job stored: the mean critic score of each demo's segments against the nearest boundary of the job's GMM
+(`metrics.segment_scale`), as a share of the ranking's score range; a demo on a boundary is the model's coin
+toss. A ranking without GMM boundaries (a preference model, a label-free method) has its demos ranked nearest to
+the ranking's cut (`metrics.default_top_k`) first. Jobs store no per-member scores of an ensemble, only their
+mean, so the members' disagreement cannot be read back and is not used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from server.blobstore import BlobStore
+from server.datasets.service import get_dataset
+from server.db import Database
+from server.errors import Unprocessable
+from server.models import IndexedDemo, Job, JobKind, JobStatus, RankedDemo, RankedSegment
+from server.suggestions.service import Filters, suggested_order
+from worker.demofile import demo_sort_key
+
+
+@dataclass(frozen=True)
+class Suggestion:
+    demo: str
+    why: str
+    uncertainty: float | None  # 1 on a boundary (or at the cut), 0 as far from one as the ranking goes
+
+
+@dataclass(frozen=True)
+class Suggestions:
+    basis: str  # "ranking" (a job's), "order" (label-free), "dataset order"
+    job_id: int | None
+    method: str | None
+    note: str
+    unlabeled: int
+    items: list[Suggestion]
+
+
+def latest_ranking(session: Session, dataset_id: int) -> Job | None:
+    """The dataset's most recently finished train or score job that ranked its demos."""
+    ranked_here = func.coalesce(Job.target_dataset_id, Job.dataset_id) == dataset_id
+    return session.scalars(
+        select(Job).where(Job.kind.in_([JobKind.train, JobKind.score]), Job.status == JobStatus.succeeded,
+                          ranked_here, select(RankedDemo.job_id).where(RankedDemo.job_id == Job.id).exists())
+        .order_by(Job.finished_at.desc(), Job.id.desc()).limit(1)).first()
+
+
+def _from_ranking(session: Session, job: Job, dataset_id: int, limit: int) -> Suggestions:
+    rows = session.execute(select(IndexedDemo.name, RankedDemo.rank, RankedDemo.demo_id)
+                           .join(IndexedDemo, IndexedDemo.id == RankedDemo.demo_id)
+                           .where(RankedDemo.job_id == job.id, IndexedDemo.label.is_(None))).all()
+    metrics = job.metrics or {}
+    scale = metrics.get("segment_scale") or {}
+    edges = [float(b["at"]) for b in scale.get("boundaries", [])]
+    if edges:
+        span = max(float(scale["high"]) - float(scale["low"]), 1e-12)
+        means: dict[int, float] = {row[0]: float(row[1]) for row in session.execute(
+            select(RankedSegment.demo_id, func.avg(RankedSegment.critic)).where(
+                RankedSegment.job_id == job.id, RankedSegment.demo_id.in_([r.demo_id for r in rows]))
+            .group_by(RankedSegment.demo_id))}
+        scored = []
+        for name, _rank, demo_id in rows:
+            if demo_id in means:
+                gap = min(abs(float(means[demo_id]) - at) for at in edges)
+                scored.append(Suggestion(name, f"mean segment score {float(means[demo_id]):.3g}, {gap:.3g} from "
+                                               "the nearest GMM boundary", round(max(0.0, 1 - gap / span), 6)))
+        note = (f"the unlabeled demos job {job.id}'s model is least sure of: mean segment score nearest a GMM "
+                "boundary (jobs keep no per-member scores, so ensemble disagreement is not used)")
+    else:
+        total = session.scalar(select(func.count()).where(RankedDemo.job_id == job.id)) or 1
+        cut = int(metrics.get("default_top_k") or max(1, total // 2))
+        scored = [Suggestion(name, f"ranked {rank}, {abs(rank - cut - 0.5):.0f} from the cut after rank {cut}",
+                             round(max(0.0, 1 - abs(rank - cut - 0.5) / total), 6)) for name, rank, _ in rows]
+        note = (f"the unlabeled demos job {job.id} ranked nearest its cut after rank {cut} (its method has no GMM "
+                "boundaries)")
+    scored.sort(key=lambda s: (-(s.uncertainty or 0.0), demo_sort_key(s.demo)))
+    return Suggestions("ranking", job.id, job.method, note, len(rows), scored[:limit])
+
+
+def label_next(database: Database, blobs: BlobStore, dataset_id: int, *, limit: int, method: str,
+               max_values: int) -> Suggestions:
+    """The next demos to label, best first (see the module's docstring)."""
+    with database.transaction(write=False) as session:
+        get_dataset(session, dataset_id)
+        job = latest_ranking(session, dataset_id)
+        if job is not None:
+            found = _from_ranking(session, job, dataset_id, limit)
+            if found.items:
+                return found
+    filters = Filters(labels=[], unlabeled=True, source=None, filter_key=None)
+    try:
+        rows, total = suggested_order(database, blobs, dataset_id, method, filters, offset=0, limit=limit,
+                                      max_values=max_values)
+    except Unprocessable as exc:  # the file lacks what the method reads: the dataset's own order
+        with database.transaction(write=False) as session:
+            query = select(IndexedDemo.name).where(IndexedDemo.dataset_id == dataset_id, IndexedDemo.label.is_(None))
+            names = list(session.scalars(query.order_by(IndexedDemo.number).limit(limit)))
+            total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
+        return Suggestions("dataset order", None, None, f"no label-free order ({exc}); the unlabeled demos in the "
+                           "dataset's order", total, [Suggestion(n, "next unlabeled", None) for n in names])
+    why = "no job has ranked this dataset yet" if job is None else f"job {job.id} ranked no unlabeled demo"
+    return Suggestions("order", None, method, f"{why}: the unlabeled demos in the {method} order, best first", total,
+                       [Suggestion(d.name, f"{method} rank {s.rank}", None) for s, d in rows])

@@ -1,0 +1,94 @@
+"""'Label next': before any ranking, the unlabeled demos in the label-free order; after a train job, the unlabeled
+demos its model is least sure of (mean segment score nearest a GMM boundary), none of them labeled, all ranked."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from sqlalchemy import func, select
+
+from server.jobs.runner import JobRunner
+from server.models import IndexedDemo, RankedDemo, RankedSegment
+from tests.api.conftest import Api, make_settings, start_api
+from tests.api.jobtools import SMALL_FILE_KEYS, TINY
+
+
+@pytest.fixture
+def api_with_runner(tmp_path: Path, database_url: str) -> Iterator[Api]:
+    api = start_api(make_settings(tmp_path, database_url, record_rankings=False))
+    queue = api.app.state.queue
+    queue.bind(JobRunner(api.database, api.app.state.blobs, api.settings, enqueue=queue.enqueue))
+    yield api
+    api.client.close()
+    api.database.dispose()
+
+
+def _next(api: Api, dataset_id: int, **params):  # type: ignore[no-untyped-def]
+    response = api.client.get(f"/api/v1/datasets/{dataset_id}/label-next", params=params, headers=api.labeler)
+    assert response.status_code == 200, response.text
+    return response.json()
+
+
+def test_before_any_ranking_the_label_free_order_of_the_unlabeled_demos(api: Api, demo_file: Path) -> None:
+    dataset = api.upload(demo_file)
+    for demo in ("demo_0", "demo_5"):
+        api.client.put(f"/api/v1/datasets/{dataset['id']}/demos/{demo}/label", json={"label": "good"},
+                       headers=api.labeler)
+    order = api.client.get(f"/api/v1/datasets/{dataset['id']}/suggested-order", params={"unlabeled": "true"},
+                           headers=api.labeler).json()["items"]
+    body = _next(api, dataset["id"], limit=4)
+    assert body["basis"] == "order" and body["method"] == "sparc" and body["job_id"] is None
+    assert body["unlabeled"] == 10
+    assert [i["demo"] for i in body["items"]] == [i["name"] for i in order[:4]]
+    assert "demo_0" not in [i["demo"] for i in _next(api, dataset["id"], limit=100)["items"]]
+    jerk = _next(api, dataset["id"], method="jerk", limit=3)
+    assert jerk["method"] == "jerk" and jerk["items"][0]["why"].startswith("jerk rank")
+    assert api.client.get("/api/v1/datasets/999/label-next", headers=api.labeler).status_code == 404
+    assert api.client.get(f"/api/v1/datasets/{dataset['id']}/label-next", params={"limit": 0},
+                          headers=api.labeler).status_code == 422
+
+
+def test_after_a_job_the_demos_the_model_is_least_sure_of(api_with_runner: Api, demo_file: Path) -> None:
+    api = api_with_runner
+    dataset = api.upload(demo_file)
+    assert api.client.post(f"/api/v1/datasets/{dataset['id']}/label-imports", json={"filter_key": "familiar_known"},
+                           headers=api.admin).status_code == 200
+    job = api.client.post("/api/v1/jobs", json={"dataset_id": dataset["id"], "agreement_folds": 0,
+                                                "hyperparameters": {**TINY, "obs_keys": SMALL_FILE_KEYS}},
+                          headers=api.admin)
+    assert job.status_code == 201, job.text
+    api.app.state.queue.run_pending()
+    state = api.client.get(f"/api/v1/jobs/{job.json()['id']}", headers=api.admin).json()
+    assert state["status"] == "succeeded", state
+    edges = [b["at"] for b in state["metrics"]["segment_scale"]["boundaries"]]
+    assert edges
+
+    body = _next(api, dataset["id"], limit=100)
+    assert body["basis"] == "ranking" and body["job_id"] == job.json()["id"]
+    names = [i["demo"] for i in body["items"]]
+    with api.database.transaction(write=False) as session:
+        unlabeled = set(session.scalars(select(IndexedDemo.name).where(IndexedDemo.dataset_id == dataset["id"],
+                                                                       IndexedDemo.label.is_(None))))
+        ranked = set(session.scalars(select(IndexedDemo.name).join(RankedDemo, RankedDemo.demo_id == IndexedDemo.id)
+                                     .where(RankedDemo.job_id == job.json()["id"])))
+        means = dict(session.execute(select(IndexedDemo.name, func.avg(RankedSegment.critic))
+                                     .join(IndexedDemo, IndexedDemo.id == RankedSegment.demo_id)
+                                     .where(RankedSegment.job_id == job.json()["id"]).group_by(IndexedDemo.name)).all())
+    assert set(names) <= unlabeled & ranked and names
+    # Least sure first: the gap from each demo's mean segment score to the nearest boundary only grows.
+    gaps = [min(abs(means[n] - at) for at in edges) for n in names]
+    assert gaps == sorted(gaps)
+    assert [i["uncertainty"] for i in body["items"]] == sorted((i["uncertainty"] for i in body["items"]), reverse=True)
+    assert "GMM boundary" in body["note"] and "ensemble disagreement is not used" in body["note"]
+
+    # Blind labeling covers the job's ranking too: a labeler is sent no source, the admin is.
+    ranking = f"/api/v1/jobs/{job.json()['id']}/ranking"
+    assert {d["source"] for d in api.client.get(ranking, headers=api.labeler).json()["items"]} == {None}
+    assert None not in {d["source"] for d in api.client.get(ranking, headers=api.admin).json()["items"]}
+
+    # Labeling the first suggestion takes it off the list.
+    api.client.put(f"/api/v1/datasets/{dataset['id']}/demos/{names[0]}/label", json={"label": "okay"},
+                   headers=api.labeler)
+    assert names[0] not in [i["demo"] for i in _next(api, dataset["id"], limit=100)["items"]]
