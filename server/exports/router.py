@@ -4,6 +4,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, Response, status
 from fastapi.responses import StreamingResponse
+from sqlalchemy.orm import Session
 
 from server.auth.deps import AdminDep, PrincipalDep
 from server.bounds import Id
@@ -14,7 +15,7 @@ from server.exports import service
 from server.exports.schemas import ExportCreate, ExportOut, ExportPage
 from server.jobs.schemas import JobOut
 from server.jobs.service import cancel
-from server.models import JobKind
+from server.models import Job, JobKind
 from server.paging import PageDep
 
 router = APIRouter(prefix="/exports", tags=["exports"])
@@ -25,7 +26,7 @@ router = APIRouter(prefix="/exports", tags=["exports"])
                         422: {"description": "No such job, demos or rule; nothing selected."}})
 def create_export(body: ExportCreate, session: SessionDep, queue: QueueDep, principal: AdminDep) -> ExportOut:
     """Select demos from a job's ranking (top-K, minimum score or a list) and write them to a new HDF5 file."""
-    return ExportOut.build(service.create_export(session, queue, body, principal), API_PREFIX)
+    return _out(session, service.create_export(session, queue, body, principal))
 
 
 @router.get("", response_model=ExportPage)
@@ -36,12 +37,17 @@ def list_exports(
     job_id: Annotated[Id | None, Query(description="Only exports of this ranking job.")] = None,
 ) -> ExportPage:
     items, total = service.list_exports(session, offset=page.offset, limit=page.limit, job_id=job_id)
-    return page.answer(ExportPage, [ExportOut.build(j, API_PREFIX) for j in items], total)
+    numbers = service.numbers(session, items)
+    return page.answer(ExportPage, [ExportOut.build(j, API_PREFIX, numbers[j.id]) for j in items], total)
 
 
 @router.get("/{export_id}", response_model=ExportOut)
 def get_export(export_id: Id, session: SessionDep, _: PrincipalDep) -> ExportOut:
-    return ExportOut.build(service.get_export(session, export_id), API_PREFIX)
+    return _out(session, service.get_export(session, export_id))
+
+
+def _out(session: Session, job: Job) -> ExportOut:
+    return ExportOut.build(job, API_PREFIX, service.numbers(session, [job])[job.id])
 
 
 @router.post("/{export_id}/cancel", response_model=JobOut)

@@ -41,7 +41,9 @@ class ExportCreate(BaseModel):
 
 
 class ExportOut(BaseModel):
-    id: int
+    id: int = Field(description="The export's job id, numbered with every kind of job.")
+    number: int = Field(description="The export's number among the exports of its ranking, 1 for the first: what "
+                                    "a person calls it (\"Export 1 of job 3\").")
     status: JobStatus
     job_id: int | None = Field(description="The ranking job the demos were selected from.")
     dataset_id: int = Field(description="The dataset whose file is exported.")
@@ -62,10 +64,10 @@ class ExportOut(BaseModel):
     finished_at: datetime | None
 
     @classmethod
-    def build(cls, job: Job, prefix: str) -> ExportOut:
+    def build(cls, job: Job, prefix: str, number: int) -> ExportOut:
         params = job.parameters
         return cls(
-            id=job.id, status=job.status, job_id=job.parent_job_id, dataset_id=job.dataset_id,
+            id=job.id, number=number, status=job.status, job_id=job.parent_job_id, dataset_id=job.dataset_id,
             mode=params["mode"], rule=params["rule"], demos=params["demos"], filter_key=params["filter_key"],
             filename=params["filename"], size_bytes=job.output_bytes, progress=job.progress, message=job.message,
             error=job.error, metrics=job.metrics,

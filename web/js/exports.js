@@ -46,7 +46,7 @@ export function exportPanel(jobId, selection) {
     };
     render(exp);
     const item = h('li', { 'data-export-id': exp.id },
-      h('div', {}, h('strong', {}, `Export #${exp.id}`), ` · ${exp.mode} · ${describeRule(exp.rule)} · ${plural(exp.demos.length, 'demo')}`,
+      h('div', {}, h('strong', { title: `job #${exp.id}` }, `Export ${exp.number}`), ` · ${exp.mode} · ${describeRule(exp.rule)} · ${plural(exp.demos.length, 'demo')}`,
         h('span', { class: 'muted small' }, ` · ${exp.created_by}, ${formatDate(exp.created_at)}`)),
       body);
     if (ACTIVE.has(exp.status)) {
@@ -57,14 +57,14 @@ export function exportPanel(jobId, selection) {
           try {
             const done = await api(`/exports/${exp.id}`);
             render(done);
-            if (done.status === 'succeeded') notify(`Export #${exp.id} is ready to download.`, 'success');
-            else if (done.error) showError(new Error(done.error), `Export #${exp.id} ${done.status}`);
+            if (done.status === 'succeeded') notify(`Export ${exp.number} is ready to download.`, 'success');
+            else if (done.error) showError(new Error(done.error), `Export ${exp.number} ${done.status}`);
           } catch (err) {
             render({ ...exp, ...state });
             showError(err);
           }
         },
-        onError: (err) => showError(err, `Following export #${exp.id}`),
+        onError: (err) => showError(err, `Following export ${exp.number}`),
       }));
     }
     return item;
@@ -90,7 +90,7 @@ export function exportPanel(jobId, selection) {
         const exp = await api('/exports', { method: 'POST', body: { job_id: jobId, ...rule, mode: mode.value } });
         list.querySelector('li.muted')?.remove();
         list.prepend(row(exp));
-        notify(`Export #${exp.id} started: ${plural(exp.demos.length, 'demo')}.`, 'success');
+        notify(`Export ${exp.number} started: ${plural(exp.demos.length, 'demo')}.`, 'success');
       } catch (err) {
         error.textContent = err.message;
         showError(err, 'Could not export');
