@@ -108,8 +108,9 @@ JobPage = Page[JobOut]
 class RankedDemoOut(BaseModel):
     rank: int = Field(description="1 is the best.")
     demo: str
-    score: float = Field(description="Higher is better (L2D: the mean critic score of the demo's segments; with "
-                                     "`scoring: fraction_good`, the share of good segments).")
+    score: float = Field(description="The score that ranks; higher is better. The ranking's `score_meaning` says "
+                                     "what it is for the scoring the job used (L2D by default: the mean critic "
+                                     "score, standardised and joined by the labels' task cues and propagation).")
     fraction_good: float | None
     predicted_label: Label | None
     label: Label | None = Field(description="The demo's current human label, if any.")
