@@ -1,11 +1,15 @@
 // The labeling page: a demo table (paging, sorting, filters, or a suggested order that needs no labels) beside
 // the chosen demo's plots and frames, with buttons and keys to label it (1 good, 2 okay, 3 bad, 0 clear) and
-// move on (j next, k previous, u next unlabeled), the label progress per level, and who labeled the demo when.
+// move on (j next, k previous, u next unlabeled, n the suggested next), the label progress per level, and who
+// labeled the demo when. Ctrl/Shift-click selects several rows, which the label keys then label in one act; z
+// undoes the last act; ? lists the keys. A blind labeler's table has no source column (the server sends none).
 
 import { api } from './api.js';
 import { datasetHeader } from './datasetnav.js';
 import { DemoView } from './demoview.js';
 import { formatDate, h, labelChip, plural, scrollRowIntoView, setChildren } from './dom.js';
+import { AgreementPanel } from './labeleragreement.js';
+import { showKeyHelp } from './keyhelp.js';
 import { importLabelsDialog } from './labelimport.js';
 import { labelBar } from './labelbar.js';
 import { replaceHash } from './router.js';
@@ -47,6 +51,9 @@ class Labeler {
     this.items = [];
     this.total = 0;
     this.current = initialDemo || null;
+    this.marked = new Set(); // rows selected for a batch label (ctrl/shift-click)
+    this.anchor = null; // where a shift-click range starts
+    this.columns = COLUMNS.filter((c) => !(c.key === 'source' && dataset.hidden));
     this.countsRequest = 0;
     this.countsShown = 0;
     this.advance = localStorage.getItem(ADVANCE_KEY) !== 'false';
@@ -57,18 +64,26 @@ class Labeler {
     this.tableHead = h('thead');
     this.pager = h('div', { class: 'pager' });
     this.demoPanel = h('section', { class: 'card demo-panel', 'aria-labelledby': 'demo-title' });
+    this.markBar = h('div', { class: 'mark-bar', 'data-testid': 'mark-bar', role: 'status', hidden: true });
+    this.agreement = new AgreementPanel(dataset, { onOpenDemo: (name) => this.select(name) });
     this.element = h('section', { class: 'page page-wide' },
       datasetHeader(dataset, 'label'),
       h('div', { class: 'toolbar' }, this.countsBox,
+        dataset.hidden ? h('span', { class: 'muted small blind-note', 'data-testid': 'blind-note' },
+          'Blind labeling: sources and filter keys are hidden') : null,
+        h('button', { type: 'button', onclick: () => this.undo(), 'aria-keyshortcuts': 'z' }, 'Undo', h('kbd', {}, 'z')),
+        h('button', { type: 'button', onclick: () => showKeyHelp(), 'aria-keyshortcuts': '?' }, 'Keys', h('kbd', {}, '?')),
         isAdmin() ? h('button', { type: 'button', onclick: () => this.importLabels() }, 'Import labels from masks…') : null),
       h('div', { class: 'split' },
         h('section', { class: 'card demo-list', 'aria-labelledby': 'demos-title' },
           h('h2', { id: 'demos-title' }, 'Demos'),
           this.orderBar(),
           this.filterBar(),
+          this.markBar,
           h('div', { class: 'table-wrap scroll' },
             h('table', { class: 'data-table compact', 'aria-label': 'Demos' }, this.tableHead, this.tableBody)),
-          this.pager),
+          this.pager,
+          this.agreement.element),
         this.demoPanel));
     this.onKey = (event) => this.handleKey(event);
     document.addEventListener('keydown', this.onKey);
@@ -159,7 +174,7 @@ class Labeler {
       this.renderTable();
       return true;
     } catch (err) {
-      setChildren(this.tableBody, h('tr', {}, h('td', { colspan: COLUMNS.length, class: 'error-text' }, err.message)));
+      setChildren(this.tableBody, h('tr', {}, h('td', { colspan: this.columns.length, class: 'error-text' }, err.message)));
       showError(err, 'Could not list the demos');
       return false;
     }
@@ -172,7 +187,7 @@ class Labeler {
   renderTable() {
     const [desc, key] = this.sort.startsWith('-') ? [true, this.sort.slice(1)] : [false, this.sort];
     const sorted = (c) => !this.order && c.key === key; // a suggested order is sorted by its score alone
-    setChildren(this.tableHead, h('tr', {}, COLUMNS.map((c) => h('th', {
+    setChildren(this.tableHead, h('tr', {}, this.columns.map((c) => h('th', {
       scope: 'col', class: c.num ? 'num' : null,
       'aria-sort': sorted(c) ? (desc ? 'descending' : 'ascending') : 'none',
     }, h('button', {
@@ -186,25 +201,141 @@ class Labeler {
       },
     }, c.title, sorted(c) ? h('span', { 'aria-hidden': 'true' }, desc ? ' ▼' : ' ▲') : null)))));
     if (!this.items.length) {
-      setChildren(this.tableBody, h('tr', {}, h('td', { colspan: COLUMNS.length, class: 'empty' }, 'No demos match these filters.')));
+      setChildren(this.tableBody, h('tr', {}, h('td', { colspan: this.columns.length, class: 'empty' }, 'No demos match these filters.')));
     } else {
       setChildren(this.tableBody, this.items.map((demo) => h('tr', {
-        class: demo.name === this.current ? 'selected' : null,
+        class: [demo.name === this.current ? 'selected' : '', this.marked.has(demo.name) ? 'marked' : ''].join(' ').trim() || null,
         'aria-selected': String(demo.name === this.current),
         'data-demo': demo.name,
+        'data-marked': this.marked.has(demo.name) ? 'true' : null,
         title: this.scoreNote(demo),
-        onclick: () => this.select(demo.name),
+        onclick: (e) => this.clickRow(demo.name, e),
       },
-      h('td', {}, h('button', { type: 'button', class: 'link', onclick: (e) => { e.stopPropagation(); this.select(demo.name); } }, demo.name)),
+      h('td', {}, h('button', { type: 'button', class: 'link', onclick: (e) => { e.stopPropagation(); this.clickRow(demo.name, e); } }, demo.name)),
       h('td', { class: 'num' }, demo.length),
-      h('td', {}, demo.source || '—'),
+      this.dataset.hidden ? null : h('td', {}, demo.source || '—'),
       h('td', { class: 'label-cell' }, labelChip(demo.label)))));
     }
+    this.renderMarks();
     const last = Math.min(this.offset + this.items.length, this.total);
     setChildren(this.pager,
       h('button', { type: 'button', disabled: this.offset === 0, onclick: () => this.load(Math.max(0, this.offset - PAGE_SIZE)) }, '← Previous page'),
       h('span', { role: 'status' }, this.total ? `${this.offset + 1}–${last} of ${this.total}` : '0 demos'),
       h('button', { type: 'button', disabled: last >= this.total, onclick: () => this.load(this.offset + PAGE_SIZE) }, 'Next page →'));
+  }
+
+  // ------------------------------------------------------------------ several rows at once
+
+  /** A plain click chooses one demo; Ctrl/Cmd-click adds or removes a row; Shift-click selects a range. */
+  clickRow(name, event) {
+    if (event.shiftKey || event.ctrlKey || event.metaKey) {
+      event.preventDefault();
+      window.getSelection()?.removeAllRanges(); // a shift-click would select the table's text
+      if (!this.marked.size && this.current) this.marked.add(this.current);
+      if (event.shiftKey && this.anchor) {
+        const names = this.items.map((d) => d.name);
+        const [a, b] = [names.indexOf(this.anchor), names.indexOf(name)];
+        if (a >= 0 && b >= 0) names.slice(Math.min(a, b), Math.max(a, b) + 1).forEach((n) => this.marked.add(n));
+        else this.marked.add(name);
+      } else if (this.marked.has(name)) {
+        this.marked.delete(name);
+      } else {
+        this.marked.add(name);
+      }
+      if (!event.shiftKey) this.anchor = name;
+      this.renderMarks();
+      return;
+    }
+    this.clearMarks();
+    this.anchor = name;
+    this.select(name);
+  }
+
+  clearMarks() {
+    if (!this.marked.size) return;
+    this.marked.clear();
+    this.renderMarks();
+  }
+
+  renderMarks() {
+    for (const row of this.tableBody.querySelectorAll('tr[data-demo]')) {
+      const on = this.marked.has(row.dataset.demo);
+      row.classList.toggle('marked', on);
+      if (on) row.dataset.marked = 'true';
+      else delete row.dataset.marked;
+    }
+    const n = this.marked.size;
+    this.markBar.hidden = n < 2;
+    if (n >= 2) {
+      setChildren(this.markBar, h('strong', {}, `${n} demos selected`),
+        ': 1 / 2 / 3 label them all, 0 clears them, Esc unselects ',
+        h('button', { type: 'button', class: 'link', onclick: () => this.clearMarks() }, 'unselect'));
+    }
+  }
+
+  /** Show labels the server now holds in the table, the current demo's panel and the counts. */
+  showLabels(labels) {
+    for (const [name, label] of Object.entries(labels)) {
+      const row = this.items.find((d) => d.name === name);
+      if (row) row.label = label;
+      const cell = this.tableBody.querySelector(`tr[data-demo="${CSS.escape(name)}"] td.label-cell`);
+      if (cell) setChildren(cell, labelChip(label));
+      if (this.current === name) {
+        this.demoPanel.querySelector('[data-testid="current-label"]')?.replaceChildren('Label: ', labelChip(label));
+        this.demoPanel.querySelectorAll('.label-button').forEach((b) => {
+          b.setAttribute('aria-pressed', String((b.dataset.label || null) === (label || null)));
+        });
+        this.loadHistory(name);
+      }
+    }
+  }
+
+  async labelMarked(label) {
+    const demos = this.items.map((d) => d.name).filter((n) => this.marked.has(n))
+      .concat([...this.marked].filter((n) => !this.items.some((d) => d.name === n)));
+    try {
+      const result = await api(`/datasets/${this.dataset.id}/label-batches`, { method: 'POST', body: { demos, label } });
+      this.showLabels(Object.fromEntries(result.demos.map((n) => [n, result.label])));
+      setChildren(this.countsBox, labelBar(result.counts));
+      this.clearMarks();
+      notify(`${plural(result.demos.length, 'demo')} ${label ? `labeled ${label}` : 'cleared'} in one act; z undoes it.`, 'success');
+    } catch (err) {
+      showError(err, 'Could not label the selected demos');
+    }
+  }
+
+  async undo() {
+    let result;
+    try {
+      result = await api(`/datasets/${this.dataset.id}/label-undo`, { method: 'POST' });
+    } catch (err) {
+      if (err.status === 409) notify(err.message);
+      else showError(err, 'Could not undo');
+      return;
+    }
+    this.showLabels(Object.fromEntries(result.restored.map((r) => [r.demo, r.label])));
+    setChildren(this.countsBox, labelBar(result.counts));
+    const kept = result.kept.length ? `; ${plural(result.kept.length, 'demo')} kept the label another labeler gave since` : '';
+    notify(`Undid your ${result.undid_kind}: ${plural(result.restored.length, 'demo')} got back the label they had${kept}.`, 'success');
+  }
+
+  /** Jump to the suggested next demo: the one the latest model is least sure of, or the label-free order's next. */
+  async labelNext() {
+    let found;
+    try {
+      found = await api(`/datasets/${this.dataset.id}/label-next`, { query: { limit: 5 } });
+    } catch (err) {
+      showError(err, 'Could not suggest a demo');
+      return;
+    }
+    const next = found.items.find((i) => i.demo !== this.current);
+    if (!next) {
+      notify('Nothing left to suggest: every demo is labeled.', 'success');
+      return;
+    }
+    this.clearMarks();
+    this.suggestion = `${next.why} (${found.note})`;
+    await this.select(next.demo);
   }
 
   async refreshCounts() {
@@ -223,6 +354,8 @@ class Labeler {
 
   async select(name) {
     this.current = name;
+    const note = this.suggestion;
+    this.suggestion = null;
     replaceHash(`#/datasets/${this.dataset.id}/demos/${encodeURIComponent(name)}`);
     for (const row of this.tableBody.querySelectorAll('tr[data-demo]')) {
       const on = row.dataset.demo === name;
@@ -243,12 +376,12 @@ class Labeler {
         return;
       }
     }
-    this.renderDemo(demo);
+    this.renderDemo(demo, note);
     this.demoView.show(name, { length: demo.length });
     this.loadHistory(name);
   }
 
-  renderDemo(demo) {
+  renderDemo(demo, suggestion = null) {
     const button = (label, text, key) => h('button', {
       type: 'button', class: `label-button label-${label || 'clear'}`, 'data-label': label || '',
       'aria-pressed': String((demo.label || null) === label),
@@ -263,12 +396,14 @@ class Labeler {
           h('p', { class: 'muted' }, [plural(demo.length, 'step'), demo.source, demo.filter_keys?.length ? `in ${demo.filter_keys.join(', ')}` : null]
             .filter(Boolean).join(' · '))),
         h('div', { class: 'current-label', 'data-testid': 'current-label' }, 'Label: ', labelChip(demo.label))),
+      suggestion ? h('p', { class: 'small suggestion-note', 'data-testid': 'suggestion-note' }, `Suggested: ${suggestion}`) : null,
       h('div', { class: 'label-actions', role: 'group', 'aria-label': 'Label this demo' },
         button('good', 'Good', '1'), button('okay', 'Okay', '2'), button('bad', 'Bad', '3'), button(null, 'Clear', '0')),
       h('div', { class: 'nav-actions', role: 'group', 'aria-label': 'Move between demos' },
         h('button', { type: 'button', onclick: () => this.step(-1), 'aria-keyshortcuts': 'k' }, '← Previous', h('kbd', {}, 'k')),
         h('button', { type: 'button', onclick: () => this.step(1), 'aria-keyshortcuts': 'j' }, 'Next →', h('kbd', {}, 'j')),
         h('button', { type: 'button', onclick: () => this.nextUnlabeled(), 'aria-keyshortcuts': 'u' }, 'Next unlabeled', h('kbd', {}, 'u')),
+        h('button', { type: 'button', onclick: () => this.labelNext(), 'aria-keyshortcuts': 'n' }, 'Label next', h('kbd', {}, 'n')),
         h('label', { class: 'check' }, h('input', {
           type: 'checkbox', checked: this.advance,
           onchange: (event) => {
@@ -295,6 +430,11 @@ class Labeler {
   }
 
   async setLabel(label) {
+    if (this.marked.size >= 2) {
+      this.labelMarked(label);
+      return;
+    }
+    this.clearMarks();
     const name = this.current;
     if (!name) return;
     const path = `/datasets/${this.dataset.id}/demos/${encodeURIComponent(name)}/label`;
@@ -368,9 +508,25 @@ class Labeler {
   }
 
   handleKey(event) {
-    if (event.ctrlKey || event.metaKey || event.altKey || typingInto(event.target)) return;
-    if (document.querySelector('dialog[open]')) return;
-    if (event.key in LABEL_KEYS) {
+    if (typingInto(event.target) || document.querySelector('dialog[open]')) return;
+    if ((event.ctrlKey || event.metaKey) && !event.altKey && event.key.toLowerCase() === 'z') {
+      event.preventDefault();
+      this.undo();
+      return;
+    }
+    if (event.ctrlKey || event.metaKey || event.altKey) return;
+    if (event.key === '?') {
+      event.preventDefault();
+      showKeyHelp();
+    } else if (event.key === 'z') {
+      event.preventDefault();
+      this.undo();
+    } else if (event.key === 'n') {
+      event.preventDefault();
+      this.labelNext();
+    } else if (event.key === 'Escape') {
+      this.clearMarks();
+    } else if (event.key in LABEL_KEYS) {
       event.preventDefault();
       this.setLabel(LABEL_KEYS[event.key]);
     } else if (event.key === 'j') {
