@@ -34,6 +34,8 @@ from server.recordings.router import router as recordings_router
 from server.rerun_viewer import ViewerFiles, viewer_router
 from server.settings import Settings, get_settings
 from server.suggestions.router import router as suggestions_router
+from server.videos import service as videos_service
+from server.videos.router import router as videos_router
 from server.web import web_files
 
 UPLOAD_ROUTE = ("POST", f"{API_PREFIX}/datasets")
@@ -124,7 +126,7 @@ def create_app(
     app.state.blobs = blobs
     app.state.queue = queue
     app.state.dataset_usage_checks = [jobs_service.dataset_in_use, *(dataset_usage_checks or [])]
-    app.state.dataset_delete_hooks = [jobs_service.delete_dataset_jobs]
+    app.state.dataset_delete_hooks = [jobs_service.delete_dataset_jobs, videos_service.delete_dataset_videos]
     install_handlers(app)
     app.add_middleware(BodyLimitMiddleware, limit=settings.max_json_bytes, exempt={UPLOAD_ROUTE})
     app.add_middleware(NulInUrlMiddleware)
@@ -149,6 +151,7 @@ def create_app(
     api.include_router(jobs_router)
     api.include_router(exports_router)
     api.include_router(recordings_router)
+    api.include_router(videos_router)
     app.include_router(api)
     app.include_router(viewer_router(ViewerFiles(settings.data_dir / "rerun-viewer")))
     ui = web_files(settings.web_dir)

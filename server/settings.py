@@ -126,6 +126,21 @@ class Settings(BaseSettings):
     max_recording_frames: int = Field(default=1000, ge=1, le=100_000)
     """Most frames per demo a recording may ask for (422 beyond); one that asks for no limit gets this one."""
 
+    render_videos_after_upload: bool = False
+    """Each new upload queues a video job for all its demos (`POST /datasets/{id}/videos` does it by hand), so
+    every demo plays at once when a person opens it. Off by default: rendering from states costs about 0.07 s a
+    step on a core (0.3 s on busy shared cores), so a dataset of 200 demos of 150 steps takes minutes on every
+    core; with it off, a demo's video is made when someone first opens that demo (the page shows the progress)."""
+
+    video_size: int = Field(default=128, ge=32, le=1024, multiple_of=2)
+    """Width and height in pixels of videos rendered from states (image obs keep their own size)."""
+
+    video_stride: int = Field(default=1, ge=1, le=1000)
+    """Every how many steps a video frame is taken (1: every step, in the demo's own time)."""
+
+    video_workers: int = Field(default=0, ge=0, le=256)
+    """Worker processes one video job renders on; 0 means one per core."""
+
     web_dir: Path | None = None
     """The browser UI's static files; unset means the `web/` folder beside the server package."""
 

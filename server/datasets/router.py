@@ -14,7 +14,8 @@ from server.datasets.blind import is_blind
 from server.datasets.schemas import DatasetOut
 from server.datasets.upload import receive_upload
 from server.db import SessionDep
-from server.deps import BlobsDep, DeleteHooksDep, SettingsDep, UsageChecksDep
+from server.deps import BlobsDep, DeleteHooksDep, QueueDep, SettingsDep, UsageChecksDep
+from server.jobs.kinds.video import queue_after_upload
 from server.models import Dataset
 
 router = APIRouter(prefix="/datasets", tags=["datasets"])
@@ -59,15 +60,19 @@ async def upload_dataset(
     session: SessionDep,
     blobs: BlobsDep,
     settings: SettingsDep,
+    queue: QueueDep,
     principal: AdminDep,
     name: Annotated[str | None, Query(max_length=1000, description="Dataset name; required for a raw body.")] = None,
 ) -> DatasetOut:
-    """Upload a robomimic HDF5 file, streamed to disk, checked, stored and indexed in one transaction."""
+    """Upload a robomimic HDF5 file, streamed to disk, checked, stored and indexed in one transaction (with its
+    demos' video job, where DISCERN_RENDER_VIDEOS_AFTER_UPLOAD is on)."""
     staged = await receive_upload(request, settings.upload_dir, settings.max_upload_bytes, name,
                                   settings.upload_idle_timeout_seconds)
 
     def store() -> tuple[DatasetOut, bool]:
         dataset, created = service.add_dataset(session, blobs, staged, principal, settings.file_limits())
+        if created:
+            queue_after_upload(session, queue, blobs, settings, principal, dataset)
         return _described(session, [dataset], principal)[0], created
 
     try:

@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 from server.auth.service import Principal
 from server.errors import Unprocessable
 from server.jobs.context import JobContext
-from server.jobs.kinds import export, recording, score, train
+from server.jobs.kinds import export, recording, score, train, video
 from server.jobs.queue import JobQueue
 from server.jobs.schemas import JobCreate
 from server.models import Job, JobKind
@@ -27,6 +27,7 @@ BODIES: dict[JobKind, Callable[[JobContext], None]] = {
     JobKind.score: score.run,
     JobKind.export: export.run,
     JobKind.recording: recording.run,
+    JobKind.video: video.run,
 }
 
 
@@ -36,6 +37,8 @@ def submit(session: Session, queue: JobQueue, body: JobCreate, principal: Princi
         raise Unprocessable("kind: exports are made with POST /api/v1/exports")
     if body.kind == JobKind.recording:
         raise Unprocessable("kind: recordings are made with POST /api/v1/recordings")
+    if body.kind == JobKind.video:
+        raise Unprocessable("kind: videos are made with POST /api/v1/datasets/{id}/videos, or by asking for one")
     if body.kind == JobKind.train:
         return train.submit(session, queue, body, principal)
     return score.submit(session, queue, body, principal)
