@@ -1,14 +1,26 @@
-// One demo's data: plots of the chosen observation channels over time, the frames of its image obs where the
-// file has any, and (on a ranking) its segment score timeline under the channels, all on one frame axis with
-// one cursor. Used by the labeling page and the results page.
+// One demo's data: its video (rendered from the stored states, or the image obs) above plots of the chosen
+// observation channels over time, the frames of its image obs where the file has any, and (on a ranking) its
+// segment score timeline under the channels, all on one frame axis with one cursor: the video's playhead, the
+// slider and the plots' cursor move together whichever of them moves. A second demo's video can play beside
+// it for comparison (compare.js). Used by the labeling page and the results page.
 
 import { api, apiUrl, probe, withToken } from './api.js';
+import { CompareView } from './compare.js';
+import { DemoVideo } from './demovideo.js';
 import { h, setChildren } from './dom.js';
 import { LinePlot, SegmentPlot } from './plots.js';
 
 const CHANNELS_KEY = 'discern.channels';
 const PREFERRED = ['obs/robot0_eef_pos', 'obs/robot0_gripper_qpos', 'actions'];
 const MAX_PLOT_STEPS = 1500; // more points than pixels only slows drawing
+const PLOT_HEIGHT = { min: 110, max: 240 }; // each plot's share of the window's height, within these
+
+/** A plot's height: taller on a tall window, so plots use the room a large screen gives (CSS px). */
+function plotHeight(count) {
+  const room = window.innerHeight - 420; // the header, the labels' bar and the video take the rest
+  const each = Math.floor(room / Math.max(count, 2));
+  return Math.min(Math.max(each, PLOT_HEIGHT.min), PLOT_HEIGHT.max);
+}
 
 /** Keys /trajectory can plot as lines: the actions and every low-dimensional observation. */
 export function plottableKeys(dataset) {
@@ -92,14 +104,32 @@ export class DemoView {
       },
         this.images.map((key) => h('option', { value: key }, key)))
       : null;
-    this.frameBox = h('div', { class: 'frames' },
+    this.frameBox = h('div', { class: 'frames', hidden: !this.images.length },
       this.images.length
         ? [h('div', { class: 'frame-head' }, h('span', {}, 'Frames'), imageChooser), this.frameImage, this.frameCaption]
-        : h('p', { class: 'muted' }, 'No image observations in this dataset, so there are no frames to show.'));
+        : null);
+    this.video = new DemoVideo(dataset, { onFrame: (step) => this.setCursor(step, { from: 'video' }) });
+    this.compare = new CompareView(dataset);
+    this.video.video.addEventListener('play', () => this.compare.follow(this.video.currentStep() ?? 0, true));
+    this.video.video.addEventListener('pause', () => this.compare.follow(this.video.currentStep() ?? 0, false));
     this.element = h('div', { class: 'demo-view' },
-      h('div', { class: 'demo-view-main' }, this.plotArea,
+      h('div', { class: 'demo-view-main' },
+        h('div', { class: 'video-row' }, this.video.element, this.compare.element),
+        this.plotArea,
         h('label', { class: 'slider' }, h('span', {}, 'Frame'), this.slider)),
       h('aside', { class: 'demo-view-side' }, this.frameBox, this.chooser));
+    this.onResize = () => this.resizePlots();
+    window.addEventListener('resize', this.onResize);
+  }
+
+  /** Plots grow with the window's height (plots.js draws `plot.height` CSS px tall). */
+  resizePlots() {
+    const height = plotHeight(this.plots.length);
+    for (const plot of this.plots) {
+      if (plot.height === height) continue;
+      plot.height = height;
+      plot.draw();
+    }
   }
 
   chooseChannels() {
@@ -120,6 +150,7 @@ export class DemoView {
     this.slider.max = String(Math.max(length - 1, 0));
     if (!sameDemo) this.slider.value = '0';
     this.showFrame(Number(this.slider.value));
+    if (!sameDemo) this.video.show(name);
     setChildren(this.plotArea, h('p', { class: 'muted', role: 'status' }, `Loading ${name}…`));
     try {
       const plots = [];
@@ -157,18 +188,24 @@ export class DemoView {
     for (const plot of this.plots) plot.destroy();
     this.plots = plots;
     setChildren(this.plotArea, plots.map((p) => p.element));
+    const height = plotHeight(plots.length);
     for (const plot of plots) {
-      plot.onHover = (frame) => {
-        this.slider.value = String(frame);
-        this.setCursor(frame);
-      };
+      plot.height = height;
+      plot.onHover = (frame) => this.setCursor(frame);
       plot.draw();
     }
   }
 
-  setCursor(frame) {
+  /**
+   * Put every view at step `frame`: the plots' cursor, the slider, the image frame and the video's playhead
+   * (`from: 'video'` when the video moved it, so it is not sought back). The compared video follows.
+   */
+  setCursor(frame, { from = null } = {}) {
+    this.slider.value = String(frame);
     for (const plot of this.plots) plot.setCursor(frame);
     this.showFrame(frame);
+    if (from !== 'video') this.video.seek(frame);
+    this.compare.follow(frame, from === 'video' && !this.video.video.paused);
   }
 
   /**
@@ -218,6 +255,9 @@ export class DemoView {
 
   destroy() {
     this.request?.abort();
+    window.removeEventListener('resize', this.onResize);
+    this.video.destroy();
+    this.compare.destroy();
     for (const plot of this.plots) plot.destroy();
   }
 }
