@@ -145,7 +145,7 @@ class Plot {
     ctx.fillStyle = text;
     ctx.textAlign = 'right';
     ctx.textBaseline = 'middle';
-    for (const tick of niceTicks(y0, y1, 4)) {
+    for (const tick of niceTicks(y0, y1, 4).filter((t) => !this.integerY || Number.isInteger(t))) {
       const y = Math.round(scale.y(tick)) + 0.5;
       ctx.beginPath();
       ctx.moveTo(MARGIN.left, y);
@@ -426,6 +426,7 @@ export class ScoreHistogram extends Plot {
       xTitle, yTitle: 'demos',
     });
     this.values = finite;
+    this.integerY = true; // counts of demos: no tick at half a demo
     this.baseDomain = [lo, hi];
     this.bins = bins;
     this.marks = [];
