@@ -43,6 +43,11 @@ class Suggestions:
     items: list[Suggestion]
 
 
+def boundary_margins(means: dict[str, float], edges: list[float]) -> dict[str, float]:
+    """Each demo's distance from its mean segment score to the nearest GMM boundary: small is unsure."""
+    return {demo: min(abs(mean - at) for at in edges) for demo, mean in means.items()}
+
+
 def latest_ranking(session: Session, dataset_id: int) -> Job | None:
     """The dataset's most recently finished train or score job that ranked its demos."""
     ranked_here = func.coalesce(Job.target_dataset_id, Job.dataset_id) == dataset_id
@@ -65,12 +70,10 @@ def _from_ranking(session: Session, job: Job, dataset_id: int, limit: int) -> Su
             select(RankedSegment.demo_id, func.avg(RankedSegment.critic)).where(
                 RankedSegment.job_id == job.id, RankedSegment.demo_id.in_([r.demo_id for r in rows]))
             .group_by(RankedSegment.demo_id))}
-        scored = []
-        for name, _rank, demo_id in rows:
-            if demo_id in means:
-                gap = min(abs(float(means[demo_id]) - at) for at in edges)
-                scored.append(Suggestion(name, f"mean segment score {float(means[demo_id]):.3g}, {gap:.3g} from "
-                                               "the nearest GMM boundary", round(max(0.0, 1 - gap / span), 6)))
+        by_name = {name: means[demo_id] for name, _rank, demo_id in rows if demo_id in means}
+        scored = [Suggestion(name, f"mean segment score {by_name[name]:.3g}, {gap:.3g} from the nearest GMM "
+                                   "boundary", round(max(0.0, 1 - gap / span), 6))
+                  for name, gap in boundary_margins(by_name, edges).items()]
         note = (f"the unlabeled demos job {job.id}'s model is least sure of: mean segment score nearest a GMM "
                 "boundary (jobs keep no per-member scores, so ensemble disagreement is not used)")
     else:
