@@ -159,6 +159,8 @@ def set_labels(session: Session, dataset_id: int, demo_names: list[str], label: 
         raise Unprocessable("demos: name at least one demo")
     if len(demo_names) > MAX_BATCH:
         raise Unprocessable(f"demos: {len(demo_names)} demos in one request; at most {MAX_BATCH}")
+    if any("\x00" in name for name in demo_names):  # no stored name holds one; PostgreSQL refuses to compare it
+        raise Unprocessable("demos: a demo name must not contain a NUL character; nothing was labeled")
     repeated = sorted((n for n, times in Counter(demo_names).items() if times > 1), key=lambda n: (len(n), n))
     if repeated:
         raise Unprocessable(f"demos: named more than once: {abbreviated(repeated)}")

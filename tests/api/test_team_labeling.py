@@ -52,6 +52,7 @@ def test_a_batch_labels_every_demo_in_one_act(api: Api, dataset) -> None:
 @pytest.mark.parametrize("demos, code, phrase", [
     (["demo_2", "demo_99", "nope"], 422, "has no demo demo_99, nope; nothing was labeled"),
     (["demo_2", "demo_2"], 422, "named more than once: demo_2"),
+    (["demo_2", "demo\x003"], 422, "must not contain a NUL character"),
     ([], 422, "demos"),
     ("demo_2", 422, "demos"),
 ])
