@@ -23,6 +23,9 @@ LABELER_ROUTES = {
     ("GET", "/api/v1/datasets/{dataset_id}/demos/{demo}/labels"),
     ("GET", "/api/v1/datasets/{dataset_id}/label-counts"),
     ("GET", "/api/v1/datasets/{dataset_id}/suggested-order"),
+    ("GET", "/api/v1/datasets/{dataset_id}/label-next"),
+    ("GET", "/api/v1/datasets/{dataset_id}/label-agreement"),
+    ("GET", "/api/v1/datasets/{dataset_id}/labeling-settings"),
     ("PUT", "/api/v1/datasets/{dataset_id}/demos/{demo}/label"),
     ("DELETE", "/api/v1/datasets/{dataset_id}/demos/{demo}/label"),
     ("GET", "/api/v1/jobs"),
@@ -48,6 +51,9 @@ LABELER_JOB_READS = {
     ("GET", "/api/v1/recordings/{recording_id}/recording.rrd"),
     ("GET", "/api/v1/jobs/{job_id}/recording.rrd"),
     ("GET", "/api/v1/jobs/{job_id}/demos/{demo}/recording.rrd"),
+    # Batch labels and undo are labeling: tests/api/test_team_labeling.py makes both with a labeler's token.
+    ("POST", "/api/v1/datasets/{dataset_id}/label-batches"),
+    ("POST", "/api/v1/datasets/{dataset_id}/label-undo"),
 }
 PUBLIC_ROUTES = {("GET", "/api/v1/health")}
 
@@ -78,6 +84,7 @@ def test_the_route_table_is_the_one_these_tests_know(api: Api) -> None:
     assert admin_only == {
         ("POST", "/api/v1/datasets"), ("DELETE", "/api/v1/datasets/{dataset_id}"),
         ("POST", "/api/v1/datasets/{dataset_id}/label-imports"),
+        ("PUT", "/api/v1/datasets/{dataset_id}/labeling-settings"),
         ("GET", "/api/v1/tokens"), ("POST", "/api/v1/tokens"), ("DELETE", "/api/v1/tokens/{token_id}"),
         ("POST", "/api/v1/jobs"), ("POST", "/api/v1/jobs/{job_id}/cancel"),
         ("POST", "/api/v1/exports"), ("POST", "/api/v1/exports/{export_id}/cancel"),
