@@ -44,7 +44,9 @@ def test_batch_label_undo_keys_and_label_next(page, site: Site, tmp_path: Path) 
     expect(page.locator(".demo-panel")).not_to_contain_text("better")
 
     # Ctrl-click and Shift-click select demo_2..demo_5; one key labels all four in one act.
-    row = lambda name: page.locator(f'tr[data-demo="{name}"]')  # noqa: E731
+    def row(name: str):  # type: ignore[no-untyped-def]
+        return page.locator(f'tr[data-demo="{name}"]')
+
     row("demo_2").click()
     expect(title).to_have_text("demo_2")
     row("demo_3").click(modifiers=["Control"])
