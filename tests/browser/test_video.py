@@ -56,7 +56,10 @@ def test_label_ten_demos_while_their_rendered_videos_play(page, site: Site, tmp_
     assert page.evaluate(f"{VIDEO}.duration") == pytest.approx(10 / 20, abs=0.06)
 
     # Playing moves the plots' cursor (the slider and every plot's readout) through the demo's steps.
-    page.evaluate(f"{VIDEO}.playbackRate = 0.25; {VIDEO}.play()")
+    page.evaluate(f"{VIDEO}.playbackRate = 0.25")
+    play = page.get_by_test_id("demo-video-play")
+    play.click()
+    expect(play).to_have_attribute("aria-pressed", "true")
     seen = set()
     deadline = time.monotonic() + 20
     while len(seen) < 4 and time.monotonic() < deadline:
@@ -67,7 +70,8 @@ def test_label_ten_demos_while_their_rendered_videos_play(page, site: Site, tmp_
     expect(readout).to_contain_text("frame ")
 
     # The other way: the plots' cursor moves the playhead.
-    page.evaluate(f"{VIDEO}.pause()")
+    play.click()
+    expect(play).to_have_text("Play")
     plot = page.locator(".plot canvas").first
     plot.scroll_into_view_if_needed()
     box = plot.bounding_box()
@@ -94,7 +98,8 @@ def test_label_ten_demos_while_their_rendered_videos_play(page, site: Site, tmp_
     shot(page, screenshots, "label-video")
 
     # Ten labels by keyboard while the videos play: each next demo's video plays on from the cache.
-    page.evaluate(f"{VIDEO}.playbackRate = 1; {VIDEO}.play()")
+    page.evaluate(f"{VIDEO}.playbackRate = 1")
+    play.click()
     title = page.locator("#demo-title")
     for number, key in enumerate(LABEL_KEYS):
         page.keyboard.press(key)

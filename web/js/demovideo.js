@@ -23,25 +23,47 @@ export class DemoVideo {
     this.request = null;
 
     this.video = h('video', {
-      class: 'demo-video', muted: true, playsInline: true, loop: true, controls: true, preload: 'auto',
+      class: 'demo-video', muted: true, playsInline: true, loop: true, preload: 'auto',
       'data-testid': testid, hidden: true,
     });
     this.video.muted = true; // a property as well: muted autoplay is what browsers allow without a click
     this.status = h('div', { class: 'video-status muted small', role: 'status', 'data-testid': `${testid}-status` });
     this.progress = h('progress', { max: 1, value: 0, hidden: true });
-    this.element = h('div', { class: 'video-box' }, this.video, h('div', { class: 'video-wait' }, this.progress, this.status));
+    // Its own play button instead of the browser's controls: the demo view's frame slider is the seek bar, and
+    // a demo of a second or two would leave the browser's bar and loading spinner over most of the picture.
+    this.playButton = h('button', {
+      type: 'button', class: 'video-play', hidden: true, 'aria-pressed': 'false', 'data-testid': `${testid}-play`,
+      onclick: () => this.toggle(),
+    }, 'Play');
+    this.video.addEventListener('click', () => this.toggle());
+    this.element = h('div', { class: 'video-box' }, this.video,
+      h('div', { class: 'video-wait' }, this.playButton, this.progress, this.status));
 
     this.video.addEventListener('play', () => {
       this.wantPlaying = true;
+      this.showPlaying(true);
       this.follow();
     });
     this.video.addEventListener('pause', () => {
       if (!this.video.seeking && !this.video.ended) this.wantPlaying = false;
+      this.showPlaying(false);
     });
     for (const event of ['seeked', 'timeupdate', 'loadeddata']) this.video.addEventListener(event, () => this.report());
     this.video.addEventListener('error', () => {
       if (this.info) this.say(`The video did not play (${this.video.error?.message || 'a decoding error'}).`);
     });
+  }
+
+  showPlaying(playing) {
+    this.playButton.textContent = playing ? 'Pause' : 'Play';
+    this.playButton.setAttribute('aria-pressed', String(playing));
+    this.playButton.setAttribute('aria-label', `${playing ? 'Pause' : 'Play'} the video${this.demo ? ` of ${this.demo}` : ''}`);
+  }
+
+  toggle() {
+    if (!this.info) return;
+    if (this.video.paused) this.video.play().catch(() => {});
+    else this.video.pause();
   }
 
   /** The step shown at the playhead (clamped to the demo). */
@@ -94,6 +116,7 @@ export class DemoVideo {
       this.info = null;
       this.step = null;
       this.video.hidden = true;
+      this.playButton.hidden = true;
       this.video.removeAttribute('src');
       this.video.load();
       this.say(`Loading the video of ${name}…`);
@@ -129,6 +152,8 @@ export class DemoVideo {
       + `${answer.fps} frames/s${answer.stride > 1 ? `, every ${answer.stride} steps` : ''}`);
     this.video.src = withToken(apiUrl(answer.url.replace(/^\/api\/v1/, '')));
     this.video.hidden = false;
+    this.playButton.hidden = false;
+    this.showPlaying(!this.video.paused);
     this.video.setAttribute('aria-label', `${this.label}: ${name}`);
     if (this.wantPlaying) this.video.play().catch(() => { /* the person presses play */ });
   }

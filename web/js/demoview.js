@@ -112,12 +112,12 @@ export class DemoView {
     this.compare = new CompareView(dataset);
     this.video.video.addEventListener('play', () => this.compare.follow(this.video.currentStep() ?? 0, true));
     this.video.video.addEventListener('pause', () => this.compare.follow(this.video.currentStep() ?? 0, false));
-    this.element = h('div', { class: 'demo-view' },
+    this.element = h('div', { class: 'demo-view-box' }, h('div', { class: 'demo-view' },
       h('div', { class: 'demo-view-main' },
         h('div', { class: 'video-row' }, this.video.element, this.compare.element),
         this.plotArea,
         h('label', { class: 'slider' }, h('span', {}, 'Frame'), this.slider)),
-      h('aside', { class: 'demo-view-side' }, this.frameBox, this.chooser));
+      h('aside', { class: 'demo-view-side' }, this.frameBox, this.chooser)));
     this.onResize = () => this.resizePlots();
     window.addEventListener('resize', this.onResize);
   }
