@@ -128,9 +128,9 @@ class Settings(BaseSettings):
 
     render_videos_after_upload: bool = False
     """Each new upload queues a video job for all its demos (`POST /datasets/{id}/videos` does it by hand), so
-    every demo plays at once when a person opens it. Off by default: rendering from states costs about 0.07 s a
-    step on a core (0.3 s on busy shared cores), so a dataset of 200 demos of 150 steps takes minutes on every
-    core; with it off, a demo's video is made when someone first opens that demo (the page shows the progress)."""
+    every demo plays at once when a person opens it. Off by default: rendering from states cost 0.31 s a step at
+    128 px here (two cores shared with other work, load 8), so a dataset of 200 demos of 150 steps takes minutes
+    on every core; with it off, a demo's video is made when someone first opens that demo (the page shows the progress)."""
 
     video_size: int = Field(default=128, ge=32, le=1024, multiple_of=2)
     """Width and height in pixels of videos rendered from states (image obs keep their own size)."""
