@@ -208,3 +208,11 @@ def test_an_upload_queues_every_demos_video_where_the_setting_says(tmp_path: Pat
         env.queue.run_pending()
         assert env.get(f"/jobs/{job['id']}").json()["metrics"]["videos"] == dataset["num_demos"]
         assert env.get(f"/datasets/{dataset['id']}/demos/demo_11/video").status_code == 200
+
+
+def test_post_jobs_sends_videos_to_their_own_route(env: Env, demo_file: Path) -> None:
+    dataset = env.api.upload(demo_file)
+    response = env.api.client.post("/api/v1/jobs", json={"kind": "video", "dataset_id": dataset["id"]},
+                                   headers=env.api.admin)
+    assert response.status_code == 422 and "videos are made with POST /api/v1/datasets/{id}/videos" in response.text
+    assert env.jobs() == [] and env.queue.pending() == 0
