@@ -76,7 +76,8 @@ def test_two_equal_modes_give_the_likelihood_of_one():
         head.stds.weight.zero_()
         head.means.bias.fill_(0.2)
         head.stds.bias.fill_(0.0)
-    params = head(torch.randn(3))
+    with torch.no_grad():
+        params = head(torch.randn(3))
     one = torch.distributions.Normal(params.means[0], params.stds[0]).log_prob(torch.tensor([0.0, 0.5])).sum()
     assert float(params.log_prob(torch.tensor([0.0, 0.5]))) == pytest.approx(float(one), abs=1e-5)
 
@@ -119,12 +120,18 @@ def test_save_and_load_give_identical_actions(trained, demos, tmp_path):
         BCRNNPolicy.load(tmp_path)
 
 
-def test_low_noise_actions_are_the_mode_means(trained, demos):
-    # the std is 1e-4 at rollout, so two draws with different seeds differ by little more than that
-    # unless they picked different modes; with the mode weights of a trained policy most steps agree closely
-    first, second = _actions(trained, demos[1], seed=0), _actions(trained, demos[1], seed=1)
-    close = np.all(np.abs(first - second) < 1e-2, axis=1)
-    assert close.mean() > 0.5
+def test_rollout_actions_are_drawn_at_low_noise_around_a_mode_mean(trained, demos):
+    # robomimic's low_noise_eval: at rollout every mode's std is min_std, so an action lies at one mode's mean
+    obs = {k: v[0] for k, v in demos[0].obs.items()}
+    flat = trained.normalizer(flat_obs({k: v[None] for k, v in obs.items()}, TINY.obs_keys))
+    with torch.no_grad():
+        params, _ = trained.network(torch.as_tensor(flat, dtype=torch.float32)[None])
+    means = params.means[0, 0].numpy()  # (modes, action_dim)
+    for seed in range(5):
+        torch.manual_seed(seed)
+        trained.reset()
+        action = trained.act(obs)
+        assert np.min(np.max(np.abs(means - action), axis=1)) < 10 * TINY.gmm_min_std
 
 
 def test_training_on_a_filter_key_normalises_with_its_demos(tiny_file):
@@ -170,16 +177,16 @@ def test_wilson_interval_matches_its_closed_form():
 
 
 @pytest.mark.slow
-def test_rollouts_end_at_the_horizon_and_do_not_depend_on_the_process_count(trained, tiny_file, tmp_path):
+def test_rollouts_in_two_processes_end_at_the_horizon_and_match_those_run_here(trained, tiny_file, tmp_path):
     directory = trained.save(tmp_path / "policy")
     env_args = read_env_args(tiny_file)
     seen = []
     two = evaluate_policy(directory, env_args, episodes=4, seed=5, horizon=6, workers=2,
                           progress=lambda fraction, message: seen.append(fraction))
-    one = evaluate_policy(directory, env_args, episodes=4, seed=5, horizon=6, workers=1)
+    here = evaluate_policy(directory, env_args, episodes=4, seed=5, horizon=6, workers=0)  # no process
     assert [e.length for e in two.episodes] == [6] * 4  # random-motion demos teach no lift: no early success
     assert all(isinstance(e.success, bool) for e in two.episodes) and two.success_rate == 0.0
-    assert two.episodes == one.episodes
+    assert two.episodes == here.episodes
     assert len({e.seed for e in two.episodes}) == 4
     assert seen[-1] == 1.0 and two.interval == wilson_interval(0, 4)
     assert two.to_json()["mean_length"] == 6.0

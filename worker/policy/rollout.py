@@ -143,20 +143,48 @@ def _run_episode(index: int, seed: int, horizon: int) -> EpisodeResult:
     return EpisodeResult(index, seed, False, horizon)
 
 
+def _report(progress: ProgressFn | None, results: list[EpisodeResult], episodes: int) -> None:
+    if progress:
+        won = sum(r.success for r in results)
+        progress(len(results) / episodes, f"rollout {len(results)}/{episodes}: {won} succeeded")
+
+
+def _in_this_process(policy_dir: str, env_args: dict[str, Any], device: str, seeds: list[int], horizon: int,
+                     progress: ProgressFn | None) -> list[EpisodeResult]:
+    """The episodes one after another here, with the worker's env and policy, torch's threads restored after."""
+    global _policy, _env
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        _start_worker(policy_dir, env_args, device)
+        results: list[EpisodeResult] = []
+        for i, seed in enumerate(seeds):
+            results.append(_run_episode(i, seed, horizon))
+            _report(progress, results, len(seeds))
+        return results
+    finally:
+        if _env is not None:
+            _env.close()
+        _policy = _env = None
+        torch.set_num_threads(threads)
+
+
 def evaluate_policy(policy_dir: str | os.PathLike, env_args: Mapping[str, Any], *, episodes: int, seed: int = 0,
                     horizon: int | None = None, workers: int = 2, device: str = "cpu",
                     progress: ProgressFn | None = None) -> RolloutReport:
     """Roll the saved policy out for `episodes` seeded episodes in `workers` spawned processes.
 
-    The results are in episode order and do not depend on `workers`. An exception raised by `progress` (a
+    The results are in episode order and do not depend on `workers`; `workers=0` runs them in this process
+    (for a caller that may not start processes, such as a daemonic one). An exception raised by `progress` (a
     cancelled job) stops the evaluation once the episodes under way finish.
     """
     from worker.policy.trainer import BCRNNPolicy
 
     if episodes < 1:
         raise ValueError("episodes must be at least 1")
-    if workers < 1:
-        raise ValueError("workers must be at least 1")
+    if workers < 0:
+        raise ValueError("workers must be 0 (this process) or more")
     _check_env_args(env_args)
     steps = rollout_horizon(env_args, horizon)
     policy = BCRNNPolicy.load(policy_dir, device="cpu")  # fails here, not in a worker, on a bad directory
@@ -165,19 +193,21 @@ def evaluate_policy(policy_dir: str | os.PathLike, env_args: Mapping[str, Any], 
         raise ValueError(f"the policy reads obs {', '.join(unknown)}, which rollouts do not compute "
                          f"(they give {', '.join(OBS_KEYS)})")
     started = time.monotonic()
-    results: list[EpisodeResult] = []
+    seeds = [episode_seed(seed, i) for i in range(episodes)]
+    if workers == 0:
+        results = _in_this_process(str(Path(policy_dir)), dict(env_args), device, seeds, steps, progress)
+        return RolloutReport(results, steps, time.monotonic() - started)
+    results = []
     context = multiprocessing.get_context("spawn")  # torch and MuJoCo are not fork-safe
     with ProcessPoolExecutor(max_workers=min(workers, episodes), mp_context=context, initializer=_start_worker,
                              initargs=(str(Path(policy_dir)), dict(env_args), device)) as pool:
-        waiting = {pool.submit(_run_episode, i, episode_seed(seed, i), steps) for i in range(episodes)}
+        waiting = {pool.submit(_run_episode, i, s, steps) for i, s in enumerate(seeds)}
         try:
             while waiting:
                 done, waiting = wait(waiting, return_when=FIRST_COMPLETED)
                 for future in done:
                     results.append(future.result())
-                if progress:
-                    won = sum(r.success for r in results)
-                    progress(len(results) / episodes, f"rollout {len(results)}/{episodes}: {won} succeeded")
+                _report(progress, results, episodes)
         except BaseException:
             for future in waiting:
                 future.cancel()

@@ -20,7 +20,6 @@ import torch
 
 from worker.l2d.data import Demo, ProgressFn, load_demos
 from worker.l2d.features import Normalizer
-from worker.l2d.pipeline import resolve_device
 from worker.policy.config import BCRNNConfig
 from worker.policy.network import BCRNNNetwork, LSTMState
 from worker.policy.sequences import Windows, flat_obs
@@ -29,6 +28,16 @@ FORMAT_VERSION = 1
 _META = "policy.json"
 _WEIGHTS = "weights.pt"
 _NORMALIZER = "normalizer.npz"
+
+
+def resolve_device(name: str) -> torch.device:
+    """The torch device a config names ("auto": CUDA when there is one). As worker/l2d/pipeline.py's, without
+    importing the ranking method (scikit-learn and all), which every rollout process would pay for at start."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device 'cuda' asked for, but no CUDA device is available")
+    return torch.device(name)
 
 
 def _obs_widths(demo: Demo, keys: Sequence[str]) -> dict[str, int]:
