@@ -12,7 +12,7 @@ import pytest
 
 from tests.browser.conftest import CHROMIUM, Site
 from tests.browser.test_video import VIDEO, wait_for_job
-from tests.browser.test_web_ui import shot, sign_in, upload
+from tests.browser.test_web_ui import sign_in, upload
 from tests.renderable_file import write_renderable_file
 
 pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium (apt-get install chromium)")
@@ -41,6 +41,13 @@ def ranked(site: Site, tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, 
         job = wait_for_job(site, job_id, timeout=400)
         assert job["status"] == "succeeded", job["error"]
     return dataset, train.json()["id"]
+
+
+def shot(page, screenshots: Path, name: str) -> None:  # type: ignore[no-untyped-def]
+    """The whole page (below the fold too: at 1024 px the results page puts the demo under the ranking), without
+    the passing confirmations that would cover parts of it."""
+    page.evaluate("document.querySelectorAll('.toast:not(.toast-error)').forEach((t) => t.remove())")
+    page.screenshot(path=str(screenshots / f"{name}.png"), full_page=True)
 
 
 def _video_at(page, step: int) -> None:  # type: ignore[no-untyped-def]
