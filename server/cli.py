@@ -187,14 +187,15 @@ def token_create(
     name: Annotated[str, typer.Option(help="Who uses the token; recorded as the labeler of their labels.")],
     role: Annotated[str, typer.Option(help="admin (everything) or labeler (read and label).")] = "labeler",
 ) -> None:
-    """Create a token and print it on stdout (only its hash is stored)."""
+    """Create a token and print it on stdout, its sign-in URL on stderr (only its hash is stored)."""
     from server.auth.service import create_token
     from server.errors import ServiceError
     from server.models import Role
 
     if role not in {r.value for r in Role}:
         _fail(f"unknown role {role!r}: use admin or labeler")
-    database = _open_database(get_settings())
+    settings = get_settings()
+    database = _open_database(settings)
     try:
         with database.transaction() as session:
             _, value = create_token(session, name, Role(role))
@@ -202,8 +203,8 @@ def token_create(
         _fail(exc.message)
     finally:
         database.dispose()
-    _say(f"Created {role} token {name!r}.")
-    typer.echo(value)
+    _say(f"Created {role} token {name!r}. Sign in: {settings.base_url()}/#token={value}")
+    typer.echo(value)  # stdout holds the token alone, for scripts
 
 
 @token_app.command("list")

@@ -54,6 +54,10 @@ LABELER_JOB_READS = {
     # Batch labels and undo are labeling: tests/api/test_team_labeling.py makes both with a labeler's token.
     ("POST", "/api/v1/datasets/{dataset_id}/label-batches"),
     ("POST", "/api/v1/datasets/{dataset_id}/label-undo"),
+    # A demo's video: watching it is labeling, and the first look queues its rendering
+    # (tests/api/test_videos.py reads both with a labeler's token).
+    ("GET", "/api/v1/datasets/{dataset_id}/demos/{demo}/video"),
+    ("GET", "/api/v1/datasets/{dataset_id}/demos/{demo}/video.mp4"),
 }
 PUBLIC_ROUTES = {("GET", "/api/v1/health")}
 
@@ -85,6 +89,7 @@ def test_the_route_table_is_the_one_these_tests_know(api: Api) -> None:
         ("POST", "/api/v1/datasets"), ("DELETE", "/api/v1/datasets/{dataset_id}"),
         ("POST", "/api/v1/datasets/{dataset_id}/label-imports"),
         ("PUT", "/api/v1/datasets/{dataset_id}/labeling-settings"),
+        ("POST", "/api/v1/datasets/{dataset_id}/videos"),
         ("GET", "/api/v1/tokens"), ("POST", "/api/v1/tokens"), ("DELETE", "/api/v1/tokens/{token_id}"),
         ("POST", "/api/v1/jobs"), ("POST", "/api/v1/jobs/{job_id}/cancel"),
         ("POST", "/api/v1/exports"), ("POST", "/api/v1/exports/{export_id}/cancel"),
@@ -209,7 +214,8 @@ def test_cli_token_create_prints_a_working_token(tmp_path, database_url, monkeyp
         runner = CliRunner()
         result = runner.invoke(cli, ["token", "create", "--name", "Grace", "--role", "admin"])
         assert result.exit_code == 0, result.output
-        value = result.stdout.strip().splitlines()[-1]
+        value = result.stdout.strip()
+        assert f"Sign in: {get_settings().base_url()}/#token={value}" in result.stderr  # a URL to hand on
         me = api.client.get("/api/v1/me", headers={"Authorization": f"Bearer {value}"})
         assert me.json() == {"name": "Grace", "role": "admin"}
         duplicate = runner.invoke(cli, ["token", "create", "--name", "Grace", "--role", "admin"])
