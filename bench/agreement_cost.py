@@ -1,5 +1,5 @@
 """What the label check adds to a train job: one fit of the job's config on a small generated Lift file's labelled
-demos, then the cross-validation the job runs (server/jobs/kinds/train.py: AGREEMENT_FOLDS folds, each fitted
+demos, then the cross-validation the job runs (server/jobs/kinds/train.py: the default DISCERN_AGREEMENT_FOLDS folds, each fitted
 with fold_config), timed on the same machine, and the figures it gives.
 
     python bench/agreement_cost.py [--per-operator 5] [--seed 0]
@@ -19,13 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-from server.jobs.kinds.train import AGREEMENT_FOLDS, fold_config
+from server.jobs.kinds.train import fold_config
+from server.settings import Settings
 from worker.demofile import DemoFile
 from worker.l2d.agreement import agreement, cross_validate
 from worker.l2d.config import L2DConfig
 from worker.l2d.data import labels_from_masks, load_demos
 from worker.l2d.pipeline import L2D
 from worker.sim.generate import generate
+
+FOLDS = Settings.model_fields["agreement_folds"].default  # what a job runs unless it says
 
 
 def main() -> None:
@@ -54,11 +57,11 @@ def main() -> None:
             return L2D(reduced).fit(train, progress=progress).score(test)
 
         started = time.monotonic()
-        groups = cross_validate(demos, fit_and_score, folds=AGREEMENT_FOLDS, min_per_level=config.min_demos_per_level,
+        groups = cross_validate(demos, fit_and_score, folds=FOLDS, min_per_level=config.min_demos_per_level,
                                 seed=config.seed)
         check_seconds = time.monotonic() - started
         result = agreement(groups, cut_fraction=1 / 3, seed=0)
-    print(json.dumps({"labelled_demos": len(demos), "folds": AGREEMENT_FOLDS,
+    print(json.dumps({"labelled_demos": len(demos), "folds": FOLDS,
                       "fit_seconds": round(fit_seconds, 1), "check_seconds": round(check_seconds, 1),
                       "added": f"{check_seconds / fit_seconds:.0%}", "agreement": result.to_json()}, indent=2))
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
-from pydantic import Field, SecretStr
+from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from worker.hdf5_guard import FileLimits
@@ -125,6 +125,18 @@ class Settings(BaseSettings):
 
     max_recording_frames: int = Field(default=1000, ge=1, le=100_000)
     """Most frames per demo a recording may ask for (422 beyond); one that asks for no limit gets this one."""
+
+    agreement_folds: int = Field(default=3, ge=0, le=10)
+    """Folds of the label check (cross-validation over the labelled demos) a train job runs when its request
+    does not say (`agreement_folds` in POST /jobs); 0 turns the check off. Each fold is a reduced fit, so the
+    check adds about a third to a default job's time (docs/agreement.md)."""
+
+    @field_validator("agreement_folds")
+    @classmethod
+    def _folds_cross_validate(cls, value: int) -> int:
+        if value == 1:
+            raise ValueError("cross-validation needs at least 2 folds; 0 turns the check off")
+        return value
 
     render_videos_after_upload: bool = False
     """Each new upload queues a video job for all its demos (`POST /datasets/{id}/videos` does it by hand), so

@@ -39,7 +39,8 @@ class JobCreate(BaseModel):
         default=None, ge=0, le=10,
         description="train only: check the ranking against the labels by cross-validation over this many folds "
                     "of the labeled demos, each fitted with a reduced budget (ensemble of one, half the steps); "
-                    "0 = no check; default 3 for a learned method. A label-free method fits nothing, so its "
+                    "0 = no check; default: the server's DISCERN_AGREEMENT_FOLDS (3) when the job runs. "
+                    "A label-free method fits nothing, so its "
                     "check ranks the labeled demos directly whatever this says, unless it is 0.")
 
 

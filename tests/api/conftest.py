@@ -27,6 +27,7 @@ from server import migrate
 from server.app import create_app
 from server.auth.service import create_token
 from server.db import Database, make_engine
+from server.jobs.runner import JobRunner
 from server.models import Base, Role
 from server.settings import Settings
 from tests.mh_layout import set_mh_masks
@@ -110,8 +111,9 @@ def database_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
 
 
 def make_settings(tmp_path: Path, database_url: str, **overrides: Any) -> Settings:
+    # No label check unless a test asks for one (api_running_jobs does): its folds are extra fits in every job.
     values: dict[str, Any] = {"data_dir": tmp_path / "data", "database_url": database_url,
-                              "auto_migrate": False, "auth_enabled": True}
+                              "auto_migrate": False, "auth_enabled": True, "agreement_folds": 0}
     values.update(overrides)
     return Settings(_env_file=None, **values)
 
@@ -148,6 +150,13 @@ class Api:
         return self.client.post("/api/v1/datasets", params={"name": name or Path(path).name}, content=data,
                                 headers={**self.admin, "Content-Type": "application/x-hdf5"})
 
+    def run_jobs_here(self) -> Any:
+        """The app's queue with a JobRunner bound to it, so `queue.run_pending()` runs the queued jobs (and the
+        ones they queue) in this process, one after another, instead of a worker doing it."""
+        queue = self.app.state.queue
+        queue.bind(JobRunner(self.database, self.app.state.blobs, self.settings, enqueue=queue.enqueue))
+        return queue
+
     def snapshot(self) -> dict[str, Any]:
         """Every row of every table, the blob keys and the staging folder: what bad input must not change."""
         with self.database.engine.connect() as connection:
@@ -169,6 +178,18 @@ def start_api(settings: Settings, **app_kwargs: Any) -> Api:
     api.admin = api.token("root", "admin")
     api.labeler = api.token("lena", "labeler")
     return api
+
+
+@pytest.fixture
+def api_running_jobs(tmp_path: Path, database_url: str) -> Iterator[Api]:
+    """An API whose jobs run in this process (`Api.run_jobs_here`), with the server's default label check and
+    without recordings of its rankings."""
+    api = start_api(make_settings(tmp_path, database_url, record_rankings=False,
+                                  agreement_folds=Settings.model_fields["agreement_folds"].default))
+    api.run_jobs_here()
+    yield api
+    api.client.close()
+    api.database.dispose()
 
 
 @pytest.fixture

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from server.jobs.runner import JobRunner
 from tests.api.conftest import Api
 
 
@@ -19,8 +18,7 @@ def _ranking(api: Api, dataset_id: int) -> int:
 
 
 def test_exports_are_numbered_per_ranking_not_by_job_id(api: Api, demo_file: Path) -> None:
-    queue = api.app.state.queue
-    queue.bind(JobRunner(api.database, api.app.state.blobs, api.settings, enqueue=queue.enqueue))
+    api.run_jobs_here()
     dataset = api.upload(demo_file)["id"]
     first, second = _ranking(api, dataset), _ranking(api, dataset)
 

@@ -3,26 +3,13 @@ demos its model is least sure of (mean segment score nearest a GMM boundary), no
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 
-import pytest
 from sqlalchemy import func, select
 
-from server.jobs.runner import JobRunner
 from server.models import IndexedDemo, RankedDemo, RankedSegment
-from tests.api.conftest import Api, make_settings, start_api
+from tests.api.conftest import Api
 from tests.api.jobtools import SMALL_FILE_KEYS, TINY
-
-
-@pytest.fixture
-def api_with_runner(tmp_path: Path, database_url: str) -> Iterator[Api]:
-    api = start_api(make_settings(tmp_path, database_url, record_rankings=False))
-    queue = api.app.state.queue
-    queue.bind(JobRunner(api.database, api.app.state.blobs, api.settings, enqueue=queue.enqueue))
-    yield api
-    api.client.close()
-    api.database.dispose()
 
 
 def _next(api: Api, dataset_id: int, **params):  # type: ignore[no-untyped-def]
@@ -50,8 +37,8 @@ def test_before_any_ranking_the_label_free_order_of_the_unlabeled_demos(api: Api
                           headers=api.labeler).status_code == 422
 
 
-def test_after_a_job_the_demos_the_model_is_least_sure_of(api_with_runner: Api, demo_file: Path) -> None:
-    api = api_with_runner
+def test_after_a_job_the_demos_the_model_is_least_sure_of(api_running_jobs: Api, demo_file: Path) -> None:
+    api = api_running_jobs
     dataset = api.upload(demo_file)
     assert api.client.post(f"/api/v1/datasets/{dataset['id']}/label-imports", json={"filter_key": "familiar_known"},
                            headers=api.admin).status_code == 200

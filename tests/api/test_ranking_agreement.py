@@ -4,27 +4,15 @@ with the user's labels (cross-validated with the job) and with the file's qualit
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from server.jobs.runner import JobRunner
-from tests.api.conftest import Api, make_settings, start_api, write_demo_file
+from tests.api.conftest import Api, write_demo_file
 from tests.api.jobtools import SMALL_FILE_KEYS, TINY
 from worker.l2d.agreement import cut_of
 
 SMALL = {**TINY, "obs_keys": SMALL_FILE_KEYS}
-
-
-@pytest.fixture
-def api_with_worker(tmp_path: Path, database_url: str) -> Iterator[Api]:
-    api = start_api(make_settings(tmp_path, database_url, record_rankings=False))
-    queue = api.app.state.queue
-    queue.bind(JobRunner(api.database, api.app.state.blobs, api.settings, enqueue=queue.enqueue))
-    yield api
-    api.client.close()
-    api.database.dispose()
 
 
 @pytest.fixture(scope="module")
@@ -52,8 +40,8 @@ def _check_figures(figures: dict, demos: int, groups: int) -> None:
     assert figures["interval"] == 0.95
 
 
-def test_a_ranking_carries_its_scale_cut_meaning_and_agreement(api_with_worker: Api, eighteen_demos: Path) -> None:
-    api = api_with_worker
+def test_a_ranking_carries_its_scale_cut_meaning_and_agreement(api_running_jobs: Api, eighteen_demos: Path) -> None:
+    api = api_running_jobs
     dataset = api.upload(eighteen_demos)
     assert api.client.post(f"/api/v1/datasets/{dataset['id']}/label-imports", json={"filter_key": "familiar_known"},
                            headers=api.admin).status_code == 200
@@ -93,8 +81,8 @@ def test_a_ranking_carries_its_scale_cut_meaning_and_agreement(api_with_worker: 
     assert job["metrics"]["checks"] == checks  # the same figures in the job's metrics
 
 
-def test_the_check_follows_what_the_job_asks(api_with_worker: Api, eighteen_demos: Path) -> None:
-    api = api_with_worker
+def test_the_check_follows_what_the_job_asks(api_running_jobs: Api, eighteen_demos: Path) -> None:
+    api = api_running_jobs
     dataset = api.upload(eighteen_demos)
     ds = dataset["id"]
     assert api.client.post(f"/api/v1/datasets/{ds}/label-imports", json={}, headers=api.admin).status_code == 200
@@ -133,3 +121,18 @@ def test_the_check_follows_what_the_job_asks(api_with_worker: Api, eighteen_demo
                                    headers=api.admin)
         assert response.status_code == 422 and phrase in response.text, response.text
     assert api.snapshot() == before
+
+
+def test_a_job_that_does_not_say_runs_the_folds_of_its_workers_setting(api: Api, eighteen_demos: Path) -> None:
+    from server.settings import Settings
+
+    assert api.settings.agreement_folds == 0  # the API tests' setting
+    api.run_jobs_here()
+    ds = api.upload(eighteen_demos)["id"]
+    assert api.client.post(f"/api/v1/datasets/{ds}/label-imports", json={"filter_key": "familiar_known"},
+                           headers=api.admin).status_code == 200
+    _, ranking = _run(api, {"dataset_id": ds, "hyperparameters": SMALL})
+    assert ranking["checks"]["labels"] is None and "agreement_folds 0" in ranking["checks"]["labels_note"]
+    with pytest.raises(ValueError, match="at least 2 folds"):
+        Settings(_env_file=None, agreement_folds=1)
+

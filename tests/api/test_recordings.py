@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from server.jobs.queue import JobQueue
-from server.jobs.runner import JobRunner
 from tests.api.conftest import Api, make_settings, start_api
 from tests.api.jobtools import SMALL_FILE_KEYS, TINY
 from tests.test_recording import read_rrd, series, static, verify
@@ -37,8 +36,7 @@ class Env:
 @pytest.fixture
 def env(tmp_path: Path, database_url: str) -> Iterator[Env]:
     api = start_api(make_settings(tmp_path, database_url, job_heartbeat_seconds=0.1))
-    queue = api.app.state.queue
-    queue.bind(JobRunner(api.database, api.app.state.blobs, api.settings, enqueue=queue.enqueue))
+    queue = api.run_jobs_here()
     yield Env(api, queue)
     api.client.close()
     api.database.dispose()
@@ -229,8 +227,7 @@ def test_frames_are_rendered_only_where_they_can_be_and_a_demand_that_cannot_fai
 
 def test_a_ranking_without_recordings_when_turned_off(tmp_path: Path, database_url: str, demo_file: Path) -> None:
     api = start_api(make_settings(tmp_path, database_url, record_rankings=False))
-    queue = api.app.state.queue
-    queue.bind(JobRunner(api.database, api.app.state.blobs, api.settings, enqueue=queue.enqueue))
+    queue = api.run_jobs_here()
     try:
         env = Env(api, queue)
         job = _trained(env, demo_file)

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from server.jobs.queue import JobQueue
-from server.jobs.runner import JobRunner
 from tests.api.conftest import Api, make_settings, start_api
 from tests.renderable_file import write_renderable_file
 from worker.demofile import DemoWriter
@@ -35,8 +34,7 @@ class Env:
 def _env(tmp_path: Path, database_url: str, **settings) -> Iterator[Env]:  # type: ignore[no-untyped-def]
     api = start_api(make_settings(tmp_path, database_url, job_heartbeat_seconds=0.1, video_size=32,
                                   video_workers=1, **settings))
-    queue = api.app.state.queue
-    queue.bind(JobRunner(api.database, api.app.state.blobs, api.settings, enqueue=queue.enqueue))
+    queue = api.run_jobs_here()
     yield Env(api, queue)
     api.client.close()
     api.database.dispose()

@@ -31,7 +31,6 @@ from schemathesis.checks import not_a_server_error
 from server.app import create_app
 from server.auth.service import list_tokens
 from server.bounds import INT32_MAX, INT64_MAX
-from server.jobs.runner import JobRunner
 from tests.api.conftest import Api, make_settings, start_api, write_demo_file
 from tests.api.jobtools import SMALL_FILE_KEYS, TINY
 
@@ -66,8 +65,7 @@ def fuzzed(tmp_path_factory: pytest.TempPathFactory, _sqlite_template: Path, dem
              headers=api.admin))
     _ok(api.client.put(f"/api/v1/datasets/{dataset['id']}/demos/demo_1/label", json={"label": "bad"},
                        headers=api.labeler))
-    queue = api.app.state.queue
-    queue.bind(JobRunner(api.database, api.app.state.blobs, api.settings, enqueue=queue.enqueue))
+    queue = api.run_jobs_here()
     job = _ok(post("/api/v1/jobs", json={"dataset_id": dataset["id"], "hyperparameters": {
         **TINY, "obs_keys": SMALL_FILE_KEYS}}, headers=api.admin), 201)
     queue.run_pending()  # the training, then the recording of its ranking it queues

@@ -38,11 +38,11 @@ from worker.l2d.data import Demo, DemoScore, NotEnoughLabels, ProgressFn, check_
 from worker.methods import LABEL_FREE, SAVABLE, make_method, obs_keys_of, savable_class, score_each
 
 TRAINABLE = SAVABLE + LABEL_FREE  # what a train job may use; the label-free ones save no model
-# The label check (agreement with the user's labels): folds of the labeled demos, each fitted with one model
-# and this share of the job's contrastive and critic steps, so the check adds about folds x (folds - 1) /
-# folds x FOLD_BUDGET / ensemble_size of the fit's time (3 folds, half the steps, the default ensemble of 3:
-# about a third more; docs/agreement.md has a measurement).
-AGREEMENT_FOLDS = 3
+# The label check (agreement with the user's labels): folds of the labeled demos (Settings.agreement_folds
+# unless the job says), each fitted with one model and this share of the job's contrastive and critic steps,
+# so the check adds folds x FOLD_BUDGET members' training, one fold after another (3 folds, half the steps:
+# a member and a half, about as long again as a default fit whose three members share 2 cores;
+# docs/agreement.md measured 37 % more when the members still trained in rounds of two).
 FOLD_BUDGET = 0.5
 
 
@@ -70,7 +70,7 @@ def submit(session: Session, queue: JobQueue, body: JobCreate, principal: Princi
         raise Unprocessable(f"method: unknown or unsupported method {method!r}; jobs train one of: "
                             f"{', '.join(TRAINABLE)}")
     label_free = method in LABEL_FREE
-    folds = AGREEMENT_FOLDS if body.agreement_folds is None else body.agreement_folds
+    folds = body.agreement_folds  # None: the worker's setting (Settings.agreement_folds) when the job runs
     if folds == 1:
         raise Unprocessable("agreement_folds: cross-validation needs at least 2 folds; 0 turns the check off")
     if label_free and body.hyperparameters:
@@ -117,7 +117,7 @@ def run(job: JobContext) -> None:
                                 demos=sorted(labels, key=demo_sort_key), obs_keys=config.obs_keys,
                                 labels=labels), skipped)
     job.beat.check()
-    folds = params.get("agreement_folds", 0)  # jobs queued before the check existed have none
+    folds = _folds(job)
     method = savable_class(claim.method or "l2d")(config)  # what is not label-free keeps its model
     fit_started = time.monotonic()
     method.fit(labeled, progress=job.beat.scaled(0.05, 0.7 if folds else 0.9))
@@ -135,6 +135,13 @@ def run(job: JobContext) -> None:
     trained_on = frozenset(labels) if inputs["ranked"]["id"] == inputs["dataset"]["id"] else frozenset()
     rank_and_store(job, method, inputs["ranked"]["blob_key"], metrics, model=method, label_check=check,
                    trained_on=trained_on)
+
+
+def _folds(job: JobContext) -> int:
+    """The job's folds of the label check: as it asked, else the worker's setting; jobs queued before the
+    check existed have no entry, and run none."""
+    folds = job.parameters.get("agreement_folds", 0)
+    return job.settings.agreement_folds if folds is None else folds
 
 
 def fold_config(config: L2DConfig) -> L2DConfig:
@@ -178,7 +185,7 @@ def _rank_label_free(job: JobContext) -> None:
     metrics: dict[str, Any] = {"train_demos": 0, "label_counts": {}, "fit_seconds": 0.0, "skipped_demos": {}}
     check = LabelCheck(note="not asked for (agreement_folds 0)")
     labels: dict[str, str] = job.parameters.get("labels") or {}
-    if job.parameters.get("agreement_folds", 0) and labels:
+    if _folds(job) and labels:
         # nothing is fitted, so the labeled demos are ranked directly: no fold is needed to hold them out
         labeled = finite(load_demos(job.dataset_path(job.inputs()["dataset"]["blob_key"]),
                                     demos=sorted(labels, key=demo_sort_key), obs_keys=obs_keys_of(method),
