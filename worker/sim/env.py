@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from worker.hdf5_guard import DemoFileError
+
 DEFAULT_MUJOCO_GL = "egl"  # headless rendering: no display needed
 
 
@@ -127,14 +129,37 @@ def flat_state(env: Any) -> np.ndarray:
 _ASSET_PATH = re.compile(r'(file=")([^"]*?/robosuite/models/assets/)')
 
 
-def localise_model_xml(xml: str) -> str:
-    """Point mesh and texture paths of a stored model at this machine's robosuite install.
+# Any attribute MuJoCo reads a path from: file= (meshes, textures, includes, ...) and the compiler's folders.
+_PATH_ATTRIBUTE = re.compile(r"""\b(file|meshdir|texturedir|assetdir)\s*=\s*(["'])(.*?)\2""", re.DOTALL)
 
-    Files carry absolute asset paths of the machine that wrote them; robomimic fixes them the same way.
+
+class UnsafeModelXML(DemoFileError):
+    """A stored model names a file outside robosuite's assets: rendering it would read this machine's files."""
+
+
+def localise_model_xml(xml: str) -> str:
+    """Point mesh and texture paths of a stored model at this machine's robosuite install, and refuse any
+    other path.
+
+    Files carry absolute asset paths of the machine that wrote them; robomimic fixes them the same way. A model
+    comes from an uploaded file, so a file that does not lie inside robosuite's assets after that (another
+    folder, `..`, a relative path) is refused, as is a compiler folder that climbs out or is absolute: MuJoCo
+    would read it, and its pixels could reach a labeler.
     """
     robosuite = _quiet_robosuite()
-    assets = str(Path(robosuite.__file__).parent / "models" / "assets") + "/"
-    return _ASSET_PATH.sub(lambda m: m.group(1) + assets, xml)
+    assets = Path(robosuite.__file__).parent / "models" / "assets"
+    localised = _ASSET_PATH.sub(lambda m: m.group(1) + str(assets) + "/", xml)
+    root = assets.resolve()
+    for match in _PATH_ATTRIBUTE.finditer(localised):
+        name, value = match.group(1), match.group(3)
+        if name != "file":  # a folder for relative files, which are refused below; it names no file itself
+            safe = not Path(value).is_absolute() and ".." not in Path(value).parts
+        else:
+            safe = Path(value).is_absolute() and Path(value).resolve().is_relative_to(root)
+        if not safe:
+            raise UnsafeModelXML(f"the stored model reads {name}={value[:200]!r}, outside robosuite's assets; "
+                                 "refused")
+    return localised
 
 
 def restore_state(env: Any, state: np.ndarray) -> None:
