@@ -81,6 +81,7 @@ class JobKind(enum.StrEnum):
     export = "export"  # write the selected demos of a ranking into a new HDF5 file
     recording = "recording"  # a Rerun .rrd of a ranking's score timelines
     video = "video"  # an MP4 of each of a dataset's demos, cached in the blob store
+    sample = "sample"  # the sample dataset generated in the simulator and stored as an upload would be
 
 
 class JobStatus(enum.StrEnum):
@@ -259,9 +260,10 @@ class Job(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     kind: Mapped[JobKind] = mapped_column(JobKindColumn)
     status: Mapped[JobStatus] = mapped_column(JobStatusColumn, default=JobStatus.queued)
-    dataset_id: Mapped[int] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"), index=True)
+    dataset_id: Mapped[int | None] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"), index=True)
     """train: the dataset whose labeled demos train the model; score: the dataset ranked; export: the file
-    copied."""
+    copied. None only for a sample job, which makes a dataset (its id is in the job's metrics) instead of
+    reading one."""
     target_dataset_id: Mapped[int | None] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"),
                                                           index=True)
     """train only: another dataset (same obs keys) whose demos are ranked instead of the training dataset's."""

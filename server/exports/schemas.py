@@ -7,6 +7,7 @@ from typing import Any, Literal, Self
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from server.bounds import Count, Id
+from server.jobs.service import ranked_dataset_id
 from server.models import Job, JobStatus
 from server.paging import Page
 
@@ -67,7 +68,7 @@ class ExportOut(BaseModel):
     def build(cls, job: Job, prefix: str, number: int) -> ExportOut:
         params = job.parameters
         return cls(
-            id=job.id, number=number, status=job.status, job_id=job.parent_job_id, dataset_id=job.dataset_id,
+            id=job.id, number=number, status=job.status, job_id=job.parent_job_id, dataset_id=ranked_dataset_id(job),
             mode=params["mode"], rule=params["rule"], demos=params["demos"], filter_key=params["filter_key"],
             filename=params["filename"], size_bytes=job.output_bytes, progress=job.progress, message=job.message,
             error=job.error, metrics=job.metrics,

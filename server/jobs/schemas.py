@@ -60,7 +60,8 @@ class JobOut(BaseModel):
     id: int
     kind: JobKind
     status: JobStatus
-    dataset_id: int
+    dataset_id: int | None = Field(description="The dataset the job reads; none for a sample job, which makes "
+                                                "one (its id is `metrics.dataset_id` once it has succeeded).")
     target_dataset_id: int | None
     parent_job_id: int | None = Field(description="score: the train job whose model it uses; export: the "
                                                   "ranking it selects from.")

@@ -17,7 +17,7 @@ from server.auth.service import Principal
 from server.blobstore import BlobStore
 from server.datasets.service import get_dataset
 from server.db import after_commit, rowcount
-from server.errors import Conflict, NotFound, ServiceError
+from server.errors import Conflict, NotFound, ServiceError, Unprocessable
 from server.jobs.queue import JobQueue
 from server.models import (
     Dataset,
@@ -127,7 +127,11 @@ def ranking_job(session: Session, job_id: int, *, error: type[ServiceError] = No
 
 
 def ranked_dataset_id(job: Job) -> int:
-    return job.target_dataset_id or job.dataset_id
+    """The dataset a ranking job ranks (and its exports and recordings read)."""
+    found = job.target_dataset_id or job.dataset_id
+    if found is None:  # a sample job makes a dataset; ranking_job() lets none through to here
+        raise Unprocessable(f"job {job.id} is {a_kind(job.kind.value)} job and reads no dataset")
+    return found
 
 
 def ranking(session: Session, job_id: int, *, offset: int, limit: int, sort: str

@@ -55,14 +55,21 @@ class Claim:
     kind: JobKind
     method: str | None
     parameters: dict[str, Any]
-    dataset_id: int
+    dataset_id: int | None  # None only for a sample job: it makes its dataset
     target_dataset_id: int | None
     parent_job_id: int | None
     attempts: int
 
     @property
+    def read_dataset_id(self) -> int:
+        """The dataset the job reads; every kind but `sample` names one."""
+        if self.dataset_id is None:
+            raise InputsGone(f"{self.kind.value} job {self.job_id} names no dataset to read")
+        return self.dataset_id
+
+    @property
     def ranked_dataset_id(self) -> int:
-        return self.target_dataset_id or self.dataset_id
+        return self.target_dataset_id or self.read_dataset_id
 
 
 def _mine(claim: Claim) -> Any:
@@ -200,6 +207,12 @@ def finish_output(database: Database, claim: Claim, *, output_key: str, output_b
                 output_key=output_key, output_bytes=output_bytes)
 
 
+def succeed(session: Session, claim: Claim, metrics: dict[str, Any]) -> None:
+    """Mark the job succeeded in the caller's transaction, so what the body wrote there commits with it or not at
+    all: a claim lost meanwhile (cancelled, reclaimed) raises ClaimLost and the transaction rolls back."""
+    _settle(session, claim, JobStatus.succeeded, progress=1.0, message="done", metrics=metrics)
+
+
 @dataclass(frozen=True)
 class Reclaimed:
     job_id: int
@@ -262,7 +275,7 @@ def load_claimed_inputs(database: Database, claim: Claim) -> dict[str, Any]:
     """Blob keys and names a worker needs beyond the parameters: the datasets' files."""
     with database.transaction(write=False) as session:
         keys = {}
-        for role, dataset_id in (("dataset", claim.dataset_id), ("ranked", claim.ranked_dataset_id)):
+        for role, dataset_id in (("dataset", claim.read_dataset_id), ("ranked", claim.ranked_dataset_id)):
             dataset = session.get(Dataset, dataset_id)
             if dataset is None:
                 raise InputsGone(f"dataset {dataset_id} was deleted")

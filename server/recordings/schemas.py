@@ -7,6 +7,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from server.bounds import Id
 from server.jobs.kinds.recording import DEFAULT_FRAME_STRIDE, DEFAULT_IMAGE_SIZE
+from server.jobs.service import ranked_dataset_id
 from server.models import Job, JobStatus
 from server.paging import Page
 
@@ -53,7 +54,7 @@ class RecordingOut(BaseModel):
     def build(cls, job: Job, prefix: str) -> RecordingOut:
         params = job.parameters
         return cls(
-            id=job.id, status=job.status, job_id=job.parent_job_id, dataset_id=job.dataset_id,
+            id=job.id, status=job.status, job_id=job.parent_job_id, dataset_id=ranked_dataset_id(job),
             demos=params.get("demos"), render=params.get("render"), frame_stride=params["frame_stride"],
             image_size=params["image_size"], max_frames=params.get("max_frames"), size_bytes=job.output_bytes,
             progress=job.progress, message=job.message, error=job.error, metrics=job.metrics,

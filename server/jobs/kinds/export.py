@@ -95,7 +95,7 @@ def _provenance(job: JobContext, demos: list[str]) -> tuple[dict[str, Any], dict
     claim = job.claim
     with job.database.transaction(write=False) as session:
         source = session.get(Job, claim.parent_job_id) if claim.parent_job_id is not None else None
-        dataset = session.get(Dataset, claim.dataset_id)
+        dataset = session.get(Dataset, claim.read_dataset_id)
         if source is None or dataset is None:
             raise store.InputsGone("the ranking this export selects from was deleted")
         chosen = set(demos)

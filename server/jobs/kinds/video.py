@@ -144,7 +144,7 @@ def run(job: JobContext) -> None:
     params = job.parameters
     spec = VideoSpec(size=params["size"], stride=params["stride"], camera=params["camera"])
     job.beat.report(0.0, "finding the demos without a video")
-    dataset, todo, cached = _to_make(job.database, job.blobs, job.claim.dataset_id, params.get("demos"), spec)
+    dataset, todo, cached = _to_make(job.database, job.blobs, job.claim.read_dataset_id, params.get("demos"), spec)
     made: dict[str, dict[str, Any]] = {}
 
     def keep(report: VideoReport, path: Path) -> None:
