@@ -119,3 +119,64 @@ def test_postgresql_is_not_migrated_implicitly(pg_schema, tmp_path, monkeypatch)
         get_settings.cache_clear()
     app = create_app(settings)  # now it starts
     app.state.database.dispose()
+
+
+def _insert_job(connection: sa.Connection, kind: str, dataset_id: int | None) -> None:
+    connection.execute(sa.text(
+        "INSERT INTO jobs (kind, status, dataset_id, parameters, progress, message, attempts, created_by, created_at) "
+        "VALUES (:kind, 'queued', :dataset_id, '{}', 0, 'queued', 0, 'root', CURRENT_TIMESTAMP)"),
+        {"kind": kind, "dataset_id": dataset_id})
+
+
+def _jobs(engine: sa.Engine) -> list[tuple[str, int | None]]:
+    with engine.connect() as connection:
+        return [tuple(r) for r in connection.execute(sa.text("SELECT kind, dataset_id FROM jobs ORDER BY id"))]
+
+
+def test_0006_adds_sample_jobs_without_a_dataset_and_takes_them_back(empty_url) -> None:
+    """0006: kind `sample` and a NULL dataset_id are allowed; the downgrade deletes sample jobs and forbids both
+    again, and refuses (changing nothing) while a job of another kind has no dataset."""
+    engine = make_engine(empty_url)
+    try:
+        migrate.upgrade(engine, "0005")
+        with engine.begin() as connection:
+            connection.execute(sa.text(
+                "INSERT INTO datasets (name, sha256, size_bytes, blob_key, num_demos, total_steps, obs_keys, "
+                "created_at, created_by) VALUES ('d', :sha, 1, 'k', 0, 0, '{}', CURRENT_TIMESTAMP, 'root')"),
+                {"sha": "0" * 64})
+            _insert_job(connection, "video", 1)
+        for kind, dataset_id in (("sample", 1), ("video", None)):  # 0005 holds neither
+            with pytest.raises(sa.exc.IntegrityError), engine.begin() as connection:
+                _insert_job(connection, kind, dataset_id)
+
+        migrate.upgrade(engine, "0006")
+        with engine.begin() as connection:
+            _insert_job(connection, "sample", None)
+        with pytest.raises(sa.exc.IntegrityError), engine.begin() as connection:
+            _insert_job(connection, "policy", None)  # the CHECK still names every kind
+        assert _jobs(engine) == [("video", 1), ("sample", None)]
+        with engine.begin() as connection:
+            _insert_job(connection, "export", None)
+        with pytest.raises(RuntimeError, match="1 job.*of other kinds have no dataset"):
+            migrate.downgrade(engine, "0005")
+        assert migrate.current_revision(engine) == "0006"
+        assert _jobs(engine) == [("video", 1), ("sample", None), ("export", None)]
+        with engine.begin() as connection:
+            connection.execute(sa.text("DELETE FROM jobs WHERE kind = 'export'"))
+
+        migrate.downgrade(engine, "0005")
+        assert migrate.current_revision(engine) == "0005"
+        assert _jobs(engine) == [("video", 1)]
+        nullable = {c["name"]: c["nullable"] for c in sa.inspect(engine).get_columns("jobs")}
+        assert nullable["dataset_id"] is False
+        for kind, dataset_id in (("sample", 1), ("video", None)):
+            with pytest.raises(sa.exc.IntegrityError), engine.begin() as connection:
+                _insert_job(connection, kind, dataset_id)
+        if empty_url.startswith("sqlite"):
+            with engine.connect() as connection:
+                assert connection.execute(sa.text("PRAGMA integrity_check")).scalar_one() == "ok"
+        migrate.upgrade(engine, "0006")  # and up again
+        nullable = {c["name"]: c["nullable"] for c in sa.inspect(engine).get_columns("jobs")}
+        assert nullable["dataset_id"] is True
+    finally:
+        engine.dispose()
