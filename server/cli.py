@@ -9,6 +9,7 @@ from rich.console import Console
 
 from server.settings import get_settings
 from worker.info_cli import info
+from worker.policy_cli import policy_check
 from worker.rank_cli import fit, rank
 from worker.record_cli import record
 from worker.sim.cli import app as sim_app
@@ -25,6 +26,7 @@ app.command()(info)
 app.command()(fit)
 app.command()(rank)
 app.command()(record)
+app.command("policy-check")(policy_check)
 db_app = typer.Typer(help="The database schema (Alembic migrations).", no_args_is_help=True)
 token_app = typer.Typer(help="Bearer tokens for the service.", no_args_is_help=True)
 app.add_typer(db_app, name="db")

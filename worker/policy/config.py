@@ -10,6 +10,8 @@ written here, not imported: Discern does not depend on robomimic.
 from __future__ import annotations
 
 import dataclasses
+import math
+import typing
 from dataclasses import dataclass
 from typing import Any
 
@@ -92,12 +94,50 @@ class BCRNNConfig:
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> BCRNNConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - known
+        """A config from JSON values, each checked by `check_field` (its type and range) before the rules between
+        fields; ValueError naming the field."""
+        unknown = set(data) - set(FIELDS)
         if unknown:
             raise ValueError(f"unknown BC-RNN config fields: {', '.join(sorted(unknown))}")
-        values = dict(data)
-        for name in ("obs_keys", "actor_layer_dims"):
-            if name in values:
-                values[name] = tuple(values[name])
-        return cls(**values)
+        return cls(**{name: check_field(name, value) for name, value in data.items()})
+
+
+FIELDS = tuple(f.name for f in dataclasses.fields(BCRNNConfig))
+# Upper bounds of the whole-number fields, so a request cannot ask for a network or a run no machine holds
+# (the lower bound of each is 1, of cpu_threads too; seed takes any whole number).
+MAXIMA = {"rnn_horizon": 1000, "rnn_hidden_dim": 4096, "rnn_num_layers": 16, "gmm_num_modes": 100,
+          "batch_size": 100_000, "steps_per_epoch": 1_000_000, "epochs": 1_000_000, "cpu_threads": 1024}
+
+
+def check_field(name: str, value: Any) -> Any:
+    """`value` as field `name` holds it (a list as a tuple, a whole number as a float where a number is wanted),
+    or a ValueError saying which rule it breaks ("epochs: expected a whole number, got 'ten'")."""
+    hints = typing.get_type_hints(BCRNNConfig)
+    if name not in hints:
+        raise ValueError(f"{name}: not a field of BCRNNConfig (its fields: {', '.join(FIELDS)})")
+    hint = hints[name]
+    whole = hint is int or hint == (int | None)
+    if hint == (int | None) and value is None:
+        return None
+    if whole:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{name}: expected a whole number, got {value!r}")
+        if name != "seed" and not 1 <= value <= MAXIMA.get(name, value):
+            raise ValueError(f"{name}: must be from 1 to {MAXIMA.get(name, value)}, got {value}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or (
+                isinstance(value, float) and not math.isfinite(value)) or abs(value) > 1e300:
+            raise ValueError(f"{name}: expected a finite number, got {value!r}")
+        return float(value)
+    if hint is bool or hint is str:
+        if not isinstance(value, hint):
+            raise ValueError(f"{name}: expected {'true or false' if hint is bool else 'text'}, got {value!r}")
+        return value
+    item = typing.get_args(hint)[0]  # tuple[str, ...] or tuple[int, ...]
+    if isinstance(value, str | bytes) or not isinstance(value, list | tuple) or not all(
+            isinstance(v, item) and not isinstance(v, bool) for v in value):
+        raise ValueError(f"{name}: expected a list of {'keys' if item is str else 'whole numbers'}, got {value!r}")
+    if item is int and not all(1 <= v <= 4096 for v in value):
+        raise ValueError(f"{name}: each layer must be from 1 to 4096 wide, got {list(value)}")
+    return tuple(value)

@@ -31,6 +31,10 @@ class EpisodeResult:
     seed: int
     success: bool
     length: int  # steps taken: up to the first success, else the horizon
+    # where asked (`evaluate_policy(record=...)`): the simulator state before each step and after the last, as a
+    # file's `states` hold them, and the model XML, so the episode can be filmed afterwards (worker/policy/check.py)
+    states: np.ndarray | None = field(default=None, compare=False, repr=False)
+    model_xml: str | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass
@@ -125,22 +129,31 @@ def _start_worker(policy_dir: str, env_args: dict[str, Any], device: str) -> Non
                          f"{_policy.action_dim}")
 
 
-def _run_episode(index: int, seed: int, horizon: int) -> EpisodeResult:
+def _run_episode(index: int, seed: int, horizon: int, record: bool = False) -> EpisodeResult:
     import torch
 
-    from worker.sim.env import observation
+    from worker.sim.env import flat_state, observation
     from worker.sim.episode import seed_everything
 
     seed_everything(seed)
     torch.manual_seed(seed)
     _env.reset()
     _policy.reset()
+    states: list[np.ndarray] = []
+    success, length = False, horizon
     for step in range(1, horizon + 1):
         _env.sim.forward()  # positions as the stored observations have them (worker/sim/episode.py)
+        if record:
+            states.append(flat_state(_env))
         _env.step(_policy.act(observation(_env)))
         if bool(_env._check_success()):
-            return EpisodeResult(index, seed, True, step)
-    return EpisodeResult(index, seed, False, horizon)
+            success, length = True, step
+            break
+    if not record:
+        return EpisodeResult(index, seed, success, length)
+    _env.sim.forward()
+    states.append(flat_state(_env))
+    return EpisodeResult(index, seed, success, length, np.stack(states), _env.sim.model.get_xml())
 
 
 def _report(progress: ProgressFn | None, results: list[EpisodeResult], episodes: int) -> None:
@@ -150,7 +163,7 @@ def _report(progress: ProgressFn | None, results: list[EpisodeResult], episodes:
 
 
 def _in_this_process(policy_dir: str, env_args: dict[str, Any], device: str, seeds: list[int], horizon: int,
-                     progress: ProgressFn | None) -> list[EpisodeResult]:
+                     record: int, progress: ProgressFn | None) -> list[EpisodeResult]:
     """The episodes one after another here, with the worker's env and policy, torch's threads restored after."""
     global _policy, _env
     import torch
@@ -160,7 +173,7 @@ def _in_this_process(policy_dir: str, env_args: dict[str, Any], device: str, see
         _start_worker(policy_dir, env_args, device)
         results: list[EpisodeResult] = []
         for i, seed in enumerate(seeds):
-            results.append(_run_episode(i, seed, horizon))
+            results.append(_run_episode(i, seed, horizon, i < record))
             _report(progress, results, len(seeds))
         return results
     finally:
@@ -171,13 +184,14 @@ def _in_this_process(policy_dir: str, env_args: dict[str, Any], device: str, see
 
 
 def evaluate_policy(policy_dir: str | os.PathLike, env_args: Mapping[str, Any], *, episodes: int, seed: int = 0,
-                    horizon: int | None = None, workers: int = 2, device: str = "cpu",
+                    horizon: int | None = None, workers: int = 2, device: str = "cpu", record: int = 0,
                     progress: ProgressFn | None = None) -> RolloutReport:
     """Roll the saved policy out for `episodes` seeded episodes in `workers` spawned processes.
 
     The results are in episode order and do not depend on `workers`; `workers=0` runs them in this process
-    (for a caller that may not start processes, such as a daemonic one). An exception raised by `progress` (a
-    cancelled job) stops the evaluation once the episodes under way finish.
+    (for a caller that may not start processes, such as a daemonic one). The first `record` episodes keep their
+    simulator states and model XML, to be filmed. An exception raised by `progress` (a cancelled job) stops the
+    evaluation once the episodes under way finish.
     """
     from worker.policy.trainer import BCRNNPolicy
 
@@ -195,13 +209,13 @@ def evaluate_policy(policy_dir: str | os.PathLike, env_args: Mapping[str, Any], 
     started = time.monotonic()
     seeds = [episode_seed(seed, i) for i in range(episodes)]
     if workers == 0:
-        results = _in_this_process(str(Path(policy_dir)), dict(env_args), device, seeds, steps, progress)
+        results = _in_this_process(str(Path(policy_dir)), dict(env_args), device, seeds, steps, record, progress)
         return RolloutReport(results, steps, time.monotonic() - started)
     results = []
     context = multiprocessing.get_context("spawn")  # torch and MuJoCo are not fork-safe
     with ProcessPoolExecutor(max_workers=min(workers, episodes), mp_context=context, initializer=_start_worker,
                              initargs=(str(Path(policy_dir)), dict(env_args), device)) as pool:
-        waiting = {pool.submit(_run_episode, i, s, steps) for i, s in enumerate(seeds)}
+        waiting = {pool.submit(_run_episode, i, s, steps, i < record) for i, s in enumerate(seeds)}
         try:
             while waiting:
                 done, waiting = wait(waiting, return_when=FIRST_COMPLETED)

@@ -44,6 +44,24 @@ OBS_KEYS = (
 )
 
 
+class _CurrentStderr:
+    """Whatever `sys.stderr` is when robosuite writes: a handler pointed at the stderr of the moment would keep it
+    after a caller swapped it back (a CLI runner's capture), and the next `setStream` flushes that closed file."""
+
+    def write(self, text: str) -> int:
+        import sys
+
+        return sys.stderr.write(text)
+
+    def flush(self) -> None:
+        import sys
+
+        sys.stderr.flush()
+
+
+_STDERR = _CurrentStderr()
+
+
 def _quiet_robosuite() -> Any:
     """Import robosuite without its start-up chatter (no private macros, optional robot models, mink IK).
 
@@ -53,14 +71,13 @@ def _quiet_robosuite() -> Any:
     import contextlib
     import io
     import logging
-    import sys
 
     with warnings.catch_warnings(), contextlib.redirect_stderr(io.StringIO()):
         warnings.simplefilter("ignore")
         import robosuite
     for handler in logging.getLogger("robosuite_logs").handlers:
         if isinstance(handler, logging.StreamHandler) and not isinstance(handler, logging.FileHandler):
-            handler.setStream(sys.stderr)
+            handler.setStream(_STDERR)
         handler.setLevel(logging.ERROR)
     return robosuite
 
