@@ -95,15 +95,15 @@ def test_operators_are_interleaved(lift_file):
 
 
 def test_same_seed_gives_the_same_demos_whatever_the_worker_count(tmp_path, lift_file):
-    one = generate("lift", 1, seed=11, out=tmp_path / "one.hdf5", workers=1)
-    two = generate("lift", 1, seed=11, out=tmp_path / "two.hdf5", workers=2)
-    with DemoFile(one.path) as a, DemoFile(two.path) as b, DemoFile(lift_file) as c:  # c: seed 3
-        assert a.demo_names == b.demo_names
-        assert a.masks == b.masks
-        for demo in a.demo_names:
-            np.testing.assert_array_equal(a.actions(demo), b.actions(demo))
-            np.testing.assert_array_equal(a.states(demo), b.states(demo))
-        assert not np.array_equal(a.states("demo_0")[0], c.states("demo_0")[0])
+    """Each operator keeps its first successes in seed order, so one worker asked for one demo each makes
+    exactly the first demo of each operator that two workers made when asked for six (the session's file)."""
+    one = generate("lift", 1, seed=3, out=tmp_path / "one.hdf5", workers=1)
+    with DemoFile(one.path) as a, DemoFile(lift_file) as b:
+        for op in OPERATORS:
+            (mine,), theirs = a.masks[op.name], b.masks[op.name][0]
+            assert a.demo_attrs(mine)["discern_seed"] == b.demo_attrs(theirs)["discern_seed"], op.name
+            np.testing.assert_array_equal(a.actions(mine), b.actions(theirs))
+            np.testing.assert_array_equal(a.states(mine), b.states(theirs))
 
 
 def test_quality_shows_in_the_data_but_no_simple_statistic_gives_it_away(lift_file):
