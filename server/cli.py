@@ -59,6 +59,15 @@ def _open_database(settings: Settings) -> Database:
         _fail(f"cannot reach the database ({settings.resolved_database_url().split('@')[-1]}): {exc.orig}")
 
 
+def _has_datasets(database: Database) -> bool:
+    from sqlalchemy import select
+
+    from server.models import Dataset
+
+    with database.transaction(write=False) as session:
+        return session.scalar(select(Dataset.id).limit(1)) is not None
+
+
 @app.command()
 def serve(
     host: Annotated[str | None, typer.Option(help="Address to listen on (default DISCERN_HOST, 127.0.0.1).")] = None,
@@ -92,6 +101,12 @@ def serve(
     else:
         _say("Auth is disabled (DISCERN_AUTH_ENABLED=false): every request acts as admin.")
     _say(f"API on {settings.base_url()}/api/v1, documentation on {settings.base_url()}/docs")
+    if not _has_datasets(database):
+        from server.jobs.kinds.sample import spec_for
+
+        sample = spec_for(settings)
+        _say(f"No datasets yet: the page offers to add a sample dataset ({sample.demos} simulated "
+             f"{sample.task.capitalize()} demos) with one click, or drop a robomimic file on it.")
     server = uvicorn_server(api, settings.host, settings.port)  # its access log shows no ?access_token=
     embedded = EmbeddedWorker() if (settings.serve_worker if worker is None else worker) else None
     if embedded is not None:
@@ -264,7 +279,9 @@ def quickstart(
 ) -> None:
     """Generate a small sample dataset into the data directory, rank it once, and say what to do next."""
     settings = get_settings()
-    target = settings.data_dir / "samples" / f"{task}_mh_{per_operator}x6_seed{seed}.hdf5"
+    from worker.sim.generate import sample_file_name
+
+    target = settings.samples_dir / sample_file_name(task, per_operator, seed)  # the server's sample job reuses it
     target.parent.mkdir(parents=True, exist_ok=True)
     if target.exists():
         out.print(f"Sample dataset already there: {target}", soft_wrap=True, highlight=False)

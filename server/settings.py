@@ -153,6 +153,13 @@ class Settings(BaseSettings):
     video_workers: int = Field(default=0, ge=0, le=256)
     """Worker processes one video job renders on; 0 means one per core."""
 
+    sample_per_operator: int = Field(default=4, ge=1, le=50)
+    """Demos per operator (six operators) of the sample dataset the page offers on an empty server, when the
+    request does not say: 4 makes quickstart's 24 Lift demos, about a minute to generate on two cores."""
+
+    sample_workers: int = Field(default=0, ge=0, le=256)
+    """Simulator processes a sample job generates on; 0 means one per core (at most six)."""
+
     web_dir: Path | None = None
     """The browser UI's static files; unset means the `web/` folder beside the server package."""
 
@@ -190,6 +197,11 @@ class Settings(BaseSettings):
         """Scratch space of workers (models and exports being written), next to the local blob store so storing
         a finished file is a rename."""
         return self.data_dir / "work"
+
+    @property
+    def samples_dir(self) -> Path:
+        """Generated sample datasets (`discern quickstart`, the sample job), kept so a second ask reuses them."""
+        return self.data_dir / "samples"
 
     @property
     def sweep_seconds(self) -> float:

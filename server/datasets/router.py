@@ -9,7 +9,7 @@ from starlette.concurrency import run_in_threadpool
 from server.auth.deps import AdminDep, PrincipalDep
 from server.auth.service import Principal
 from server.bounds import Id
-from server.datasets import service
+from server.datasets import sample, service
 from server.datasets.blind import is_blind
 from server.datasets.schemas import DatasetOut
 from server.datasets.upload import receive_upload
@@ -19,6 +19,7 @@ from server.jobs.kinds.video import queue_after_upload
 from server.models import Dataset
 
 router = APIRouter(prefix="/datasets", tags=["datasets"])
+router.include_router(sample.router)  # first: /datasets/sample before /datasets/{dataset_id}
 
 _UPLOAD_BODY = {
     "requestBody": {

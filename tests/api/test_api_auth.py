@@ -16,6 +16,7 @@ from tests.api.conftest import Api, make_settings, start_api
 LABELER_ROUTES = {
     ("GET", "/api/v1/me"),
     ("GET", "/api/v1/datasets"),
+    ("GET", "/api/v1/datasets/sample"),
     ("GET", "/api/v1/datasets/{dataset_id}"),
     ("GET", "/api/v1/datasets/{dataset_id}/demos"),
     ("GET", "/api/v1/datasets/{dataset_id}/demos/{demo}"),
@@ -87,6 +88,7 @@ def test_the_route_table_is_the_one_these_tests_know(api: Api) -> None:
     admin_only = routes - LABELER_ROUTES - LABELER_JOB_READS - PUBLIC_ROUTES
     assert admin_only == {
         ("POST", "/api/v1/datasets"), ("DELETE", "/api/v1/datasets/{dataset_id}"),
+        ("POST", "/api/v1/datasets/sample"),
         ("POST", "/api/v1/datasets/{dataset_id}/label-imports"),
         ("PUT", "/api/v1/datasets/{dataset_id}/labeling-settings"),
         ("POST", "/api/v1/datasets/{dataset_id}/videos"),

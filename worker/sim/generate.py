@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import multiprocessing
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -29,6 +30,7 @@ MAX_ATTEMPTS_PER_DEMO = 4
 VALID_FRACTION = 0.1
 
 ProgressCallback = Callable[[str, int, int], None]  # (operator, attempts done, demos kept)
+TICK_SECONDS = 0.5
 
 
 @dataclass
@@ -47,6 +49,12 @@ class GenerationReport:
     demos: int
     seconds: float
     operators: dict[str, OperatorTally] = field(default_factory=dict)
+
+
+def sample_file_name(task: str, per_operator: int, seed: int) -> str:
+    """The name a generated sample of the fixed six operators goes by: `discern quickstart` and the server's
+    sample job write and look for the same file, so either reuses what the other made."""
+    return f"{task}_mh_{per_operator}x{len(OPERATORS)}_seed{seed}.hdf5"
 
 
 def episode_seed(seed: int, operator_index: int, attempt: int) -> int:
@@ -79,10 +87,34 @@ def _model_xml() -> str:
     return _env.sim.model.get_xml()
 
 
+def _waiting(future: Future, tick: Callable[[], None] | None) -> Future:
+    """The future once it is done, calling `tick` every TICK_SECONDS meanwhile."""
+    while tick is not None and not wait([future], timeout=TICK_SECONDS).done:
+        tick()
+    return future
+
+
+def _stop_now(pool: ProcessPoolExecutor) -> None:
+    """Drop the attempts not started and end the running ones: a generation that stops keeps none of them."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # shutdown forgets them
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join(10)
+        if process.is_alive():
+            process.kill()
+
+
 def collect(task: Task, per_operator: int, seed: int, workers: int, progress: ProgressCallback | None = None,
-            operators: Sequence[OperatorStyle] = OPERATORS
+            operators: Sequence[OperatorStyle] = OPERATORS, start_method: str | None = None,
+            tick: Callable[[], None] | None = None
             ) -> tuple[dict[str, list[Episode]], str, dict[str, OperatorTally]]:
-    """Run attempts until each operator has `per_operator` successes (the first ones in seed order)."""
+    """Run attempts until each operator has `per_operator` successes (the first ones in seed order).
+
+    `progress` is called after each attempt, `tick` at least every TICK_SECONDS while attempts run; either may
+    raise to stop the generation, which ends the simulator processes at once. `start_method` (e.g. "spawn")
+    starts them that way instead of the platform's default."""
     tallies = {op.name: OperatorTally() for op in operators}
     results: dict[str, dict[int, Episode | None]] = {op.name: {} for op in operators}
     next_attempt = {op.name: 0 for op in operators}
@@ -98,36 +130,43 @@ def collect(task: Task, per_operator: int, seed: int, workers: int, progress: Pr
             attempt += 1
         return out
 
-    with ProcessPoolExecutor(max_workers=workers, initializer=_start_worker,
+    context = multiprocessing.get_context(start_method) if start_method else None
+    with ProcessPoolExecutor(max_workers=workers, initializer=_start_worker, mp_context=context,
                              initargs=(task, seed, tuple(operators))) as pool:
-        model_xml = pool.submit(_model_xml).result()
-        running: dict[Future, tuple[str, int]] = {}
-        while True:
-            for index, op in enumerate(operators):
-                name = op.name
-                pending = sum(1 for n, _ in running.values() if n == name)
-                while len(kept(name)) + pending < per_operator and pending < workers:
-                    if next_attempt[name] >= limit:
-                        raise RuntimeError(
-                            f"{name} kept only {len(kept(name))} of {per_operator} demos in {limit} attempts "
-                            f"on {task.name}; the script or the horizon needs a look"
-                        )
-                    attempt = next_attempt[name]
-                    next_attempt[name] += 1
-                    future = pool.submit(_attempt, name, episode_seed(seed, index, attempt))
-                    running[future] = (name, attempt)
-                    pending += 1
-            if not running:
-                break
-            done, _ = wait(running, return_when=FIRST_COMPLETED)
-            for future in done:
-                name, attempt = running.pop(future)
-                results[name][attempt] = future.result()
-                tallies[name].attempts += 1
-                tallies[name].failed += results[name][attempt] is None
-                tallies[name].kept = len(kept(name))
-                if progress:
-                    progress(name, tallies[name].attempts, tallies[name].kept)
+        try:
+            model_xml = _waiting(pool.submit(_model_xml), tick).result()
+            running: dict[Future, tuple[str, int]] = {}
+            while True:
+                for index, op in enumerate(operators):
+                    name = op.name
+                    pending = sum(1 for n, _ in running.values() if n == name)
+                    while len(kept(name)) + pending < per_operator and pending < workers:
+                        if next_attempt[name] >= limit:
+                            raise RuntimeError(
+                                f"{name} kept only {len(kept(name))} of {per_operator} demos in {limit} attempts "
+                                f"on {task.name}; the script or the horizon needs a look"
+                            )
+                        attempt = next_attempt[name]
+                        next_attempt[name] += 1
+                        future = pool.submit(_attempt, name, episode_seed(seed, index, attempt))
+                        running[future] = (name, attempt)
+                        pending += 1
+                if not running:
+                    break
+                done, _ = wait(running, timeout=TICK_SECONDS, return_when=FIRST_COMPLETED)
+                if tick:
+                    tick()
+                for future in done:
+                    name, attempt = running.pop(future)
+                    results[name][attempt] = future.result()
+                    tallies[name].attempts += 1
+                    tallies[name].failed += results[name][attempt] is None
+                    tallies[name].kept = len(kept(name))
+                    if progress:
+                        progress(name, tallies[name].attempts, tallies[name].kept)
+        except BaseException:  # a failed attempt, or a callback that stops the generation
+            _stop_now(pool)
+            raise
     return {op.name: kept(op.name) for op in operators}, model_xml, tallies
 
 
@@ -197,10 +236,13 @@ def write_sidecar(out: str | os.PathLike, task: str, seed: int, zoo: int | None,
 
 
 def generate(task_name: str, per_operator: int, seed: int, out: str | os.PathLike, *, workers: int | None = None,
-             progress: ProgressCallback | None = None, zoo: int | None = None) -> GenerationReport:
+             progress: ProgressCallback | None = None, zoo: int | None = None,
+             start_method: str | None = None, tick: Callable[[], None] | None = None) -> GenerationReport:
     """Generate a dataset of `per_operator` successful demos for each of six operators into `out`.
 
     The operators are the six fixed ones, or with `zoo` the six drawn for that zoo world (worker/sim/zoo.py).
+    A caller with threads of its own, or torch loaded, passes `start_method="spawn"`: neither survives a fork.
+    `progress` and `tick` are `collect`'s: either may raise to stop, and then no file is written.
     """
     import time
 
@@ -218,7 +260,7 @@ def generate(task_name: str, per_operator: int, seed: int, out: str | os.PathLik
         task = dataclasses.replace(task, horizon=int(task.horizon * HORIZON_FACTOR))
     workers = workers or max(1, min(os.cpu_count() or 1, 6))
     started = time.monotonic()
-    kept, model_xml, tallies = collect(task, per_operator, seed, workers, progress, operators)
+    kept, model_xml, tallies = collect(task, per_operator, seed, workers, progress, operators, start_method, tick)
     rng = np.random.default_rng([seed, 1])
     episodes = interleave(kept, rng)
     path = Path(out)

@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 from server.auth.service import Principal
 from server.errors import Unprocessable
 from server.jobs.context import JobContext
-from server.jobs.kinds import export, recording, score, train, video
+from server.jobs.kinds import export, recording, sample, score, train, video
 from server.jobs.queue import JobQueue
 from server.jobs.schemas import JobCreate
 from server.models import Job, JobKind
@@ -28,6 +28,7 @@ BODIES: dict[JobKind, Callable[[JobContext], None]] = {
     JobKind.export: export.run,
     JobKind.recording: recording.run,
     JobKind.video: video.run,
+    JobKind.sample: sample.run,
 }
 
 
@@ -39,6 +40,8 @@ def submit(session: Session, queue: JobQueue, body: JobCreate, principal: Princi
         raise Unprocessable("kind: recordings are made with POST /api/v1/recordings")
     if body.kind == JobKind.video:
         raise Unprocessable("kind: videos are made with POST /api/v1/datasets/{id}/videos, or by asking for one")
+    if body.kind == JobKind.sample:
+        raise Unprocessable("kind: the sample dataset is made with POST /api/v1/datasets/sample")
     if body.kind == JobKind.train:
         return train.submit(session, queue, body, principal)
     return score.submit(session, queue, body, principal)
