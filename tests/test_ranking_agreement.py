@@ -8,6 +8,8 @@ chance, and no held-out demo may be in its own fold's training part.
 
 from __future__ import annotations
 
+import multiprocessing
+
 import numpy as np
 import pytest
 
@@ -113,3 +115,29 @@ def test_no_good_demo_leaves_the_figures_out_and_says_why() -> None:
     assert (result.roc_auc, result.precision_at_k, result.note) == (None, None, "no demo compared is labelled good")
     with pytest.raises(ValueError, match="no label for demos b"):
         agreement([(scores, {"a": "good"})], cut_fraction=0.5)
+
+
+def test_folds_fitted_side_by_side_in_processes_are_the_folds_fitted_in_turn() -> None:
+    """L2D itself (a tiny config without task cues, 12 demos, 2 folds), as a train job's label check fits it: the
+    same groups either way."""
+    from worker.l2d.config import L2DConfig
+    from worker.methods import FitThenScore
+
+    rng = np.random.default_rng(3)
+    t = np.linspace(0, 1, 40)[:, None]
+    demos = [Demo(f"demo_{i}", {"x": np.hstack([t, t ** 2, np.sin(3 * t)]) + shake * rng.normal(size=(40, 3))},
+                  rng.normal(size=(40, 2)), label)
+             for i, (label, shake) in enumerate([("good", 0.01), ("okay", 0.1), ("bad", 0.3)] * 4)]
+    config = L2DConfig(obs_keys=("x",), tremor_key="x", segment_length=16, contrastive_steps=5, critic_steps=10,
+                       num_segments=200, hidden_size=16, device="cpu", ensemble_size=1, task_cues=False)
+    fit = FitThenScore("l2d", config)
+    in_turn = cross_validate(demos, fit, folds=2, min_per_level=2, seed=0)
+    steps: list[float] = []
+    side_by_side = cross_validate(demos, fit, folds=2, min_per_level=2, seed=0, processes=2,
+                                  progress=lambda fraction, message: steps.append(fraction))
+    assert [[(s.demo, s.score) for s in scores] for scores, _ in side_by_side] == [
+        [(s.demo, s.score) for s in scores] for scores, _ in in_turn]
+    assert [labels for _, labels in side_by_side] == [labels for _, labels in in_turn]
+    assert len({s.score for scores, _ in in_turn for s in scores}) > 3  # real scores, not a constant
+    assert steps == sorted(steps) and steps[-1] == 1.0
+    assert not multiprocessing.active_children()

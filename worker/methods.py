@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from worker.l2d.config import L2DConfig
-from worker.l2d.data import Demo, DemoScore, RankingMethod
+from worker.l2d.data import Demo, DemoScore, ProgressFn, RankingMethod
 
 if TYPE_CHECKING:
     from worker.l2d.pipeline import L2D
@@ -37,6 +38,20 @@ def savable_class(name: str) -> type[L2D]:
 
         return PreferenceRanker
     raise ValueError(f"method {name!r} keeps no saved model; these do: {', '.join(SAVABLE)}")
+
+
+@dataclass(frozen=True)
+class FitThenScore:
+    """A fresh model of savable `method` fitted on some demos, scoring others: one fold of the label check
+    (`worker.l2d.agreement.cross_validate`). A class, not a closure, so it pickles into a fold's own process."""
+
+    method: str
+    config: L2DConfig
+
+    def __call__(self, train: list[Demo], test: list[Demo], progress: ProgressFn) -> list[DemoScore]:
+        model = savable_class(self.method)(self.config)
+        model.fit(train, progress=progress)
+        return model.score(test)
 
 
 def load_saved_model(directory, device: str | None = None):

@@ -3,7 +3,8 @@ each with a bootstrap interval.
 
 A model cannot be judged on the demos it was fitted on, so the labelled demos are split into stratified folds
 (`fold_splits`); each fold's demos are ranked by a model fitted on the other folds (`cross_validate`, which
-takes the fitting as a function, so any method and budget can be judged). The figures are computed within each
+takes the fitting as a function, so any method and budget can be judged, and can fit the folds side by side in
+processes of their own, as the ensemble's members are). The figures are computed within each
 fold and averaged, weighted by fold size: scores of models fitted on different folds need not share a scale,
 so pooling them would judge the scales as much as the orders. The same figures judge a ranking against quality
 masks a file carries (`agreement` over one group). The cut is a share of the demos ranked (the ranking's
@@ -18,11 +19,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 from sklearn.model_selection import StratifiedKFold
 
 from worker.l2d.data import RANK, Demo, DemoScore, NotEnoughLabels, ProgressFn, check_labels
+from worker.l2d.processes import run_side_by_side
 
 POSITIVE = "good"
 RESAMPLES = 1000
@@ -169,21 +172,40 @@ def fold_splits(labels: Mapping[str, str], folds: int, *, min_per_level: int, se
     return splits
 
 
+def _fit_fold(fold: tuple[FitAndScore, list[Demo], list[Demo]], progress: ProgressFn) -> list[DemoScore]:
+    """One fold in a process of its own (`processes.run_side_by_side`): fit on its training part, score the rest."""
+    fit_and_score, train, test = fold
+    return fit_and_score(train, test, progress)
+
+
 def cross_validate(labeled: Sequence[Demo], fit_and_score: FitAndScore, *, folds: int, min_per_level: int,
-                   seed: int, progress: ProgressFn | None = None) -> list[tuple[list[DemoScore], dict[str, str]]]:
+                   seed: int, progress: ProgressFn | None = None, processes: int = 1
+                   ) -> list[tuple[list[DemoScore], dict[str, str]]]:
     """Each fold's held-out demos scored by a model fitted on the other folds, with their labels: the groups
-    `agreement` takes. Raises NotEnoughLabels when the labels cannot be split into `folds` (fold_splits)."""
+    `agreement` takes. Raises NotEnoughLabels when the labels cannot be split into `folds` (fold_splits).
+
+    With `processes` above 1 the folds are fitted side by side in spawned processes (`processes_at_once` says how
+    many suit a device), so `fit_and_score` must be picklable; each fold's fit is what it would be here, so the
+    groups are the same."""
     by_name = {d.name: d for d in labeled}
     labels = {d.name: d.label for d in labeled if d.label is not None}
     splits = fold_splits(labels, folds, min_per_level=min_per_level, seed=seed)
-    groups = []
-    for i, (train, test) in enumerate(splits):
-        def fold_progress(fraction: float, message: str, i: int = i) -> None:
-            if progress:
-                progress((i + fraction) / len(splits), f"agreement fold {i + 1} of {len(splits)}: {message}")
+    parts = [([by_name[n] for n in train], [by_name[n] for n in test]) for train, test in splits]
+    done = [0.0] * len(splits)
 
-        scores = fit_and_score([by_name[n] for n in train], [by_name[n] for n in test], fold_progress)
-        groups.append((scores, {n: labels[n] for n in test}))
+    def fold_progress(i: int, fraction: float, message: str) -> None:
+        done[i] = fraction
+        if progress:
+            progress(sum(done) / len(splits), f"agreement fold {i + 1} of {len(splits)}: {message}")
+
+    if processes > 1:
+        scores = run_side_by_side(_fit_fold, [(fit_and_score, train, test) for train, test in parts],
+                                  min(processes, len(parts)), fold_progress, what="label check fold")
+    else:
+        scores = []
+        for i, (train, test) in enumerate(parts):
+            scores.append(fit_and_score(train, test, partial(fold_progress, i)))
+            done[i] = 1.0
     if progress:
         progress(1.0, f"agreement: {len(splits)} folds fitted")
-    return groups
+    return [(fold, {n: labels[n] for n in test}) for fold, (_, test) in zip(scores, splits, strict=True)]

@@ -34,15 +34,16 @@ from server.models import Dataset, Job, JobKind
 from worker.demofile import demo_sort_key
 from worker.l2d.agreement import cross_validate
 from worker.l2d.config import L2DConfig
-from worker.l2d.data import Demo, DemoScore, NotEnoughLabels, ProgressFn, check_labels, load_demos
-from worker.methods import LABEL_FREE, SAVABLE, make_method, obs_keys_of, savable_class, score_each
+from worker.l2d.data import Demo, NotEnoughLabels, ProgressFn, check_labels, load_demos
+from worker.l2d.processes import processes_at_once
+from worker.methods import LABEL_FREE, SAVABLE, FitThenScore, make_method, obs_keys_of, savable_class, score_each
 
 TRAINABLE = SAVABLE + LABEL_FREE  # what a train job may use; the label-free ones save no model
 # The label check (agreement with the user's labels): folds of the labeled demos (Settings.agreement_folds
 # unless the job says), each fitted with one model and this share of the job's contrastive and critic steps,
-# so the check adds folds x FOLD_BUDGET members' training, one fold after another (3 folds, half the steps:
-# a member and a half, about as long again as a default fit whose three members share 2 cores;
-# docs/agreement.md measured 37 % more when the members still trained in rounds of two).
+# so the check adds folds x FOLD_BUDGET members' training (3 folds, half the steps: a member and a half), the
+# folds side by side on a CPU as the members are (docs/agreement.md measured 37 % more when the members still
+# trained in rounds of two and the folds one after another).
 FOLD_BUDGET = 0.5
 
 
@@ -152,20 +153,17 @@ def fold_config(config: L2DConfig) -> L2DConfig:
 
 def _label_check(method_name: str, config: L2DConfig, labeled: list[Demo], folds: int,
                  progress: ProgressFn) -> LabelCheck:
-    """Cross-validate the method on the labeled demos (folds 0: not asked for)."""
+    """Cross-validate the method on the labeled demos (folds 0: not asked for), the folds side by side on a CPU
+    (`processes_at_once`, the rule of the ensemble's members)."""
     if not folds:
         return LabelCheck(note="not asked for (agreement_folds 0)")
-    reduced = fold_config(config)
-
-    def fit_and_score(train: list[Demo], test: list[Demo], fold_progress: ProgressFn) -> list[DemoScore]:
-        model = savable_class(method_name)(reduced)
-        model.fit(train, progress=fold_progress)
-        return model.score(test)
+    from worker.l2d.pipeline import resolve_device
 
     started = time.monotonic()
     try:
-        groups = cross_validate(labeled, fit_and_score, folds=folds, min_per_level=config.min_demos_per_level,
-                                seed=config.seed, progress=progress)
+        groups = cross_validate(labeled, FitThenScore(method_name, fold_config(config)), folds=folds,
+                                min_per_level=config.min_demos_per_level, seed=config.seed, progress=progress,
+                                processes=processes_at_once(folds, resolve_device(config.device)))
     except NotEnoughLabels as exc:
         return LabelCheck(note=f"no cross-validation: {exc}", folds=folds)
     return LabelCheck(groups, folds=folds, seconds=round(time.monotonic() - started, 3))
