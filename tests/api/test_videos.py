@@ -1,5 +1,6 @@
 """Demo videos over the API: made on first view (202 with progress, then 200), streamed with byte ranges, made
-for a whole dataset by an admin, refused with a 422 naming what a file lacks, and deleted with their dataset."""
+for a whole dataset by an admin, refused with a 422 naming what a file lacks, and deleted with their dataset, also
+when it is deleted while its video job still renders."""
 
 from __future__ import annotations
 
@@ -32,8 +33,8 @@ class Env:
 
 
 def _env(tmp_path: Path, database_url: str, **settings) -> Iterator[Env]:  # type: ignore[no-untyped-def]
-    api = start_api(make_settings(tmp_path, database_url, job_heartbeat_seconds=0.1, video_size=32,
-                                  video_workers=1, **settings))
+    api = start_api(make_settings(tmp_path, database_url, **{"job_heartbeat_seconds": 0.1, "video_size": 32,
+                                                             "video_workers": 1, **settings}))
     queue = api.run_jobs_here()
     yield Env(api, queue)
     api.client.close()
@@ -118,6 +119,41 @@ def test_an_admin_renders_a_whole_dataset_and_made_videos_are_skipped(env: Env, 
     deleted = env.api.client.delete(f"/api/v1/datasets/{dataset['id']}", headers=env.api.admin)
     assert deleted.status_code == 204, deleted.text
     assert not env.api.app.state.blobs.keys("videos/")
+
+
+@pytest.fixture
+def slow_heartbeat_env(tmp_path: Path, database_url: str) -> Iterator[Env]:
+    yield from _env(tmp_path, database_url, job_heartbeat_seconds=60)
+
+
+def test_videos_made_after_their_dataset_is_deleted_are_not_kept(slow_heartbeat_env: Env, demo_file: Path,
+                                                                   monkeypatch) -> None:
+    """Cancelled, then deleted, while it renders: the worker hears of the cancel at its next heartbeat (a minute
+    here), so videos finished meanwhile would outlive the dataset's own sweep of its videos."""
+    import worker.video
+
+    env = slow_heartbeat_env
+    dataset = env.api.upload(demo_file)
+    job = env.api.client.post(f"/api/v1/datasets/{dataset['id']}/videos", headers=env.api.admin).json()
+    render = worker.video.render_videos
+    deleted: list[int] = []
+
+    def delete_after_the_first(*args, on_video, **kwargs):  # type: ignore[no-untyped-def]
+        def made(report, path):  # type: ignore[no-untyped-def]
+            on_video(report, path)
+            if not deleted:
+                assert env.api.app.state.blobs.keys("videos/")  # the first video is stored
+                for method, url in (("POST", f"/api/v1/jobs/{job['id']}/cancel"),
+                                    ("DELETE", f"/api/v1/datasets/{dataset['id']}")):
+                    response = env.api.client.request(method, url, headers=env.api.admin)
+                    assert response.status_code in (200, 204), response.text
+                deleted.append(dataset["id"])
+        return render(*args, on_video=made, **kwargs)
+
+    monkeypatch.setattr(worker.video, "render_videos", delete_after_the_first)
+    env.queue.run_pending()
+    assert deleted and env.get(f"/datasets/{dataset['id']}").status_code == 404
+    assert env.api.app.state.blobs.keys("videos/") == []
 
 
 def _unfilmable(path: Path, env_args: dict, *, states: bool) -> Path:

@@ -138,6 +138,20 @@ def _to_make(database: Database, blobs: BlobStore, dataset_id: int, demos: list[
     return dataset, todo, len(names) - len(todo)
 
 
+def store_video(database: Database, blobs: BlobStore, dataset: Dataset, key: str, path: Path) -> None:
+    """Store one made video, unless its dataset was deleted while it rendered (cancelled, then deleted: the
+    worker hears of the cancel only at its next heartbeat). The row is read after the blob is stored, so a
+    deletion either commits first, and the video is taken back here (InputsGone ends the job), or commits after,
+    and its own sweep of the dataset's videos (`server.videos.service.delete_dataset_videos`) lists this one."""
+    blobs.put_file(key, path)  # a move, on a local blob store
+    with database.transaction(write=False) as session:
+        # by the file's hash, as the key is: the same bytes uploaded again are a dataset these videos show
+        alive = session.scalar(select(Dataset.id).where(Dataset.sha256 == dataset.sha256))
+    if alive is None:
+        blobs.delete(key)
+        raise store.InputsGone(f"dataset {dataset.id} was deleted while its videos were made")
+
+
 def run(job: JobContext) -> None:
     from worker.video import VideoReport, render_videos
 
@@ -148,7 +162,7 @@ def run(job: JobContext) -> None:
     made: dict[str, dict[str, Any]] = {}
 
     def keep(report: VideoReport, path: Path) -> None:
-        job.blobs.put_file(video_key(dataset, report.demo, spec), path)  # a move, on a local blob store
+        store_video(job.database, job.blobs, dataset, video_key(dataset, report.demo, spec), path)
         made[report.demo] = report.as_dict()
 
     if todo:
