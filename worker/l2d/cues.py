@@ -100,27 +100,47 @@ def task_cues(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTROL_RATE
     return np.where(np.isfinite(values), values, 0.0)
 
 
-def _fit_weights(z: np.ndarray, rank: np.ndarray, penalty: float,
-                 start: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-    """Non-negative weights of the standardised cues `z` under a pairwise logistic loss that ranks lower `rank`
-    (better) above higher, and how much they lower that (penalised) loss from no weights at all. The fit
-    starts from `start` (default 0.1 each)."""
+def _pairs(rank: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every (better, worse) pair of demos by `rank`, lower ranks better."""
     better, worse = np.nonzero(rank[:, None] < rank[None, :])
-    width = z.shape[1]
-    if not len(better):
-        return np.zeros(width), 0.0
-    gaps = z[better] - z[worse]
+    return better, worse
 
-    def loss(w: np.ndarray) -> tuple[float, np.ndarray]:
-        margin = gaps @ w
-        value = np.mean(np.logaddexp(0.0, -margin)) + penalty * float(w @ w) / width
-        grad = -(gaps * (0.5 * (1 - np.tanh(margin / 2)))[:, None]).mean(axis=0) + 2 * penalty * w / width
+
+def _fit_weights(z: np.ndarray, ranks: np.ndarray, penalty: float,
+                 start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """For each row of `ranks` (one ranking of the demos each), the non-negative weights of the standardised
+    cues `z` under a pairwise logistic loss that ranks lower rank (better) above higher, and how much they lower
+    that (penalised) loss from no weights at all. The fit starts from `start` (default 0.1 each).
+
+    The rankings' losses share no weights, so one L-BFGS-B run over all their weights at once finds each one's
+    minimum (the loss is strictly convex), with a single optimiser's overhead instead of one per ranking: the
+    label check's shufflings cost a fraction of what fitting them one by one did."""
+    count, width = len(ranks), z.shape[1]
+    pairs = [_pairs(rank) for rank in ranks]
+    if not len(pairs[0][0]):  # a permutation keeps the number of pairs: none has any
+        return np.zeros((count, width)), np.zeros(count)
+    gaps = np.stack([z[better] - z[worse] for better, worse in pairs])  # (rankings, pairs, cues)
+
+    def losses(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        margin = np.einsum("rpc,rc->rp", gaps, w)
+        value = np.mean(np.logaddexp(0.0, -margin), axis=1) + penalty * np.sum(w * w, axis=1) / width
+        grad = -np.einsum("rpc,rp->rc", gaps, 0.5 * (1 - np.tanh(margin / 2))) / gaps.shape[1] \
+            + 2 * penalty * w / width
         return value, grad
 
-    found = minimize(loss, np.full(width, 0.1) if start is None else start, jac=True, method="L-BFGS-B",
-                     bounds=[(0.0, None)] * width)
-    weights = np.maximum(found.x, 0.0)
-    return weights, float(np.log(2.0) - loss(weights)[0])
+    def total(flat: np.ndarray) -> tuple[float, np.ndarray]:
+        value, grad = losses(flat.reshape(count, width))
+        return float(value.sum()), grad.ravel()
+
+    first = np.full(width, 0.1) if start is None else start
+    found = minimize(total, np.tile(first, count), jac=True, method="L-BFGS-B", bounds=[(0.0, None)] * (count * width))
+    weights = np.maximum(found.x.reshape(count, width), 0.0)
+    return weights, np.log(2.0) - losses(weights)[0]
+
+
+# Shufflings fitted in one optimisation at most: bounds the stacked pair gaps (e.g. 1000 labelled demos give
+# about 330k pairs, 21 MB of gaps per shuffling) while keeping the per-run overhead small.
+PERMUTATION_BATCH_BYTES = 64 * 2**20
 
 
 @dataclass
@@ -145,12 +165,14 @@ class CueWeights:
         rank = np.array([RANK[label] for label in labels])
         # Each fit is tiny: BLAS threads only wait for each other, 15 times slower here on 2 busy cores.
         with threadpool_limits(limits=1):
-            weights, gain = _fit_weights(z, rank, penalty)
+            (weights,), (gain,) = _fit_weights(z, rank[None, :], penalty)
             if not weights.any():
                 return cls(center, scale, weights, 1.0)
             shuffle = np.random.default_rng(0)  # fixed: the same labels always give the same p-value
-            as_good = sum(_fit_weights(z, shuffle.permutation(rank), penalty, weights)[1] >= gain
-                          for _ in range(permutations))
+            shuffled = np.stack([shuffle.permutation(rank) for _ in range(permutations)])
+            batch = max(1, PERMUTATION_BATCH_BYTES // max(1, len(_pairs(rank)[0]) * z.shape[1] * z.itemsize))
+            as_good = sum(int(np.sum(_fit_weights(z, shuffled[i:i + batch], penalty, weights)[1] >= gain))
+                          for i in range(0, permutations, batch))
         return cls(center, scale, weights, (1 + as_good) / (1 + permutations))
 
     def usable(self, level: float) -> bool:
