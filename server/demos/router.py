@@ -15,6 +15,7 @@ from server.demos.schemas import DemoDetail, DemoOut, DemoPage, Trajectory
 from server.deps import BlobsDep, SettingsDep
 from server.models import Label
 from server.paging import PageDep
+from server.seen_labels import label_view
 
 router = APIRouter(prefix="/datasets/{dataset_id}/demos", tags=["demos"])
 
@@ -35,23 +36,27 @@ def list_demos(
     source: Annotated[str | None, Query(max_length=255)] = None,
     filter_key: Annotated[str | None, Query(max_length=255, description="Only demos in this filter key.")] = None,
 ) -> DemoPage:
-    """A page of the dataset's demos; a labeler of a blind dataset gets no sources and may not filter or sort by
-    source or filter key (403)."""
+    """A page of the dataset's demos; a labeler of a blind dataset gets no sources, may not filter or sort by
+    source or filter key (403), and sees, filters and sorts by their own labels."""
     dataset = get_dataset(session, dataset_id)
     refuse_revealing_query(dataset, principal, source=source, filter_key=filter_key, sort=sort)
+    view = label_view(dataset, principal)
     items, total = service.list_demos(session, dataset_id, offset=page.offset, limit=page.limit, sort=sort,
                                       labels=label or [], unlabeled=unlabeled, source=source,
-                                      filter_key=filter_key)
-    blind = is_blind(dataset, principal)
-    return page.answer(DemoPage, [DemoOut.shown(d, blind) for d in items], total)
+                                      filter_key=filter_key, shown_label=view.column)
+    blind, shown = is_blind(dataset, principal), view.labels_of(session, items)
+    return page.answer(DemoPage, [DemoOut.shown(d, blind, shown[d.id]) for d in items], total)
 
 
 @router.get("/{demo}", response_model=DemoDetail)
 def get_demo(dataset_id: Id, demo: str, session: SessionDep, principal: PrincipalDep) -> DemoDetail:
-    """One demo with its filter keys; for a labeler of a blind dataset, with neither source nor filter keys."""
+    """One demo with its filter keys; for a labeler of a blind dataset, with neither source nor filter keys, and
+    their own label."""
     row = service.get_demo(session, dataset_id, demo)
-    blind = is_blind(get_dataset(session, dataset_id), principal)
-    return DemoDetail.model_validate({**DemoOut.shown(row, blind).model_dump(),
+    dataset = get_dataset(session, dataset_id)
+    blind = is_blind(dataset, principal)
+    shown = label_view(dataset, principal).label_of(session, row)
+    return DemoDetail.model_validate({**DemoOut.shown(row, blind, shown).model_dump(),
                                       "filter_keys": [] if blind else service.demo_filter_keys(session, row)})
 
 

@@ -16,15 +16,17 @@ class DemoOut(BaseModel):
     name: str
     length: int = Field(description="Number of time steps (actions).")
     source: str | None = Field(description="The `*_operator_N` filter key the demo is in, if any.")
-    label: Label | None
+    label: Label | None = Field(description="The latest label anyone gave; for a labeler of a blind dataset, "
+                                            "their own.")
     obs: dict[str, ArrayShape]
     action: ArrayShape
 
     @classmethod
-    def shown(cls, demo: Any, blind: bool) -> DemoOut:
-        """The demo as the caller may see it: without its source when they label blind (`server.datasets.blind`)."""
+    def shown(cls, demo: Any, blind: bool, label: Label | None) -> DemoOut:
+        """The demo as the caller may see it: without its source when they label blind (`server.datasets.blind`),
+        with the label they are shown (`server.seen_labels`: a blind labeler's own)."""
         out = cls.model_validate(demo)
-        return out.model_copy(update={"source": None}) if blind else out
+        return out.model_copy(update={"label": label, **({"source": None} if blind else {})})
 
 
 class DemoDetail(DemoOut):

@@ -15,11 +15,15 @@ from server.blobstore import BlobStore
 from server.datasets.service import get_dataset
 from server.errors import NotFound, PayloadTooLarge, Unprocessable
 from server.models import Dataset, FilterKey, FilterKeyDemo, IndexedDemo, Label
+from server.seen_labels import ShownLabel
 from worker.demofile import DemoFile
 
 SORT_KEYS = ("name", "length", "label", "source")
-# Labels sort best first; unlabeled demos come last either way.
-_LABEL_RANK = case({Label.good.value: 0, Label.okay.value: 1, Label.bad.value: 2}, value=IndexedDemo.label, else_=3)
+
+
+def _label_rank(label: ShownLabel) -> ColumnElement[int]:
+    """Labels sort best first; unlabeled demos come last either way."""
+    return case({Label.good.value: 0, Label.okay.value: 1, Label.bad.value: 2}, value=label, else_=3)
 
 
 def get_demo(session: Session, dataset_id: int, name: str) -> IndexedDemo:
@@ -40,20 +44,22 @@ def filter_key_id(session: Session, dataset: Dataset, name: str) -> int:
 
 
 def demo_filters(session: Session, dataset: Dataset, *, labels: list[Label], unlabeled: bool | None,
-                 source: str | None, filter_key: str | None) -> list[ColumnElement[bool]]:
+                 source: str | None, filter_key: str | None, shown_label: ShownLabel = IndexedDemo.label
+                 ) -> list[ColumnElement[bool]]:
     """The WHERE conditions of a demo listing's filters (every list of demos filters the same way).
 
     `labels` and `unlabeled=true` add up (good or unlabeled); `unlabeled=false` alone means labeled only.
+    `shown_label` is the label the caller is shown (`server.seen_labels`: a blind labeler's own).
     """
     conditions: list[ColumnElement[bool]] = [IndexedDemo.dataset_id == dataset.id]
     if labels and unlabeled:
-        conditions.append(IndexedDemo.label.in_(labels) | IndexedDemo.label.is_(None))
+        conditions.append(shown_label.in_(labels) | shown_label.is_(None))
     elif labels:
-        conditions.append(IndexedDemo.label.in_(labels))
+        conditions.append(shown_label.in_(labels))
     elif unlabeled is True:
-        conditions.append(IndexedDemo.label.is_(None))
+        conditions.append(shown_label.is_(None))
     elif unlabeled is False:
-        conditions.append(IndexedDemo.label.is_not(None))
+        conditions.append(shown_label.is_not(None))
     if source is not None:
         conditions.append(IndexedDemo.source == source)
     if filter_key is not None:
@@ -74,19 +80,21 @@ def list_demos(
     unlabeled: bool | None,
     source: str | None,
     filter_key: str | None,
+    shown_label: ShownLabel = IndexedDemo.label,
 ) -> tuple[list[IndexedDemo], int]:
-    """One page of demos and the number matching the filters (`demo_filters`)."""
+    """One page of demos and the number matching the filters (`demo_filters`); `shown_label` is the label the
+    caller is shown, which the label filters and sort read."""
     dataset = get_dataset(session, dataset_id)
     query = select(IndexedDemo).where(*demo_filters(session, dataset, labels=labels, unlabeled=unlabeled, source=source,
-                                             filter_key=filter_key))
+                                                    filter_key=filter_key, shown_label=shown_label))
     total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
     descending = sort.startswith("-")
     key = sort.lstrip("-")
-    column: Any = {"name": IndexedDemo.number, "length": IndexedDemo.length, "label": _LABEL_RANK,
+    column: Any = {"name": IndexedDemo.number, "length": IndexedDemo.length, "label": _label_rank(shown_label),
                    "source": IndexedDemo.source}[key]
     order: list[UnaryExpression[Any]] = []
     if key == "label":  # unlabeled last in both directions
-        order.append((IndexedDemo.label.is_(None)).asc())
+        order.append((shown_label.is_(None)).asc())
     if key == "source":
         order.append((IndexedDemo.source.is_(None)).asc())
     order.append(column.desc() if descending else column.asc())

@@ -32,6 +32,7 @@ from server.jobs.schemas import (
 )
 from server.models import JobKind, JobStatus
 from server.paging import PageDep
+from server.seen_labels import label_view
 from worker.l2d.config import L2DConfig, limits_json
 from worker.methods import LABEL_FREE
 
@@ -145,11 +146,14 @@ def get_ranking(
                                                                   "fraction_good, name (numeric) or length; "
                                                                   "'-' in front for descending.")] = "rank",
 ) -> RankingPage:
-    """The job's ranked demos: score, share of good segments, predicted label, rank."""
+    """The job's ranked demos: score, share of good segments, predicted label, rank, and the label people gave
+    (a labeler of a blind dataset: their own)."""
     job, rows, total = service.ranking(session, job_id, offset=page.offset, limit=page.limit, sort=sort)
-    blind = is_blind(get_dataset(session, service.ranked_dataset_id(job)), principal)  # server.datasets.blind
+    dataset = get_dataset(session, service.ranked_dataset_id(job))
+    blind = is_blind(dataset, principal)  # server.datasets.blind
+    shown = label_view(dataset, principal).labels_of(session, (d for _, d in rows))  # server.seen_labels
     items = [RankedDemoOut(rank=r.rank, demo=d.name, score=r.score, fraction_good=r.fraction_good,
-                           predicted_label=r.label, label=d.label, source=None if blind else d.source,
+                           predicted_label=r.label, label=shown[d.id], source=None if blind else d.source,
                            length=d.length)
              for r, d in rows]
     metrics = job.metrics or {}

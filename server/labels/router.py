@@ -3,8 +3,10 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Query
+from sqlalchemy.orm import Session
 
 from server.auth.deps import AdminDep, PrincipalDep
+from server.auth.service import Principal
 from server.bounds import MAX_PAGE, Id
 from server.datasets.blind import is_blind, origin_shown
 from server.datasets.service import get_dataset
@@ -33,6 +35,7 @@ from server.labels.schemas import (
     UndoOut,
 )
 from server.models import IndexedDemo, LabelEvent
+from server.seen_labels import label_view
 
 router = APIRouter(prefix="/datasets/{dataset_id}", tags=["labels"])
 
@@ -56,15 +59,21 @@ def clear_label(dataset_id: Id, demo: str, session: SessionDep, principal: Princ
 @router.get("/demos/{demo}/labels", response_model=list[LabelEventOut])
 def label_history(dataset_id: Id, demo: str, session: SessionDep, principal: PrincipalDep) -> list[LabelEventOut]:
     """Every labeling act on the demo, oldest first; the last one is the current label. A labeler of a blind
-    dataset reads an imported label's origin as `mask`, without the filter key."""
+    dataset reads only their own acts (another's label would be copied), an imported label's origin as `mask`."""
     events = [LabelEventOut.model_validate(e) for e in service.history(session, dataset_id, demo)]
     blind = is_blind(get_dataset(session, dataset_id), principal)
-    return [e.model_copy(update={"origin": origin_shown(e.origin, blind)}) for e in events]
+    return [e.model_copy(update={"origin": origin_shown(e.origin, blind)}) for e in events
+            if not blind or e.labeler == principal.name]
 
 
 @router.get("/label-counts", response_model=LabelCounts)
-def label_counts(dataset_id: Id, session: SessionDep, _: PrincipalDep) -> LabelCounts:
-    return LabelCounts(**service.counts(session, dataset_id))
+def label_counts(dataset_id: Id, session: SessionDep, principal: PrincipalDep) -> LabelCounts:
+    """Demos per label; for a labeler of a blind dataset, per label of their own."""
+    return LabelCounts(**_counts(session, dataset_id, principal))
+
+
+def _counts(session: Session, dataset_id: int, principal: Principal) -> dict[str, int]:
+    return label_view(get_dataset(session, dataset_id), principal).counts(session)
 
 
 @router.post("/label-imports", response_model=LabelImportOut)
@@ -73,7 +82,7 @@ def import_labels(dataset_id: Id, body: LabelImport, session: SessionDep, princi
     result = service.import_from_masks(session, dataset_id, body.mapping, body.filter_key, body.clear_others,
                                        principal)
     return LabelImportOut(labeled=result.labeled, unchanged=result.unchanged, cleared=result.cleared,
-                          counts=LabelCounts(**service.counts(session, dataset_id)))
+                          counts=LabelCounts(**_counts(session, dataset_id, principal)))
 
 
 @router.post("/label-batches", response_model=LabelBatchOut,
@@ -82,19 +91,22 @@ def label_batch(dataset_id: Id, body: LabelBatch, session: SessionDep, principal
     """Give many demos one label in one act, all or none (the page's multi-select); one undo takes it back."""
     action, demos = service.set_labels(session, dataset_id, body.demos, body.label, principal)
     return LabelBatchOut(action_id=action.id, label=body.label, demos=[d.name for d in demos],
-                         counts=LabelCounts(**service.counts(session, dataset_id)))
+                         counts=LabelCounts(**_counts(session, dataset_id, principal)))
 
 
 @router.post("/label-undo", response_model=UndoOut,
              responses={409: {"description": "Nothing of the caller's is left to undo."}})
 def undo_label(dataset_id: Id, session: SessionDep, principal: PrincipalDep) -> UndoOut:
     """Take back the caller's latest label act on this dataset (one label, a batch or an import): each demo gets
-    back the label it had before, unless someone else has labeled it since. Again undoes the act before."""
+    back the label it had before, unless someone else has labeled it since. Again undoes the act before. A labeler
+    of a blind dataset is told the labels of their own the demos have again."""
     result = service.undo_last(session, dataset_id, principal)
+    view = label_view(get_dataset(session, dataset_id), principal)
+    shown = view.labels_of(session, (d for d, _ in result.restored)) if view.labeler else {}
     return UndoOut(action_id=result.action.id, undid=result.undone.id, undid_kind=result.undone.kind,
-                   restored=[RestoredLabel(demo=d.name, label=label) for d, label in result.restored],
+                   restored=[RestoredLabel(demo=d.name, label=shown.get(d.id, label)) for d, label in result.restored],
                    kept=[KeptLabel(demo=demo, labeler=labeler) for demo, labeler in result.kept],
-                   counts=LabelCounts(**service.counts(session, dataset_id)))
+                   counts=LabelCounts(**view.counts(session)))
 
 
 def _settings(blind: bool, consensus: str) -> LabelingSettings:

@@ -1,4 +1,4 @@
-"""Setting, clearing, importing and counting labels.
+"""Setting, clearing, importing and undoing labels (`server.seen_labels` counts them as each caller sees them).
 
 Each change locks the demo's row (SELECT ... FOR UPDATE on PostgreSQL; SQLite writers are serialised by
 BEGIN IMMEDIATE) before it appends its history row and updates the demo's current label, so concurrent
@@ -15,7 +15,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, aliased
 
 from server.auth.service import Principal
-from server.datasets.service import default_mapping, get_dataset, label_counts_of
+from server.datasets.service import default_mapping, get_dataset
 from server.demos.service import filter_key_id, get_demo
 from server.errors import Conflict, Unprocessable
 from server.labeler_labels import UNDO_ORIGIN, standing_acts
@@ -57,11 +57,6 @@ def set_label(session: Session, dataset_id: int, demo_name: str, label: Label | 
 def history(session: Session, dataset_id: int, demo_name: str) -> list[LabelEvent]:
     demo = get_demo(session, dataset_id, demo_name)
     return list(session.scalars(select(LabelEvent).where(LabelEvent.demo_id == demo.id).order_by(LabelEvent.id)))
-
-
-def counts(session: Session, dataset_id: int) -> dict[str, int]:
-    get_dataset(session, dataset_id)
-    return label_counts_of(session, [dataset_id])[dataset_id]
 
 
 @dataclass

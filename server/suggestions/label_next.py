@@ -7,7 +7,8 @@ the job stored: the mean critic score of each demo's segments against the neares
 (`metrics.segment_scale`), as a share of the ranking's score range; a demo on a boundary is the model's coin
 toss. A ranking without GMM boundaries (a preference model, a label-free method) has its demos ranked nearest to
 the ranking's cut (`metrics.default_top_k`) first. Jobs store no per-member scores of an ensemble, only their
-mean, so the members' disagreement cannot be read back and is not used.
+mean, so the members' disagreement cannot be read back and is not used. "Unlabeled" is as the caller sees it
+(`server.seen_labels`): a labeler of a blind dataset is suggested the demos they have not labeled.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from server.datasets.service import get_dataset
 from server.db import Database
 from server.errors import Unprocessable
 from server.models import IndexedDemo, Job, JobKind, JobStatus, RankedDemo, RankedSegment
+from server.seen_labels import LabelView
 from server.suggestions.service import Filters, suggested_order
 from worker.demofile import demo_sort_key
 
@@ -57,10 +59,10 @@ def latest_ranking(session: Session, dataset_id: int) -> Job | None:
         .order_by(Job.finished_at.desc(), Job.id.desc()).limit(1)).first()
 
 
-def _from_ranking(session: Session, job: Job, dataset_id: int, limit: int) -> Suggestions:
+def _from_ranking(session: Session, job: Job, view: LabelView, limit: int) -> Suggestions:
     rows = session.execute(select(IndexedDemo.name, RankedDemo.rank, RankedDemo.demo_id)
                            .join(IndexedDemo, IndexedDemo.id == RankedDemo.demo_id)
-                           .where(RankedDemo.job_id == job.id, IndexedDemo.label.is_(None))).all()
+                           .where(RankedDemo.job_id == job.id, view.column.is_(None))).all()
     metrics = job.metrics or {}
     scale = metrics.get("segment_scale") or {}
     edges = [float(b["at"]) for b in scale.get("boundaries", [])]
@@ -87,23 +89,24 @@ def _from_ranking(session: Session, job: Job, dataset_id: int, limit: int) -> Su
     return Suggestions("ranking", job.id, job.method, note, len(rows), scored[:limit])
 
 
-def label_next(database: Database, blobs: BlobStore, dataset_id: int, *, limit: int, method: str,
+def label_next(database: Database, blobs: BlobStore, dataset_id: int, view: LabelView, *, limit: int, method: str,
                max_values: int) -> Suggestions:
-    """The next demos to label, best first (see the module's docstring)."""
+    """The next demos to label, best first (see the module's docstring), for a caller who sees the labels of
+    `view`."""
     with database.transaction(write=False) as session:
         get_dataset(session, dataset_id)
         job = latest_ranking(session, dataset_id)
         if job is not None:
-            found = _from_ranking(session, job, dataset_id, limit)
+            found = _from_ranking(session, job, view, limit)
             if found.items:
                 return found
-    filters = Filters(labels=[], unlabeled=True, source=None, filter_key=None)
+    filters = Filters(labels=[], unlabeled=True, source=None, filter_key=None, shown_label=view.column)
     try:
         rows, total = suggested_order(database, blobs, dataset_id, method, filters, offset=0, limit=limit,
                                       max_values=max_values)
     except Unprocessable as exc:  # the file lacks what the method reads: the dataset's own order
         with database.transaction(write=False) as session:
-            query = select(IndexedDemo.name).where(IndexedDemo.dataset_id == dataset_id, IndexedDemo.label.is_(None))
+            query = select(IndexedDemo.name).where(IndexedDemo.dataset_id == dataset_id, view.column.is_(None))
             names = list(session.scalars(query.order_by(IndexedDemo.number).limit(limit)))
             total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
         return Suggestions("dataset order", None, None, f"no label-free order ({exc}); the unlabeled demos in the "

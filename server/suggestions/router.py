@@ -13,6 +13,7 @@ from server.demos.schemas import DemoOut
 from server.deps import BlobsDep, SettingsDep
 from server.models import Label
 from server.paging import PageDep
+from server.seen_labels import label_view
 from server.suggestions import service
 from server.suggestions.label_next import label_next
 from server.suggestions.schemas import LabelNext, LabelNextItem, SuggestedDemoOut, SuggestedOrderPage, SuggestMethod
@@ -27,14 +28,17 @@ def get_label_next(
     database: DatabaseDep,
     blobs: BlobsDep,
     settings: SettingsDep,
-    _: PrincipalDep,
+    principal: PrincipalDep,
     limit: Annotated[int, Query(ge=1, le=MAX_PAGE, description="How many suggestions.")] = 20,
     method: Annotated[SuggestMethod, Query(description="The label-free order used before any job has ranked "
                                                        "the dataset.")] = "sparc",
 ) -> LabelNext:
     """The unlabeled demos to label next, so each label teaches the most: before any ranking, a label-free order;
-    after a train or score job, the demos its model is least sure of (nearest a GMM boundary)."""
-    found = label_next(database, blobs, dataset_id, limit=limit, method=method,
+    after a train or score job, the demos its model is least sure of (nearest a GMM boundary). A labeler of a
+    blind dataset is suggested the demos they have not labeled."""
+    with database.transaction(write=False) as session:
+        view = label_view(get_dataset(session, dataset_id), principal)
+    found = label_next(database, blobs, dataset_id, view, limit=limit, method=method,
                        max_values=settings.max_suggested_order_values)
     return LabelNext(dataset_id=dataset_id, basis=found.basis, job_id=found.job_id,  # type: ignore[arg-type]
                      method=found.method, note=found.note, unlabeled=found.unlabeled,
@@ -63,12 +67,16 @@ def get_suggested_order(
     listing's filters. The first request computes the order from the stored file (in a worker thread, so the
     server keeps answering) and keeps it; later pages and filters read it back."""
     with database.transaction(write=False) as session:
-        blind = is_blind(get_dataset(session, dataset_id), principal)
-        refuse_revealing_query(get_dataset(session, dataset_id), principal, source=source, filter_key=filter_key)
-    filters = service.Filters(labels=label or [], unlabeled=unlabeled, source=source, filter_key=filter_key)
+        dataset = get_dataset(session, dataset_id)
+        blind, view = is_blind(dataset, principal), label_view(dataset, principal)
+        refuse_revealing_query(dataset, principal, source=source, filter_key=filter_key)
+    filters = service.Filters(labels=label or [], unlabeled=unlabeled, source=source, filter_key=filter_key,
+                              shown_label=view.column)
     rows, total = service.suggested_order(database, blobs, dataset_id, method, filters, offset=page.offset,
                                           limit=page.limit, max_values=settings.max_suggested_order_values)
-    items = [SuggestedDemoOut.model_validate({**DemoOut.shown(d, blind).model_dump(), "rank": s.rank,
+    with database.transaction(write=False) as session:
+        shown = view.labels_of(session, (d for _, d in rows))
+    items = [SuggestedDemoOut.model_validate({**DemoOut.shown(d, blind, shown[d.id]).model_dump(), "rank": s.rank,
                                               "score": s.score, "problem": s.problem}) for s, d in rows]
     return page.answer(SuggestedOrderPage, items, total, dataset_id=dataset_id, method=method,
                        description=DESCRIPTIONS[method])

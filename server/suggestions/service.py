@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from sqlalchemy import exists, func, insert, select
 from sqlalchemy.exc import IntegrityError
@@ -22,6 +22,7 @@ from server.db import Database
 from server.demos.service import demo_filters
 from server.errors import PayloadTooLarge, Unprocessable
 from server.models import IndexedDemo, Label, SuggestedScore
+from server.seen_labels import ShownLabel
 from worker.methods import make_method, obs_keys_of
 from worker.suggested_order import suggest_order
 
@@ -43,6 +44,9 @@ class Filters:
     unlabeled: bool | None
     source: str | None
     filter_key: str | None
+    # the label the caller is shown (`server.seen_labels`); a factory, since a column attribute as a class
+    # attribute would be a descriptor of this class
+    shown_label: ShownLabel = field(default_factory=lambda: IndexedDemo.label)
 
 
 @dataclass(frozen=True)
@@ -64,7 +68,8 @@ def _page(session: Session, dataset_id: int, method: str, filters: Filters, offs
     """One page of the order, best first, with the listing's filters; None while it is not computed."""
     dataset = get_dataset(session, dataset_id)  # 404 first
     conditions = demo_filters(session, dataset, labels=filters.labels, unlabeled=filters.unlabeled,
-                              source=filters.source, filter_key=filters.filter_key)  # 422 on a bad filter key
+                              source=filters.source, filter_key=filters.filter_key,
+                              shown_label=filters.shown_label)  # 422 on a bad filter key
     if not _is_computed(session, dataset_id, method):
         return None
     query = (select(SuggestedScore, IndexedDemo).join(IndexedDemo, IndexedDemo.id == SuggestedScore.demo_id)

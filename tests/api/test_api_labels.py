@@ -1,4 +1,5 @@
-"""Labels over HTTP: set, clear, history with labeler and time, counts, import from masks, concurrency."""
+"""Labels over HTTP: set, clear, history with labeler and time, counts, import from masks, concurrency. Read back
+as an admin, who sees every labeler's acts (a labeler of a blind dataset sees only their own: test_blind_mode)."""
 
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ def _url(dataset: dict, demo: str = "demo_4") -> str:
 
 
 def _counts(api: Api, dataset: dict) -> dict:
-    response = api.client.get(f"/api/v1/datasets/{dataset['id']}/label-counts", headers=api.labeler)
+    response = api.client.get(f"/api/v1/datasets/{dataset['id']}/label-counts", headers=api.admin)
     assert response.status_code == 200
     return response.json()
 
@@ -49,15 +50,15 @@ def test_put_records_labeler_and_time_and_keeps_history(api: Api, dataset) -> No
     api.client.put(f"{_url(dataset)}/label", json={"label": "bad"}, headers=api.labeler)
     api.client.put(f"{_url(dataset)}/label", json={"label": None}, headers=api.labeler)  # null clears too
 
-    history = api.client.get(f"{_url(dataset)}/labels", headers=api.labeler).json()
+    history = api.client.get(f"{_url(dataset)}/labels", headers=api.admin).json()
     assert [(e["label"], e["labeler"]) for e in history] == [
         ("okay", "lena"), ("good", "root"), (None, "lena"), ("bad", "lena"), (None, "lena")]
     assert history[0]["id"] == body["event"]["id"]
     times = [datetime.fromisoformat(e["created_at"]) for e in history]
     assert times == sorted(times)
-    assert api.client.get(_url(dataset), headers=api.labeler).json()["label"] is None
+    assert api.client.get(_url(dataset), headers=api.admin).json()["label"] is None
     # Other demos untouched.
-    assert api.client.get(f"{_url(dataset, 'demo_5')}/labels", headers=api.labeler).json() == []
+    assert api.client.get(f"{_url(dataset, 'demo_5')}/labels", headers=api.admin).json() == []
 
 
 def test_history_keeps_the_name_of_a_deleted_token(api: Api, dataset) -> None:
@@ -66,7 +67,7 @@ def test_history_keeps_the_name_of_a_deleted_token(api: Api, dataset) -> None:
     token_id = next(t["id"] for t in api.client.get("/api/v1/tokens", headers=api.admin).json()
                     if t["name"] == "temp")
     assert api.client.delete(f"/api/v1/tokens/{token_id}", headers=api.admin).status_code == 204
-    history = api.client.get(f"{_url(dataset)}/labels", headers=api.labeler).json()
+    history = api.client.get(f"{_url(dataset)}/labels", headers=api.admin).json()
     assert [(e["label"], e["labeler"]) for e in history] == [("good", "temp")]
 
 
@@ -95,7 +96,7 @@ def test_import_from_masks_with_the_default_mapping(api: Api, dataset) -> None:
     # Importing again changes nothing and adds no history.
     again = api.client.post(url, json={}, headers=api.admin).json()
     assert (again["labeled"], again["unchanged"]) == (0, 12)
-    assert len(api.client.get(f"{_url(dataset, 'demo_9')}/labels", headers=api.labeler).json()) == 1
+    assert len(api.client.get(f"{_url(dataset, 'demo_9')}/labels", headers=api.admin).json()) == 1
 
 
 def test_the_default_import_reads_good_and_bad_keys_as_the_cli_does(api: Api, demo_file: Path,
@@ -116,7 +117,7 @@ def test_the_default_import_reads_good_and_bad_keys_as_the_cli_does(api: Api, de
     with DemoFile(plain) as f:
         cli = labels_from_masks(f.masks)
     demos = api.client.get(f"/api/v1/datasets/{dataset['id']}/demos", params={"limit": 100},
-                           headers=api.labeler).json()["items"]
+                           headers=api.admin).json()["items"]
     assert {d["name"]: d["label"] for d in demos} == cli
 
     bare = tmp_path / "no_quality_keys.hdf5"
@@ -141,7 +142,7 @@ def test_import_sets_up_a_known_unknown_split(api: Api, dataset) -> None:
     assert (body["labeled"], body["unchanged"], body["cleared"]) == (0, 6, 6)
     assert body["counts"] == {"good": 2, "okay": 2, "bad": 2, "unlabeled": 6, "total": 12}
     demos = api.client.get(f"/api/v1/datasets/{dataset['id']}/demos", params={"unlabeled": "false"},
-                           headers=api.labeler).json()["items"]
+                           headers=api.admin).json()["items"]
     assert [(d["name"], d["label"]) for d in demos] == [
         ("demo_0", "good"), ("demo_2", "good"), ("demo_4", "okay"), ("demo_6", "okay"),
         ("demo_8", "bad"), ("demo_10", "bad")]
@@ -156,7 +157,7 @@ def test_import_with_a_custom_mapping(api: Api, dataset) -> None:
     assert response.status_code == 200, response.text
     assert response.json()["counts"] == {"good": 0, "okay": 2, "bad": 2, "unlabeled": 8, "total": 12}
     names = api.client.get(f"/api/v1/datasets/{dataset['id']}/demos", params={"label": "bad"},
-                           headers=api.labeler).json()["items"]
+                           headers=api.admin).json()["items"]
     assert [d["name"] for d in names] == ["demo_4", "demo_5"]
 
 
@@ -184,7 +185,7 @@ def test_two_labelers_on_one_demo_keep_a_consistent_history(api: Api, dataset) -
         futures = {name: pool.submit(label_many, name) for name in plan}
         ids = {name: future.result(timeout=120) for name, future in futures.items()}
 
-    history = api.client.get(f"{_url(dataset, 'demo_7')}/labels", headers=api.labeler).json()
+    history = api.client.get(f"{_url(dataset, 'demo_7')}/labels", headers=api.admin).json()
     assert len(history) == 4 * rounds
     event_ids = [e["id"] for e in history]
     assert event_ids == sorted(event_ids) and len(set(event_ids)) == len(event_ids)
@@ -194,7 +195,7 @@ def test_two_labelers_on_one_demo_keep_a_consistent_history(api: Api, dataset) -
         mine = [e for e in history if e["labeler"] == name]
         assert [e["label"] for e in mine] == values
         assert [e["id"] for e in mine] == ids[name]
-    current = api.client.get(_url(dataset, "demo_7"), headers=api.labeler).json()["label"]
+    current = api.client.get(_url(dataset, "demo_7"), headers=api.admin).json()["label"]
     assert current == history[-1]["label"]
     counts = _counts(api, dataset)
     assert counts["total"] == 12

@@ -1,5 +1,6 @@
 """Blind labeling: a labeler of a blind dataset (the default) is sent no source, operator or filter key, in any
-answer, and may not filter or sort by them; an admin sees everything and switches it per dataset."""
+answer, and may not filter or sort by them; they are shown only their own labels (lists, filters, sorts, counts,
+history, undo, the suggestions); an admin sees everything and switches it per dataset."""
 
 from __future__ import annotations
 
@@ -48,9 +49,10 @@ def test_a_labeler_of_a_new_dataset_is_sent_no_source_or_filter_key(api: Api, da
     assert shown["blind_labeling"] is True and shown["hidden"] is True
     assert shown["sources"] == [] and shown["filter_keys"] == [] and shown["default_label_mapping"] == {}
     assert answers[3]["filter_keys"] == [] and answers[3]["source"] is None
-    assert answers[4][0]["origin"] == "mask" and answers[4][0]["label"] == "bad"
-    # The rest of the answers is intact: names, lengths, labels.
-    assert answers[3]["name"] == "demo_10" and answers[3]["length"] == 50 and answers[3]["label"] == "bad"
+    # The imported labels are the admin's: the labeler is shown none of them (only their own), nor their acts.
+    assert answers[3]["label"] is None and answers[4] == []
+    # The rest of the answers is intact: names, lengths.
+    assert answers[3]["name"] == "demo_10" and answers[3]["length"] == 50
     assert shown["num_demos"] == 12 and shown["label_counts"]["bad"] == 4
 
     # The admin sees all of it on the same dataset.
@@ -60,6 +62,76 @@ def test_a_labeler_of_a_new_dataset_is_sent_no_source_or_filter_key(api: Api, da
     admin_set = _get(api, f"/datasets/{ds}", api.admin)
     assert admin_set["hidden"] is False and "better_operator_1" in admin_set["sources"]
     assert _get(api, f"/datasets/{ds}/demos/demo_10/labels", api.admin)[0]["origin"] == "mask:worse"
+
+
+def _names(api: Api, ds: int, headers: dict, path: str = "demos", **params) -> list[str]:  # type: ignore[no-untyped-def]
+    return [d["name"] for d in _get(api, f"/datasets/{ds}/{path}", headers, limit=100, **params)["items"]]
+
+
+def _label(api: Api, ds: int, demo: str, label: str | None, headers: dict) -> None:
+    response = api.client.put(f"/api/v1/datasets/{ds}/demos/{demo}/label", json={"label": label}, headers=headers)
+    assert response.status_code == 200, response.text
+
+
+def test_a_blind_labeler_is_shown_only_their_own_labels(api: Api, dataset) -> None:
+    ds = dataset["id"]
+    alice = api.token("alice", "labeler")
+    _label(api, ds, "demo_0", "good", api.admin)
+    _label(api, ds, "demo_1", "bad", alice)
+    _label(api, ds, "demo_0", "bad", api.labeler)  # lena's: the latest label of demo_0
+    _label(api, ds, "demo_2", "okay", api.labeler)
+    _label(api, ds, "demo_3", "good", api.labeler)
+    _label(api, ds, "demo_3", None, api.labeler)  # lena took hers back; alice then labels it
+    _label(api, ds, "demo_3", "okay", alice)
+
+    lena = {d["name"]: d["label"] for d in _get(api, f"/datasets/{ds}/demos", api.labeler, limit=100)["items"]}
+    assert {n: v for n, v in lena.items() if v} == {"demo_0": "bad", "demo_2": "okay"}
+    assert _get(api, f"/datasets/{ds}/demos/demo_1", api.labeler)["label"] is None
+    assert _names(api, ds, api.labeler, label="okay") == ["demo_2"]
+    assert _names(api, ds, api.labeler, label="good") == []
+    assert len(_names(api, ds, api.labeler, unlabeled="true")) == 10 and "demo_1" in _names(
+        api, ds, api.labeler, unlabeled="true")
+    assert _names(api, ds, api.labeler, sort="label")[:2] == ["demo_2", "demo_0"]  # okay, bad, then unlabeled
+    assert sorted(_names(api, ds, api.labeler, "suggested-order", unlabeled="false")) == ["demo_0", "demo_2"]
+    order = _get(api, f"/datasets/{ds}/suggested-order", api.labeler, limit=100)["items"]
+    assert {d["name"]: d["label"] for d in order} == lena
+    counts = {"good": 0, "okay": 1, "bad": 1, "unlabeled": 10, "total": 12}
+    assert _get(api, f"/datasets/{ds}/label-counts", api.labeler) == counts
+    history = _get(api, f"/datasets/{ds}/demos/demo_0/labels", api.labeler)
+    assert [(e["label"], e["labeler"]) for e in history] == [("bad", "lena")]
+    suggested = {i["demo"] for i in _get(api, f"/datasets/{ds}/label-next", api.labeler, limit=100)["items"]}
+    assert suggested == set(lena) - {"demo_0", "demo_2"}
+
+    # The admin sees the latest label anyone gave, and every act.
+    admin = {d["name"]: d["label"] for d in _get(api, f"/datasets/{ds}/demos", api.admin, limit=100)["items"]}
+    assert {n: v for n, v in admin.items() if v} == {"demo_0": "bad", "demo_1": "bad", "demo_2": "okay",
+                                                     "demo_3": "okay"}
+    assert _get(api, f"/datasets/{ds}/label-counts", api.admin) == {"good": 0, "okay": 2, "bad": 2, "unlabeled": 8,
+                                                                   "total": 12}
+    assert len(_get(api, f"/datasets/{ds}/demos/demo_0/labels", api.admin)) == 2
+    assert _names(api, ds, api.admin, label="bad") == ["demo_0", "demo_1"]
+
+    # Undo: demo_0 is the admin's good again, which lena is not shown; her counts lose the undone label.
+    batch = api.client.post(f"/api/v1/datasets/{ds}/label-batches", json={"demos": ["demo_0", "demo_1"],
+                                                                          "label": "okay"}, headers=api.labeler)
+    assert batch.status_code == 200 and batch.json()["counts"] == counts | {"okay": 3, "bad": 0, "unlabeled": 9}
+    undone = [api.client.post(f"/api/v1/datasets/{ds}/label-undo", headers=api.labeler).json() for _ in range(5)]
+    # the batch (demo_1 is alice's bad again), demo_3's clear and good (alice labeled it since: kept), demo_2's
+    # okay, and demo_0's bad: the admin's good again
+    assert [u["restored"] for u in undone] == [[{"demo": "demo_0", "label": "bad"}, {"demo": "demo_1", "label": None}],
+                                              [], [], [{"demo": "demo_2", "label": None}],
+                                              [{"demo": "demo_0", "label": None}]]
+    assert [len(u["kept"]) for u in undone] == [0, 1, 1, 0, 0]
+    undone = undone[-1]
+    assert undone["counts"] == counts | {"okay": 0, "bad": 0, "unlabeled": 12}
+    assert _get(api, f"/datasets/{ds}/demos/demo_0", api.admin)["label"] == "good"
+
+    # Not blind: the labeler sees the latest label anyone gave, as the admin does.
+    assert api.client.put(f"/api/v1/datasets/{ds}/labeling-settings", json={"blind_labeling": False},
+                          headers=api.admin).status_code == 200
+    assert _get(api, f"/datasets/{ds}/demos/demo_0", api.labeler)["label"] == "good"
+    assert _get(api, f"/datasets/{ds}/label-counts", api.labeler) == _get(api, f"/datasets/{ds}/label-counts",
+                                                                          api.admin)
 
 
 @pytest.mark.parametrize("params", [{"source": "better_operator_1"}, {"filter_key": "better"},

@@ -1,5 +1,6 @@
 """'Label next': before any ranking, the unlabeled demos in the label-free order; after a train job, the unlabeled
-demos its model is least sure of (mean segment score nearest a GMM boundary), none of them labeled, all ranked."""
+demos its model is least sure of (mean segment score nearest a GMM boundary), none of them labeled, all ranked; a
+blind labeler's "unlabeled" is the demos they have not labeled."""
 
 from __future__ import annotations
 
@@ -79,3 +80,15 @@ def test_after_a_job_the_demos_the_model_is_least_sure_of(api_running_jobs: Api,
     api.client.put(f"/api/v1/datasets/{dataset['id']}/demos/{names[0]}/label", json={"label": "okay"},
                    headers=api.labeler)
     assert names[0] not in [i["demo"] for i in _next(api, dataset["id"], limit=100)["items"]]
+
+    # Another's label is not the blind labeler's: the admin's label of the second stays off lena's ranking and
+    # leaves it among her suggestions; the admin's ranking shows it, and drops it from the admin's suggestions.
+    api.client.put(f"/api/v1/datasets/{dataset['id']}/demos/{names[1]}/label", json={"label": "good"},
+                   headers=api.admin)
+    shown = {v: {d["demo"]: d["label"] for d in api.client.get(ranking, params={"limit": 100}, headers=h).json()["items"]}
+             for v, h in (("lena", api.labeler), ("root", api.admin))}
+    assert (shown["lena"][names[0]], shown["lena"][names[1]]) == ("okay", None)
+    assert (shown["root"][names[0]], shown["root"][names[1]]) == ("okay", "good")
+    assert names[1] in [i["demo"] for i in _next(api, dataset["id"], limit=100)["items"]]
+    admins = api.client.get(f"/api/v1/datasets/{dataset['id']}/label-next", params={"limit": 100}, headers=api.admin)
+    assert names[1] not in [i["demo"] for i in admins.json()["items"]]

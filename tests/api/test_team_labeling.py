@@ -76,7 +76,8 @@ def test_undo_takes_back_the_last_act_whole_and_then_the_one_before(api: Api, da
     assert undone.status_code == 200, undone.text
     body = undone.json()
     assert body["undid_kind"] == "batch"
-    assert {r["demo"]: r["label"] for r in body["restored"]} == {"demo_1": "okay", "demo_2": "good", "demo_5": None}
+    # demo_2 has the admin's good again, which lena, labeling blind, is not shown: hers is none
+    assert {r["demo"]: r["label"] for r in body["restored"]} == {"demo_1": "okay", "demo_2": None, "demo_5": None}
     assert body["kept"] == []
     labels = _labels(api, dataset)
     assert (labels["demo_1"], labels["demo_2"], labels["demo_5"]) == ("okay", "good", None)

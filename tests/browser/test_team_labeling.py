@@ -116,3 +116,23 @@ def test_the_agreement_panel_shows_the_labelers_kappa(page, site: Site, tmp_path
     page.get_by_label("Training reads the").select_option("unanimous")
     expect(page.locator(".toast").last).to_contain_text("Labeling settings saved")
     assert site.api.get(f"/api/v1/datasets/{ds}/labeling-settings").json()["label_consensus"] == "unanimous"
+
+
+def test_a_blind_labeler_sees_only_their_own_labels(page, site: Site, tmp_path: Path) -> None:
+    dataset = upload(site, write_demo_file(tmp_path / "own_mh.hdf5", n_demos=4, seed=31))
+    ds = dataset["id"]
+    for demo, label in (("demo_0", "good"), ("demo_1", "bad")):  # the admin's labels, the latest anyone gave
+        assert site.api.put(f"/api/v1/datasets/{ds}/demos/{demo}/label", json={"label": label}).status_code == 200
+    sign_in(page, site, _token(site, "wes"), name="wes")
+    page.goto(f"{site.url}/#/datasets/{ds}")
+    expect(page.locator("#demo-title")).to_have_text("demo_0")
+    row = page.locator('tr[data-demo="demo_0"] td.label-cell')
+    expect(row).to_contain_text("unlabeled")
+    expect(page.locator('tr[data-demo="demo_1"] td.label-cell')).to_contain_text("unlabeled")
+    expect(page.get_by_test_id("current-label")).to_contain_text("unlabeled")
+    expect(page.get_by_test_id("label-counts")).to_contain_text("0 of 4 labeled")
+    expect(page.locator(".history")).to_have_text("Never labeled.")
+    page.keyboard.press("2")  # wes's own label: shown to wes, and the demo's latest label for the admin
+    expect(row).to_contain_text("okay")
+    expect(page.get_by_test_id("label-counts")).to_contain_text("1 of 4 labeled")
+    assert _labels(site, ds) == {"demo_0": "okay", "demo_1": "bad", "demo_2": None, "demo_3": None}

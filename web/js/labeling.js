@@ -2,7 +2,8 @@
 // the chosen demo's plots and frames, with buttons and keys to label it (1 good, 2 okay, 3 bad, 0 clear) and
 // move on (j next, k previous, u next unlabeled, n the suggested next), the label progress per level, and who
 // labeled the demo when. Ctrl/Shift-click selects several rows, which the label keys then label in one act; z
-// undoes the last act; ? lists the keys. A blind labeler's table has no source column (the server sends none).
+// undoes the last act; ? lists the keys. A blind labeler's table has no source column (the server sends none),
+// and every label, count and suggestion on the page is the labeler's own (the server sends only theirs).
 
 import { api } from './api.js';
 import { datasetHeader } from './datasetnav.js';
@@ -70,7 +71,7 @@ class Labeler {
       datasetHeader(dataset, 'label'),
       h('div', { class: 'toolbar' }, this.countsBox,
         dataset.hidden ? h('span', { class: 'muted small blind-note', 'data-testid': 'blind-note' },
-          'Blind labeling: sources and filter keys are hidden') : null,
+          'Blind labeling: sources, filter keys and other labelers\' labels are hidden; you see your own') : null,
         h('button', { type: 'button', onclick: () => this.undo(), 'aria-keyshortcuts': 'z' }, 'Undo', h('kbd', {}, 'z')),
         h('button', { type: 'button', onclick: () => showKeyHelp(), 'aria-keyshortcuts': '?' }, 'Keys', h('kbd', {}, '?')),
         isAdmin() ? h('button', { type: 'button', onclick: () => this.importLabels() }, 'Import labels from masks…') : null),
