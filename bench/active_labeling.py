@@ -10,7 +10,8 @@ demo of the file; the figure is how many of the file's K good demos are in the r
 
 Two ways to choose what to label:
 - **suggested**: what the labeling page's "label next" gives (server/suggestions/label_next.py): before any
-  model, the label-free order (sparc, best first); after each fit, the unlabeled demos whose mean segment
+  model, demos spread over the label-free order (sparc: its top, bottom and middle first, `spread_over`, the
+  function the server calls); after each fit, the unlabeled demos whose mean segment
   score lies nearest a boundary of that fit's GMM (`boundary_margins`, the function the server calls);
 - **random**: a seeded shuffle, one per `--random-seeds`.
 
@@ -47,7 +48,7 @@ def main() -> None:
     if args.budgets != sorted(set(args.budgets)) or args.budgets[0] < 1:
         parser.error("--budgets: distinct positive label counts, increasing")
 
-    from server.suggestions.label_next import boundary_margins
+    from server.suggestions.label_next import boundary_margins, spread_over
     from worker.demofile import DemoFile
     from worker.l2d.config import L2DConfig
     from worker.l2d.data import NotEnoughLabels, Ranking, check_labels, labels_from_masks, load_demos
@@ -70,7 +71,8 @@ def main() -> None:
     if args.budgets[-1] >= len(demos):
         parser.error(f"--budgets: the file has {len(demos)} labeled-by-mask demos; budgets must stay below that")
     order = suggest_order(args.file, LABEL_FREE_ORDER)
-    label_free = [s.demo for s in order.scores if s.demo in truth]
+    scored = [s.demo for s in order.scores if s.demo in truth]
+    label_free = list(scored)
     label_free += [d.name for d in demos if d.name not in set(label_free)]  # unscored ones last, as the server does
     baseline = composition(label_free[:k], truth)["good"]
 
@@ -104,8 +106,9 @@ def main() -> None:
             if edges and means:
                 margins = boundary_margins({n: means[n] for n in unlabeled if n in means}, edges)
                 pick = sorted(unlabeled, key=lambda n: (margins.get(n, float("inf")), label_free.index(n)))
-            else:
-                pick = unlabeled
+            else:  # the cold start: spread over the scored order, the unscored ones after (as the server does)
+                pick = spread_over(scored, set(chosen), budget - len(chosen))
+                pick += [n for n in unlabeled if n not in set(scored)]
             chosen += pick[:budget - len(chosen)]
         good, means, edges, how = fit_and_rank(chosen)
         results.append((good, how))

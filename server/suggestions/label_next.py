@@ -1,8 +1,10 @@
 """Which demo to label next, so each new label teaches the most.
 
-Before any model has ranked the dataset, the unlabeled demos in a label-free order (`sparc` by default: the
-suggested order of `server.suggestions.service`, best first), so the first labels spread over clearly good demos
-and the rest. After a train or score job has ranked it, the unlabeled demos the model is least sure of, from what
+Before any model has ranked the dataset, demos spread over a label-free order (`sparc` by default: the suggested
+order of `server.suggestions.service`): each suggestion is the unlabeled demo farthest in that order from every
+labeled one (`spread_over`), so the first labels go to its top, its bottom, its middle, then the quarters, and
+give the first fit the contrast of good and bad demos; best first alone gave a few similar-looking demos the
+first labels. After a train or score job has ranked it, the unlabeled demos the model is least sure of, from what
 the job stored: the mean critic score of each demo's segments against the nearest boundary of the job's GMM
 (`metrics.segment_scale`), as a share of the ranking's score range; a demo on a boundary is the model's coin
 toss. A ranking without GMM boundaries (a preference model, a label-free method) has its demos ranked nearest to
@@ -13,8 +15,10 @@ mean, so the members' disagreement cannot be read back and is not used. "Unlabel
 
 from __future__ import annotations
 
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
+import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
@@ -22,7 +26,7 @@ from server.blobstore import BlobStore
 from server.datasets.service import get_dataset
 from server.db import Database
 from server.errors import Unprocessable
-from server.models import IndexedDemo, Job, JobKind, JobStatus, RankedDemo, RankedSegment
+from server.models import IndexedDemo, Job, JobKind, JobStatus, RankedDemo, RankedSegment, SuggestedScore
 from server.seen_labels import LabelView
 from server.suggestions.service import Filters, suggested_order
 from worker.demofile import demo_sort_key
@@ -48,6 +52,27 @@ class Suggestions:
 def boundary_margins(means: dict[str, float], edges: list[float]) -> dict[str, float]:
     """Each demo's distance from its mean segment score to the nearest GMM boundary: small is unsure."""
     return {demo: min(abs(mean - at) for at in edges) for demo, mean in means.items()}
+
+
+def spread_over(order: Sequence[str], labeled: Collection[str], count: int) -> list[str]:
+    """`count` unlabeled demos of `order` (best first), each the farthest in it from every labeled demo and every
+    one picked before it, ties to the better: with nothing labeled, the top, the bottom, the middle, the quarters.
+    Labeling them in turn and asking again continues the same sequence; demos labeled meanwhile are spread round."""
+    taken = np.array([name in labeled for name in order], dtype=bool)
+    places = np.arange(len(order), dtype=float)
+    gap = np.full(len(order), np.inf)  # each place's distance to the nearest labeled (or picked) place
+    marks = np.flatnonzero(taken).astype(float)
+    if len(marks):
+        after = np.clip(np.searchsorted(marks, places), 0, len(marks) - 1)
+        before = np.clip(after - 1, 0, len(marks) - 1)
+        gap = np.minimum(np.abs(places - marks[after]), np.abs(places - marks[before]))
+    picked: list[str] = []
+    while len(picked) < count and not taken.all():
+        at = int(np.argmax(np.where(taken, -1.0, gap)))  # argmax: the first of equal gaps, the better demo
+        picked.append(order[at])
+        taken[at] = True
+        gap = np.minimum(gap, np.abs(places - at))
+    return picked
 
 
 def latest_ranking(session: Session, dataset_id: int) -> Job | None:
@@ -89,10 +114,26 @@ def _from_ranking(session: Session, job: Job, view: LabelView, limit: int) -> Su
     return Suggestions("ranking", job.id, job.method, note, len(rows), scored[:limit])
 
 
+def _spread(session: Session, view: LabelView, method: str, limit: int) -> tuple[list[Suggestion], int]:
+    """The cold start: unlabeled demos spread over the stored `method` order (`spread_over`), and how many are
+    unlabeled; demos the method could not score follow, in their order."""
+    rows = session.execute(select(IndexedDemo.name, SuggestedScore.rank, SuggestedScore.score,
+                                  view.column.is_not(None))
+                           .join(IndexedDemo, IndexedDemo.id == SuggestedScore.demo_id)
+                           .where(SuggestedScore.dataset_id == view.dataset_id, SuggestedScore.method == method)
+                           .order_by(SuggestedScore.rank)).tuples().all()
+    labeled = {name for name, _rank, _score, is_labeled in rows if is_labeled}
+    scored = [name for name, _rank, score, _ in rows if score is not None]
+    ranks = {name: rank for name, rank, _score, _ in rows}
+    picked = spread_over(scored, labeled, limit)
+    picked += [name for name, _rank, score, _ in rows if score is None and name not in labeled][:limit - len(picked)]
+    why = {name: f"{method} rank {ranks[name]} of {len(rows)}" for name in picked}
+    return [Suggestion(name, why[name], None) for name in picked], len(rows) - len(labeled)
+
+
 def label_next(database: Database, blobs: BlobStore, dataset_id: int, view: LabelView, *, limit: int, method: str,
                max_values: int) -> Suggestions:
-    """The next demos to label, best first (see the module's docstring), for a caller who sees the labels of
-    `view`."""
+    """The next demos to label (see the module's docstring), for a caller who sees the labels of `view`."""
     with database.transaction(write=False) as session:
         get_dataset(session, dataset_id)
         job = latest_ranking(session, dataset_id)
@@ -100,10 +141,10 @@ def label_next(database: Database, blobs: BlobStore, dataset_id: int, view: Labe
             found = _from_ranking(session, job, view, limit)
             if found.items:
                 return found
-    filters = Filters(labels=[], unlabeled=True, source=None, filter_key=None, shown_label=view.column)
-    try:
-        rows, total = suggested_order(database, blobs, dataset_id, method, filters, offset=0, limit=limit,
-                                      max_values=max_values)
+    try:  # computes and stores the order on first use
+        suggested_order(database, blobs, dataset_id, method, Filters(labels=[], unlabeled=None, source=None,
+                                                                     filter_key=None), offset=0, limit=1,
+                        max_values=max_values)
     except Unprocessable as exc:  # the file lacks what the method reads: the dataset's own order
         with database.transaction(write=False) as session:
             query = select(IndexedDemo.name).where(IndexedDemo.dataset_id == dataset_id, view.column.is_(None))
@@ -111,6 +152,9 @@ def label_next(database: Database, blobs: BlobStore, dataset_id: int, view: Labe
             total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
         return Suggestions("dataset order", None, None, f"no label-free order ({exc}); the unlabeled demos in the "
                            "dataset's order", total, [Suggestion(n, "next unlabeled", None) for n in names])
+    with database.transaction(write=False) as session:
+        items, total = _spread(session, view, method, limit)
     why = "no job has ranked this dataset yet" if job is None else f"job {job.id} ranked no unlabeled demo"
-    return Suggestions("order", None, method, f"{why}: the unlabeled demos in the {method} order, best first", total,
-                       [Suggestion(d.name, f"{method} rank {s.rank}", None) for s, d in rows])
+    return Suggestions("order", None, method, f"{why}: unlabeled demos spread over the {method} order, each the "
+                       "farthest in it from every labeled one (its top, bottom and middle first), so the first "
+                       "labels span good to bad", total, items)

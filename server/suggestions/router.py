@@ -33,9 +33,9 @@ def get_label_next(
     method: Annotated[SuggestMethod, Query(description="The label-free order used before any job has ranked "
                                                        "the dataset.")] = "sparc",
 ) -> LabelNext:
-    """The unlabeled demos to label next, so each label teaches the most: before any ranking, a label-free order;
-    after a train or score job, the demos its model is least sure of (nearest a GMM boundary). A labeler of a
-    blind dataset is suggested the demos they have not labeled."""
+    """The unlabeled demos to label next, so each label teaches the most: before any ranking, demos spread over a
+    label-free order; after a train or score job, the demos its model is least sure of (nearest a GMM boundary).
+    A labeler of a blind dataset is suggested the demos they have not labeled."""
     with database.transaction(write=False) as session:
         view = label_view(get_dataset(session, dataset_id), principal)
     found = label_next(database, blobs, dataset_id, view, limit=limit, method=method,

@@ -1,6 +1,6 @@
-"""'Label next': before any ranking, the unlabeled demos in the label-free order; after a train job, the unlabeled
-demos its model is least sure of (mean segment score nearest a GMM boundary), none of them labeled, all ranked; a
-blind labeler's "unlabeled" is the demos they have not labeled."""
+"""'Label next': before any ranking, the unlabeled demos spread over the label-free order (its top, bottom and
+middle first); after a train job, the unlabeled demos its model is least sure of (mean segment score nearest a GMM
+boundary), none of them labeled, all ranked; a blind labeler's "unlabeled" is the demos they have not labeled."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from pathlib import Path
 from sqlalchemy import func, select
 
 from server.models import IndexedDemo, RankedDemo, RankedSegment
+from server.suggestions.label_next import spread_over
 from tests.api.conftest import Api
 from tests.api.jobtools import SMALL_FILE_KEYS, TINY
 
@@ -19,18 +20,35 @@ def _next(api: Api, dataset_id: int, **params):  # type: ignore[no-untyped-def]
     return response.json()
 
 
-def test_before_any_ranking_the_label_free_order_of_the_unlabeled_demos(api: Api, demo_file: Path) -> None:
+def test_spread_over_takes_the_top_the_bottom_the_middle_then_the_quarters() -> None:
+    order = [f"d{i}" for i in range(9)]  # best first
+    assert spread_over(order, set(), 9) == ["d0", "d8", "d4", "d2", "d6", "d1", "d3", "d5", "d7"]
+    # Labeling the suggestions and asking again continues the sequence.
+    assert spread_over(order, {"d0", "d8", "d4"}, 2) == ["d2", "d6"]
+    # A demo labeled out of turn is spread round: the farthest from it (and from each pick) comes first.
+    assert spread_over(order, {"d2"}, 3) == ["d8", "d5", "d0"]
+    assert spread_over(order, set(order), 3) == [] and spread_over([], set(), 3) == []
+    assert spread_over(order, set(), 2) == ["d0", "d8"]
+
+
+def test_before_any_ranking_unlabeled_demos_spread_over_the_label_free_order(api: Api, demo_file: Path) -> None:
     dataset = api.upload(demo_file)
-    for demo in ("demo_0", "demo_5"):
-        api.client.put(f"/api/v1/datasets/{dataset['id']}/demos/{demo}/label", json={"label": "good"},
-                       headers=api.labeler)
-    order = api.client.get(f"/api/v1/datasets/{dataset['id']}/suggested-order", params={"unlabeled": "true"},
+    order = api.client.get(f"/api/v1/datasets/{dataset['id']}/suggested-order", params={"limit": 100},
                            headers=api.labeler).json()["items"]
+    names = [d["name"] for d in order if d["score"] is not None]  # best first
+    assert len(names) == 11 and order[-1]["name"] == "demo_1" and order[-1]["score"] is None  # NaN: not scored
     body = _next(api, dataset["id"], limit=4)
     assert body["basis"] == "order" and body["method"] == "sparc" and body["job_id"] is None
-    assert body["unlabeled"] == 10
-    assert [i["demo"] for i in body["items"]] == [i["name"] for i in order[:4]]
-    assert "demo_0" not in [i["demo"] for i in _next(api, dataset["id"], limit=100)["items"]]
+    assert body["unlabeled"] == 12 and "spread over the sparc order" in body["note"]
+    # Not best first: the top, the bottom, the middle, then a quarter, so the first labels span good to bad.
+    assert [i["demo"] for i in body["items"]] == [names[0], names[10], names[5], names[2]]
+    assert body["items"][1]["why"] == "sparc rank 11 of 12"
+    for demo in names[0], names[10]:  # labeling the suggestions in turn goes on down the same sequence
+        api.client.put(f"/api/v1/datasets/{dataset['id']}/demos/{demo}/label", json={"label": "good"},
+                       headers=api.labeler)
+    after = [i["demo"] for i in _next(api, dataset["id"], limit=100)["items"]]
+    assert after[:2] == [names[5], names[2]] and len(after) == 10 and names[0] not in after
+    assert after[-1] == "demo_1"  # the demo the order could not score comes last
     jerk = _next(api, dataset["id"], method="jerk", limit=3)
     assert jerk["method"] == "jerk" and jerk["items"][0]["why"].startswith("jerk rank")
     assert api.client.get("/api/v1/datasets/999/label-next", headers=api.labeler).status_code == 404

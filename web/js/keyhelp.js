@@ -7,7 +7,7 @@ export const KEYS = [
   ['0', 'clear the label'],
   ['j / k', 'next / previous demo'],
   ['u', 'next unlabeled demo'],
-  ['n', 'label next: the suggested demo (least sure to the model, or the label-free order)'],
+  ['n', 'label next: the suggested demo (least sure to the model, or spread over the label-free order)'],
   ['z or Ctrl+Z', 'undo your last label act (a whole batch at once)'],
   ['Ctrl+click / Shift+click', 'add a row / a range of rows to the selection'],
   ['Esc', 'clear the selection'],
