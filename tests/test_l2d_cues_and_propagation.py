@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from worker.l2d.config import L2DConfig
-from worker.l2d.cues import CUES, CueWeights, position_key, task_cues
+from worker.l2d.cues import CUES, WEIGHT_PENALTY, CueWeights, _fit_weights, position_key, task_cues
 from worker.l2d.data import Demo
 from worker.l2d.evidence import (
     FAMILIAR_NOVELTY,
@@ -274,3 +274,20 @@ def test_every_cue_view_the_config_accepts_is_one_scoring_knows():
     from worker.l2d.evidence import CUE_VIEWS
 
     assert set(LIMITS["cue_view"].choices) == set(CUE_VIEWS)
+
+
+def test_the_shufflings_fitted_together_are_each_fitted_as_if_alone():
+    """The check fits its shufflings in one optimisation; each must reach the weights and the gain it has
+    fitted on its own, or the p-value would count fits that stopped early."""
+    rng = np.random.default_rng(6)
+    rank = np.repeat([0, 1, 2], 10)
+    z = rng.normal(size=(30, len(CUES)))
+    z[:, 0] -= 0.6 * rank  # one cue follows the labels; the shufflings do not
+    shuffled = np.stack([rng.permutation(rank) for _ in range(12)])
+    weights, gains = _fit_weights(z, shuffled, WEIGHT_PENALTY)
+    for i, ranks in enumerate(shuffled):
+        (alone,), (gain,) = _fit_weights(z, ranks[None, :], WEIGHT_PENALTY)
+        np.testing.assert_allclose(weights[i], alone, atol=1e-4)
+        assert gains[i] == pytest.approx(gain, abs=1e-8)
+    (_,), (real,) = _fit_weights(z, rank[None, :], WEIGHT_PENALTY)
+    assert real > gains.max()
