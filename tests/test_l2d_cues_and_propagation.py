@@ -282,7 +282,7 @@ def test_the_shufflings_fitted_together_are_each_fitted_as_if_alone():
     rng = np.random.default_rng(6)
     rank = np.repeat([0, 1, 2], 10)
     z = rng.normal(size=(30, len(CUES)))
-    z[:, 0] -= 0.6 * rank  # one cue follows the labels; the shufflings do not
+    z[:, 0] -= 2.0 * rank  # one cue follows the labels; the shufflings do not
     shuffled = np.stack([rng.permutation(rank) for _ in range(12)])
     weights, gains = _fit_weights(z, shuffled, WEIGHT_PENALTY)
     for i, ranks in enumerate(shuffled):
