@@ -1,10 +1,11 @@
 // The datasets page: upload robomimic files (drag and drop or a file picker, with progress), and the list of
-// datasets with their demo and label counts; admins may delete one.
+// datasets with their demo and label counts; admins may delete one. While there is none, it offers the sample.
 
 import { api, uploadDataset } from './api.js';
 import { confirmDialog } from './confirm.js';
 import { formatBytes, formatDate, h, plural, setChildren } from './dom.js';
 import { labelBar } from './labelbar.js';
+import { sampleCard } from './sample.js';
 import { getMe, isAdmin } from './session.js';
 import { notify, showError } from './toast.js';
 
@@ -112,15 +113,27 @@ function datasetRow(dataset, counts, reload) {
 
 export async function datasetsView(outlet) {
   const list = h('div', { class: 'table-wrap' }, h('p', { class: 'muted', role: 'status' }, 'Loading datasets…'));
+  const sampleSlot = h('div');
+  let sample = null;
+  const dropSample = () => {
+    sample?.stop();
+    sample = null;
+    setChildren(sampleSlot);
+  };
   const load = async () => {
     try {
       const datasets = await api('/datasets');
       if (!datasets.length) {
         setChildren(list, h('p', { class: 'empty' }, isAdmin()
-          ? 'No datasets yet: upload a robomimic HDF5 file above.'
+          ? 'No datasets yet: upload a robomimic HDF5 file, or add the sample dataset.'
           : 'No datasets yet: an admin has to upload one.'));
+        if (!sample) {
+          sample = sampleCard(load);
+          setChildren(sampleSlot, sample.element);
+        }
         return;
       }
+      dropSample();
       setChildren(list, h('table', { class: 'data-table', 'aria-label': 'Datasets' },
         h('thead', {}, h('tr', {},
           ['Name', 'Demos', 'Steps', 'Labels', 'Sources', 'Size', 'Uploaded', ''].map((t) => h('th', { scope: 'col' }, t)))),
@@ -139,12 +152,14 @@ export async function datasetsView(outlet) {
   const me = getMe();
   outlet.append(h('section', { class: 'page' },
     h('h1', {}, 'Datasets'),
+    sampleSlot,
     isAdmin()
       ? uploader(load)
       : h('p', { class: 'note' }, `Uploading, training and exporting need the admin role; you are signed in as ${me.name} (${me.role}), who may read and label.`),
     h('section', { class: 'card', 'aria-labelledby': 'datasets-title' }, h('h2', { id: 'datasets-title' }, 'All datasets'), list)));
   await load();
   return () => {
+    dropSample();
     window.removeEventListener('dragover', keepPage);
     window.removeEventListener('drop', keepPage);
   };
