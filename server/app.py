@@ -30,6 +30,7 @@ from server.jobs.router import router as jobs_router
 from server.labels.router import router as labels_router
 from server.limits import BodyLimitMiddleware, NulInUrlMiddleware
 from server.orphans import remove_orphan_blobs
+from server.policy_checks.router import router as policy_checks_router
 from server.recordings.router import router as recordings_router
 from server.rerun_viewer import ViewerFiles, viewer_router
 from server.settings import Settings, get_settings
@@ -152,6 +153,7 @@ def create_app(
     api.include_router(exports_router)
     api.include_router(recordings_router)
     api.include_router(videos_router)
+    api.include_router(policy_checks_router)
     app.include_router(api)
     app.include_router(viewer_router(ViewerFiles(settings.data_dir / "rerun-viewer")))
     ui = web_files(settings.web_dir)

@@ -82,6 +82,7 @@ class JobKind(enum.StrEnum):
     recording = "recording"  # a Rerun .rrd of a ranking's score timelines
     video = "video"  # an MP4 of each of a dataset's demos, cached in the blob store
     sample = "sample"  # the sample dataset generated in the simulator and stored as an upload would be
+    policy = "policy"  # BC-RNN trained on a selection of demos and rolled out in robosuite: its success rate
 
 
 class JobStatus(enum.StrEnum):
@@ -281,7 +282,8 @@ class Job(Base):
     claim_token: Mapped[str | None] = mapped_column(String(64))
     worker: Mapped[str | None] = mapped_column(String(255))
     output_key: Mapped[str | None] = mapped_column(String(512))
-    """The job's blob: the model (train), the HDF5 file (export), the .rrd (recording)."""
+    """The job's blob: the model (train), the HDF5 file (export), the .rrd (recording), the results (policy, its
+    rollout videos beside it in the same folder)."""
     output_bytes: Mapped[int | None] = mapped_column(BigInteger)
     created_by: Mapped[str] = mapped_column(String(100))
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow)

@@ -7,8 +7,10 @@ than `DISCERN_ORPHAN_BLOB_GRACE_SECONDS` go, and only under the key layouts the 
 
 - `datasets/<32 hex>.hdf5`, named by `datasets.blob_key`;
 - `jobs/<job id>/<claim token>/<file>` (models, exports, recordings; server/jobs/runner.py `output_prefix`), named by
-  `jobs.output_key`. Blobs of a claim that is still running are left to the job's own recovery (a stale claim's
-  leftovers are removed when it is reclaimed), since its worker may yet name them.
+  `jobs.output_key`; the other files of a claim whose output is named go with it (a policy check's rollout videos
+  lie beside its output, server/jobs/kinds/policy.py). Blobs of a claim that is still running are left to the
+  job's own recovery (a stale claim's leftovers are removed when it is reclaimed), since its worker may yet name
+  them.
 """
 
 from __future__ import annotations
@@ -29,13 +31,17 @@ DATASET_KEY = re.compile(r"datasets/[0-9a-f]{32}\.hdf5")
 JOB_KEY = re.compile(r"jobs/(\d+)/([0-9a-f]+)/[^/]+")
 
 
-def _unnamed(entry: BlobEntry, named: set[str], running: set[tuple[int, str]]) -> bool:
+def _claim_folder(key: str) -> str:
+    return key.rsplit("/", 1)[0]
+
+
+def _unnamed(entry: BlobEntry, named: set[str], named_folders: set[str], running: set[tuple[int, str]]) -> bool:
     if entry.key in named:
         return False
     if DATASET_KEY.fullmatch(entry.key):
         return True
     job = JOB_KEY.fullmatch(entry.key)
-    return job is not None and (int(job[1]), job[2]) not in running
+    return job is not None and (int(job[1]), job[2]) not in running and _claim_folder(entry.key) not in named_folders
 
 
 def remove_orphan_blobs(database: Database, blobs: BlobStore, grace_s: float) -> tuple[int, int]:
@@ -52,9 +58,10 @@ def remove_orphan_blobs(database: Database, blobs: BlobStore, grace_s: float) ->
         running = {(job_id, token) for job_id, token in session.execute(
             select(Job.id, Job.claim_token).where(Job.status == JobStatus.running, Job.claim_token.is_not(None)))
             if token}
+    named_folders = {_claim_folder(k) for k in named if JOB_KEY.fullmatch(k)}
     removed = removed_bytes = 0
     for entry in old:
-        if _unnamed(entry, named, running):
+        if _unnamed(entry, named, named_folders, running):
             blobs.delete(entry.key)
             removed += 1
             removed_bytes += entry.size

@@ -153,6 +153,10 @@ class Settings(BaseSettings):
     video_workers: int = Field(default=0, ge=0, le=256)
     """Worker processes one video job renders on; 0 means one per core."""
 
+    policy_workers: int | None = Field(default=None, ge=0, le=256)
+    """Processes a policy check rolls its episodes out on; unset means one per core (at most one per episode),
+    0 runs them in the job's own process."""
+
     sample_per_operator: int = Field(default=4, ge=1, le=50)
     """Demos per operator (six operators) of the sample dataset the page offers on an empty server, when the
     request does not say: 4 makes quickstart's 24 Lift demos, about a minute to generate on two cores."""

@@ -199,12 +199,15 @@ def dataset_in_use(session: Session, dataset: Dataset) -> str | None:
 
 
 def delete_dataset_jobs(session: Session, blobs: BlobStore, dataset: Dataset) -> None:
-    """A dataset's jobs go with it (their rows by ON DELETE CASCADE, here their blobs once that commits)."""
-    keys = [k for k in session.scalars(select(Job.output_key).where(_jobs_reading(dataset.id))) if k]
+    """A dataset's jobs go with it (their rows by ON DELETE CASCADE, here their blobs once that commits): each
+    job's output, and for a policy check the rollout videos beside it in its claim's folder."""
+    rows = session.execute(select(Job.kind, Job.output_key).where(_jobs_reading(dataset.id))).all()
+    keys = [key for _, key in rows if key]
+    folders = [key.rsplit("/", 1)[0] + "/" for kind, key in rows if key and kind == JobKind.policy]
     session.execute(delete(Job).where(_jobs_reading(dataset.id)).execution_options(synchronize_session=False))
 
     def delete_blobs() -> None:
-        for key in keys:
+        for key in dict.fromkeys(keys + [k for folder in folders for k in blobs.keys(folder)]):
             blobs.delete(key)
 
     after_commit(session, delete_blobs)

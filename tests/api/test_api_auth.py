@@ -33,6 +33,7 @@ LABELER_ROUTES = {
     ("GET", "/api/v1/jobs/hyperparameters"),
     ("GET", "/api/v1/exports"),
     ("GET", "/api/v1/recordings"),
+    ("GET", "/api/v1/policy-checks"),
 }
 # Reading a job's results (and recording them): a labeler may, and tests/api/test_jobs.py reads them all with a labeler's token
 # (they need a finished job, which the tests here do not make).
@@ -59,6 +60,10 @@ LABELER_JOB_READS = {
     # (tests/api/test_videos.py reads both with a labeler's token).
     ("GET", "/api/v1/datasets/{dataset_id}/demos/{demo}/video"),
     ("GET", "/api/v1/datasets/{dataset_id}/demos/{demo}/video.mp4"),
+    # A policy check's results and rollout videos are reads (tests/api/test_policy_checks.py reads them with a
+    # labeler's token); making or stopping one is an admin's.
+    ("GET", "/api/v1/policy-checks/{check_id}"),
+    ("GET", "/api/v1/policy-checks/{check_id}/videos/{name}"),
 }
 PUBLIC_ROUTES = {("GET", "/api/v1/health")}
 
@@ -73,6 +78,7 @@ def _routes(api: Api) -> list[tuple[str, str]]:
 def _call(api: Api, method: str, path: str, headers: dict[str, str]):  # type: ignore[no-untyped-def]
     url = path.replace("{dataset_id}", "1").replace("{demo}", "demo_0").replace("{token_id}", "1")
     url = url.replace("{job_id}", "1").replace("{export_id}", "1").replace("{recording_id}", "1")
+    url = url.replace("{check_id}", "1").replace("{name}", "rollout_0.mp4")
     url = url.replace("{key}", "agentview_image").replace("{step}", "0")
     body = {"label": "good"} if method == "PUT" else {"name": "someone", "role": "labeler"}
     kwargs = {"json": body} if method in ("PUT", "POST") else {}
@@ -95,6 +101,7 @@ def test_the_route_table_is_the_one_these_tests_know(api: Api) -> None:
         ("GET", "/api/v1/tokens"), ("POST", "/api/v1/tokens"), ("DELETE", "/api/v1/tokens/{token_id}"),
         ("POST", "/api/v1/jobs"), ("POST", "/api/v1/jobs/{job_id}/cancel"),
         ("POST", "/api/v1/exports"), ("POST", "/api/v1/exports/{export_id}/cancel"),
+        ("POST", "/api/v1/policy-checks"), ("POST", "/api/v1/policy-checks/{check_id}/cancel"),
     }
 
 

@@ -5,6 +5,7 @@ import { api, withToken } from './api.js';
 import { formatBytes, formatDate, h, plural, setChildren } from './dom.js';
 import { watchJob } from './events.js';
 import { ACTIVE, progressView, statusChip } from './jobs.js';
+import { policyCheckPanel } from './policycheck.js';
 import { isAdmin } from './session.js';
 import { notify, showError } from './toast.js';
 
@@ -38,11 +39,14 @@ export function exportPanel(jobId, selection) {
   function row(exp) {
     const body = h('div', { class: 'export-state' });
     const render = (state) => {
+      const ready = state.status === 'succeeded' && state.download_url;
+      watchers.get(`policy-${exp.id}`)?.(); // a panel drawn before stops following its check
+      const check = ready ? policyCheckPanel(exp.id) : null;
+      if (check) watchers.set(`policy-${exp.id}`, check.stop);
       setChildren(body,
         statusChip(state.status),
-        state.status === 'succeeded' && state.download_url
-          ? downloadLink(state)
-          : ACTIVE.has(state.status) || state.error ? progressView(state) : null);
+        ready ? downloadLink(state) : ACTIVE.has(state.status) || state.error ? progressView(state) : null,
+        check?.element);
     };
     render(exp);
     const item = h('li', { 'data-export-id': exp.id },

@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 from server.auth.service import Principal
 from server.errors import Unprocessable
 from server.jobs.context import JobContext
-from server.jobs.kinds import export, recording, sample, score, train, video
+from server.jobs.kinds import export, policy, recording, sample, score, train, video
 from server.jobs.queue import JobQueue
 from server.jobs.schemas import JobCreate
 from server.models import Job, JobKind
@@ -29,6 +29,7 @@ BODIES: dict[JobKind, Callable[[JobContext], None]] = {
     JobKind.recording: recording.run,
     JobKind.video: video.run,
     JobKind.sample: sample.run,
+    JobKind.policy: policy.run,
 }
 
 
@@ -42,6 +43,8 @@ def submit(session: Session, queue: JobQueue, body: JobCreate, principal: Princi
         raise Unprocessable("kind: videos are made with POST /api/v1/datasets/{id}/videos, or by asking for one")
     if body.kind == JobKind.sample:
         raise Unprocessable("kind: the sample dataset is made with POST /api/v1/datasets/sample")
+    if body.kind == JobKind.policy:
+        raise Unprocessable("kind: policy checks are made with POST /api/v1/policy-checks")
     if body.kind == JobKind.train:
         return train.submit(session, queue, body, principal)
     return score.submit(session, queue, body, principal)
