@@ -1,5 +1,6 @@
 """The labeling page and a results page at 1024, 1280 and 1920 px wide, light and dark: the label page keeps its
-list beside the demo at 1024 px, its plots grow on a large screen, and each page is saved as a screenshot
+list beside the demo at 1024 px, its Undo and Keys buttons beside the label buttons at every width, its plots grow
+on a large screen; the results page keeps its ranking beside the chosen demo; each page is saved as a screenshot
 (`DISCERN_SCREENSHOT_DIR=docs/screenshots` refreshes the committed ones: docs/screenshots/label-*.png and
 results-*.png)."""
 
@@ -44,8 +45,8 @@ def ranked(site: Site, tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, 
 
 
 def shot(page, screenshots: Path, name: str) -> None:  # type: ignore[no-untyped-def]
-    """The whole page (below the fold too: at 1024 px the results page puts the demo under the ranking), without
-    the passing confirmations that would cover parts of it."""
+    """The whole page (below the fold too: the results page's checks stand above its ranking), without the
+    passing confirmations that would cover parts of it."""
     page.evaluate("document.querySelectorAll('.toast:not(.toast-error)').forEach((t) => t.remove())")
     page.screenshot(path=str(screenshots / f"{name}.png"), full_page=True)
 
@@ -76,6 +77,10 @@ def test_label_and_results_pages_at_three_widths(page, site: Site, ranked, scree
         shown = page.locator(".demo-panel").bounding_box()
         assert listed and shown and listed["x"] + listed["width"] <= shown["x"], f"stacked at {width} px"
         assert shown["x"] + shown["width"] <= width  # nothing runs off the side
+        clear, undo = (page.locator(".label-actions").get_by_role("button", name=n).bounding_box()
+                       for n in ("Clear", "Undo"))
+        assert clear and undo and abs(undo["y"] - clear["y"]) < 4, f"Undo not in the label buttons' row at {width}"
+        assert 0 <= undo["x"] - (clear["x"] + clear["width"]) < 40, f"Undo far from the label buttons at {width} px"
         plot_height = page.locator(".plot canvas").first.bounding_box()["height"]
         if width == 1920:
             assert plot_height > 140, f"plots stay {plot_height} px tall on a 1920x1080 screen"
@@ -85,5 +90,8 @@ def test_label_and_results_pages_at_three_widths(page, site: Site, ranked, scree
         page.goto(f"{site.url}/#/jobs/{job_id}/demos/demo_13")
         expect(page.get_by_test_id("job-status")).to_have_text("succeeded")
         _video_at(page, 6)
+        ranking, shown = page.locator(".ranking").bounding_box(), page.locator(".demo-panel").bounding_box()
+        assert ranking and shown and ranking["x"] + ranking["width"] <= shown["x"], f"demo under the ranking at {width}"
+        assert abs(ranking["y"] - shown["y"]) < 4 and shown["x"] + shown["width"] <= width
         time.sleep(0.3)
         shot(page, screenshots, f"results-{width}-{theme}")
