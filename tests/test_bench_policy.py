@@ -1,0 +1,25 @@
+"""bench/policy.py's table: the mean success over seeds with each seed's count and Wilson interval, how many of
+the chosen demos are good, rows not run said so, and the paper's figures only where the paper has a row."""
+
+from __future__ import annotations
+
+import argparse
+
+from bench.policy import markdown
+
+
+def _row(selection: str, seed: int, successes: int, good: int, demos: int) -> dict:
+    return {"task": "lift", "seed": seed, "selection": selection, "demos": demos, "good": good,
+            "successes": successes, "episodes": 4, "success_rate": successes / 4, "interval_95": [0.1, 0.9],
+            "mean_length": 300.0, "final_loss": -1.5, "seconds": {"train": 10.0, "rollouts": 20.0}}
+
+
+def test_the_table_averages_seeds_and_keeps_each_seeds_count_and_interval() -> None:
+    rows = [_row("all", 0, 2, 2, 6), _row("all", 1, 1, 2, 6), _row("oracle", 0, 4, 2, 2)]
+    args = argparse.Namespace(epochs=5, episodes=4, seeds=[0, 1])
+    text = markdown(rows, args, "python bench/policy.py --seeds 0 1")
+    lines = text.splitlines()
+    assert "| all candidates | 38 % (2/4 [10 %, 90 %]; 1/4 [10 %, 90 %]) | 2/6; 2/6 | — |" in lines
+    assert "| oracle (the good ones) | 100 % (4/4 [10 %, 90 %]) | 2/2 | 0.46 |" in lines
+    assert "| L2D top-K | not run |  | 0.44 |" in lines
+    assert "| lift | 1 | all | 6 | 10 | 20 | 300 | -1.50 |" in lines
