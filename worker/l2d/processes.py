@@ -14,9 +14,10 @@ import multiprocessing
 import os
 import queue as queue_module
 from collections.abc import Callable, Sequence
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-import torch
+if TYPE_CHECKING:  # the API loads the label check's module, and must start without torch
+    import torch
 
 from worker.l2d.data import ProgressFn
 
