@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 
 import worker.rank_cli
 from server.cli import app
+from tests.cli_results import one_error_line
 from tests.mh_layout import set_mh_masks
 from worker.cli_progress import ProgressLines, clock_text
 from worker.demofile import LABEL_ATTR, PROVENANCE_ATTR, RANK_ATTR, SCORE_ATTR, DemoFile, DemoWriter, validate
@@ -67,14 +68,6 @@ def no_training(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(worker.rank_cli, "make_method", refuse)
 
 
-def _one_error_line(result: Any) -> str:
-    assert result.exit_code == 2, result.output
-    assert result.stdout == ""
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    return lines[0]
-
-
 # --------------------------------------------------------------------------- keys checked before training
 
 
@@ -96,18 +89,18 @@ def test_a_bad_key_fails_at_once_naming_it_before_any_training(small: Path, no_t
                                                               args: list[str], message: str) -> None:
     # `no_training` fails the test if a method is built: the check comes before any training, whatever the load
     result = run("rank", small, *args, "--top-k", 3)
-    assert message in _one_error_line(result)
+    assert message in one_error_line(result)
     assert "training" not in result.stderr
 
 
 def test_a_label_free_method_checks_its_keys_before_scoring(small: Path, tmp_path: Path) -> None:
-    assert "unknown filter key 'nope' (--filter)" in _one_error_line(run("rank", small, "--method", "sparc",
+    assert "unknown filter key 'nope' (--filter)" in one_error_line(run("rank", small, "--method", "sparc",
                                                                           "--filter", "nope"))
     no_eef = tmp_path / "no_eef.hdf5"
     shutil.copyfile(small, no_eef)
     with h5py.File(no_eef, "a") as h:
         del h["data/demo_4/obs/robot0_eef_pos"]
-    assert "obs keys robot0_eef_pos are not in the file (demo_4 has" in _one_error_line(
+    assert "obs keys robot0_eef_pos are not in the file (demo_4 has" in one_error_line(
         run("rank", no_eef, "--method", "jerk", "--train-filter", "familiar_known"))
 
 
@@ -117,10 +110,10 @@ def test_an_obs_key_missing_from_one_ranked_demo_is_found_before_training(small:
     shutil.copyfile(small, broken)
     with h5py.File(broken, "a") as h:
         del h["data/demo_7/obs/object"]  # demo_7 is ranked (familiar_unknown), demo_0 is fine
-    line = _one_error_line(run("rank", broken, *TRAIN))
+    line = one_error_line(run("rank", broken, *TRAIN))
     assert "obs keys object are not in the file (demo_7 has robot0_eef_pos, robot0_eef_quat" in line
     fitted = run("fit", broken, "--filter", "familiar_unknown", "--out", tmp_path / "m")
-    assert "obs keys object are not in the file (demo_7" in _one_error_line(fitted)
+    assert "obs keys object are not in the file (demo_7" in one_error_line(fitted)
 
 
 def test_a_filter_key_naming_a_missing_demo_is_refused_before_training(small: Path, tmp_path: Path,
@@ -129,12 +122,12 @@ def test_a_filter_key_naming_a_missing_demo_is_refused_before_training(small: Pa
     shutil.copyfile(small, odd)
     with h5py.File(odd, "a") as h:
         h["mask"].create_dataset("empty", data=np.array([], dtype="S1"))
-    assert "filter key 'empty' (--train-filter) names no demos" in _one_error_line(
+    assert "filter key 'empty' (--train-filter) names no demos" in one_error_line(
         run("rank", odd, "--train-filter", "empty"))
     with h5py.File(odd, "a") as h:
         h["mask"].create_dataset("ghosts", data=np.array([b"demo_1", b"demo_99"]))
     # the file is validated as an upload is: a filter key naming a demo it lacks is refused, used or not
-    assert "mask 'ghosts' names demos not in the file: demo_99" in _one_error_line(
+    assert "mask 'ghosts' names demos not in the file: demo_99" in one_error_line(
         run("rank", odd, "--train-filter", "familiar_known", "--filter", "familiar_unknown"))
 
 
@@ -164,14 +157,14 @@ def test_a_config_value_refused_is_one_line_naming_the_field_and_its_source(tmp_
     data = tmp_path / "unread.hdf5"
     for command in (["rank", data, "--train-filter", "familiar_known"],
                     ["fit", data, "--filter", "familiar_known", "--out", tmp_path / "m"]):
-        assert message in _one_error_line(run(*command, *args))
+        assert message in one_error_line(run(*command, *args))
     assert not (tmp_path / "m").exists()
 
 
 def test_a_config_file_names_itself_in_a_refusal(tmp_path: Path) -> None:
     config = tmp_path / "config.json"
     config.write_text(json.dumps({"triplet_margin": -1}))
-    line = _one_error_line(run("rank", tmp_path / "unread.hdf5", "--train-filter", "k", "--config", config))
+    line = one_error_line(run("rank", tmp_path / "unread.hdf5", "--train-filter", "k", "--config", config))
     assert "triplet_margin: must not be negative, got -1 (from --config)" in line
 
 
@@ -200,7 +193,7 @@ def test_config_then_set_then_the_options_each_override_the_one_before(small: Pa
 
 
 def test_a_saved_model_takes_no_config(small: Path, tmp_path: Path) -> None:
-    line = _one_error_line(run("rank", small, "--model", tmp_path, "--set", "critic_steps=5"))
+    line = one_error_line(run("rank", small, "--model", tmp_path, "--set", "critic_steps=5"))
     assert "--config/--set: a saved model ranks with the config it was trained with" in line
 
 
@@ -276,7 +269,7 @@ def test_a_bad_out_fails_before_training(small: Path, tmp_path: Path, no_trainin
                                          message: str) -> None:
     (tmp_path / "folder").mkdir()
     out = small if target == "small" else tmp_path / target
-    assert message in _one_error_line(run("rank", small, *TRAIN, "--out", out))
+    assert message in one_error_line(run("rank", small, *TRAIN, "--out", out))
 
 
 def test_progress_lines_come_every_tenth_and_at_each_new_stage_with_an_eta() -> None:
@@ -373,9 +366,9 @@ def test_info_says_where_labels_contradict_and_refuses_a_hostile_file(small: Pat
     shutil.copyfile(small, linked)
     with h5py.File(linked, "a") as h:
         h["data/demo_3/obs"]["elsewhere"] = h5py.ExternalLink("/etc/passwd", "/x")
-    assert "external link" in _one_error_line(run("info", linked))
-    assert "does not exist" in _one_error_line(run("info", tmp_path / "none.hdf5"))
-    assert "unknown filter key 'bettr'; known filter keys: better" in _one_error_line(
+    assert "external link" in one_error_line(run("info", linked))
+    assert "does not exist" in one_error_line(run("info", tmp_path / "none.hdf5"))
+    assert "unknown filter key 'bettr'; known filter keys: better" in one_error_line(
         run("info", small, "--filter", "bettr"))
 
 

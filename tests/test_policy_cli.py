@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 
 import worker.policy_cli
 from server.cli import app
+from tests.cli_results import one_error_line
 from tests.renderable_file import write_renderable_file
 from worker.demofile import add_masks
 
@@ -46,14 +47,6 @@ def no_training(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(worker.policy_cli, "run_policy_check", refuse)
 
 
-def _one_error_line(result: Any) -> str:
-    assert result.exit_code == 2, result.output
-    assert result.stdout == ""
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    return lines[0]
-
-
 @pytest.mark.parametrize(("args", "message"), [
     (["--filter", "nope"], "unknown filter key 'nope' (--filter); the file's filter keys are: better, empty"),
     (["--filter", "empty"], "filter key 'empty' (--filter) names no demos"),
@@ -66,7 +59,7 @@ def _one_error_line(result: Any) -> str:
 ])
 def test_a_bad_option_or_key_fails_at_once_before_any_training(lift: Path, no_training: None, args: list[str],
                                                                 message: str) -> None:
-    assert message in _one_error_line(run(lift, *args))
+    assert message in one_error_line(run(lift, *args))
 
 
 def test_a_file_that_cannot_be_simulated_is_refused_naming_what_it_lacks(lift: Path, tmp_path: Path,
@@ -74,21 +67,21 @@ def test_a_file_that_cannot_be_simulated_is_refused_naming_what_it_lacks(lift: P
     bare = shutil.copy(lift, tmp_path / "no_env_args.hdf5")
     with h5py.File(bare, "r+") as f:
         del f["data"].attrs["env_args"]
-    assert "the file has no env_args" in _one_error_line(run(bare))
+    assert "the file has no env_args" in one_error_line(run(bare))
     gym = shutil.copy(lift, tmp_path / "gym.hdf5")
     with h5py.File(gym, "r+") as f:
         f["data"].attrs["env_args"] = json.dumps({"env_name": "Hopper-v4", "type": 2, "env_kwargs": {}})
-    assert "env_args type 2 is not a robosuite environment" in _one_error_line(run(gym))
+    assert "env_args type 2 is not a robosuite environment" in one_error_line(run(gym))
     other = shutil.copy(lift, tmp_path / "other_task.hdf5")
     with h5py.File(other, "r+") as f:
         f["data"].attrs["env_args"] = json.dumps({"env_name": "Door", "type": 1, "env_kwargs": {}})
-    line = _one_error_line(run(other))
+    line = one_error_line(run(other))
     assert "env_args set no horizon and 'Door' is none of the generator's tasks; give a horizon" in line
     extra = shutil.copy(lift, tmp_path / "extra_obs.hdf5")  # a key the file has but a rollout cannot give
     with h5py.File(extra, "r+") as f:
         for demo in f["data"].values():
             demo["obs/robot0_joint_vel"] = np.zeros((demo["actions"].shape[0], 7))
-    line = _one_error_line(run(extra, "--set", "obs_keys=robot0_eef_pos,robot0_joint_vel"))
+    line = one_error_line(run(extra, "--set", "obs_keys=robot0_eef_pos,robot0_joint_vel"))
     assert "the policy would read obs robot0_joint_vel, which rollouts do not compute" in line
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import re
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,9 +40,10 @@ class Site:
         return self.server.url
 
 
-@pytest.fixture(scope="session")
-def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
-    server = Server(tmp_path_factory.mktemp("browser") / "data", SERVER_ENV)
+@contextmanager
+def serving(data_dir: Path, env: dict[str, str]) -> Iterator[Site]:
+    """`discern serve` on `data_dir` with `env` added, signed in with the admin token it prints."""
+    server = Server(data_dir, env)
     try:
         server.wait_ready()
         token = next(re.search(r"#token=(\S+)", line)[1]  # type: ignore[index]
@@ -50,6 +52,12 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
             yield Site(server, token, api)
     finally:
         server.stop()
+
+
+@pytest.fixture(scope="session")
+def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
+    with serving(tmp_path_factory.mktemp("browser") / "data", SERVER_ENV) as running:
+        yield running
 
 
 @pytest.fixture(scope="package")  # closed after these tests: a live sync Playwright blocks any later one
