@@ -6,16 +6,13 @@ instead of simulating for a minute (tests/api/test_sample_dataset.py generates o
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterator
 from pathlib import Path
 
-import httpx
 import pytest
 
 from tests.api.conftest import write_demo_file
-from tests.api.test_api_server import Server
-from tests.browser.conftest import CHROMIUM, SERVER_ENV, VIEWPORT, Site
+from tests.browser.conftest import CHROMIUM, SERVER_ENV, VIEWPORT, Site, serving
 from tests.browser.test_web_ui import sign_in
 
 pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium (apt-get install chromium)")
@@ -28,15 +25,8 @@ def empty_site(tmp_path: Path) -> Iterator[Site]:
     """A server of its own, with no dataset; its sample (one demo per operator) is in its samples folder."""
     (tmp_path / "data" / "samples").mkdir(parents=True)
     write_demo_file(tmp_path / "data" / "samples" / "lift_mh_1x6_seed0.hdf5")  # stands in for quickstart's file
-    server = Server(tmp_path / "data", {**SERVER_ENV, "DISCERN_SAMPLE_PER_OPERATOR": "1"})
-    try:
-        server.wait_ready()
-        token = next(re.search(r"#token=(\S+)", line)[1]  # type: ignore[index]
-                     for line in server.stdout_lines() if line.startswith("Sign in: "))
-        with httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {token}"}, timeout=60) as api:
-            yield Site(server, token, api)
-    finally:
-        server.stop()
+    with serving(tmp_path / "data", {**SERVER_ENV, "DISCERN_SAMPLE_PER_OPERATOR": "1"}) as running:
+        yield running
 
 
 @pytest.mark.timeout(300)
@@ -80,3 +70,9 @@ def test_a_click_adds_the_sample_dataset_to_an_empty_server(page, browser, empty
     [dataset] = site.api.get("/api/v1/datasets").json()
     [job] = site.api.get("/api/v1/jobs", params={"kind": "sample"}).json()["items"]
     assert (job["status"], job["metrics"]["dataset_id"]) == ("succeeded", dataset["id"])
+
+    # The sample job's own page reads no dataset of its own: it names the dataset it made, and nothing fails.
+    page.goto(f"{site.url}/#/jobs/{job['id']}")
+    expect(page.get_by_role("heading", level=1)).to_contain_text(f"Job #{job['id']}")
+    expect(page.get_by_role("navigation", name="Breadcrumb")).to_contain_text("lift_mh_1x6_seed0.hdf5")
+    expect(page.locator(".toast-error")).to_have_count(0)

@@ -165,8 +165,10 @@ class Labeler {
   }
 
   async load(offset = this.offset) {
+    const asked = (this.loads = (this.loads || 0) + 1);
     try {
       const page = await this.fetchPage(offset);
+      if (asked !== this.loads) return true; // a later load (another sort, filter or page) answers instead
       this.offset = offset;
       this.items = page.items;
       this.total = page.total;
@@ -192,7 +194,9 @@ class Labeler {
     }, h('button', {
       type: 'button', class: 'sort',
       onclick: () => {
-        this.sort = sorted(c) && !desc ? `-${c.key}` : c.key;
+        // From the sort as it is now, not as this header was drawn: a second click before the page is
+        // drawn again (a double click, a slow answer) must still turn the order round.
+        this.sort = !this.order && this.sort === c.key ? `-${c.key}` : c.key;
         this.order = ''; // sorting by a column leaves the suggested order
         this.orderSelect.value = '';
         this.orderNote.hidden = true;

@@ -318,10 +318,14 @@ export async function jobView(outlet, { id, demo }) {
     return undefined;
   }
   let dataset = null;
-  try {
-    dataset = await api(`/datasets/${job.target_dataset_id || job.dataset_id}`);
-  } catch (err) {
-    showError(err, 'Could not load the ranked dataset');
+  // A sample job reads no dataset (it makes one, named in its metrics once it has).
+  const datasetId = job.target_dataset_id || job.dataset_id || job.metrics?.dataset_id;
+  if (datasetId) {
+    try {
+      dataset = await api(`/datasets/${datasetId}`);
+    } catch (err) {
+      showError(err, 'Could not load the ranked dataset');
+    }
   }
   const stops = [];
   const statusBox = h('span', { 'data-testid': 'job-status' }, statusChip(job.status));
@@ -365,12 +369,15 @@ export async function jobView(outlet, { id, demo }) {
     }
   };
 
+  const trainedOn = job.dataset_id ?? datasetId; // the dataset the job read (or, a sample job, made)
+  const datasetCrumb = !trainedOn ? [] : [dataset
+    ? h('a', { href: `#/datasets/${trainedOn}/train` }, dataset.id === trainedOn ? dataset.name : `dataset ${trainedOn}`)
+    : `dataset ${trainedOn}`, ' / '];
   setChildren(wrapper,
     h('header', { class: 'page-head' },
       h('nav', { class: 'crumbs', 'aria-label': 'Breadcrumb' },
         h('a', { href: '#/datasets' }, 'Datasets'), ' / ',
-        dataset ? h('a', { href: `#/datasets/${job.dataset_id}/train` }, dataset.id === job.dataset_id ? dataset.name : `dataset ${job.dataset_id}`) : `dataset ${job.dataset_id}`,
-        ' / '),
+        ...datasetCrumb),
       h('div', { class: 'title-line' }, h('h1', {}, title), statusBox, cancel, rerunSlot),
       // Open while the job runs (what it trains on is all there is to see yet); folded over a ranking.
       details),
