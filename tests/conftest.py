@@ -13,7 +13,13 @@ from pathlib import Path
 import pytest
 from filelock import FileLock
 
-from worker.sim.generate import generate
+if os.environ.get("PYTEST_XDIST_WORKER") is not None:
+    # Two workers share the cores: torch's own threads, one a core in each, would oversubscribe them, and its
+    # OpenMP threads spin waiting for each other (the L2D end-to-end tests ran five times slower so in CI on
+    # 2026-12-17). One thread a worker, set before anything loads torch; spawned processes inherit it.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+from worker.sim.generate import generate  # after the thread setting above
 from worker.sim.operators import OPERATORS
 
 SMALL_PER_OPERATOR = 6

@@ -17,6 +17,7 @@ LIST_ROUTES = {
     "/api/v1/jobs/{job_id}/ranking",
     "/api/v1/exports",
     "/api/v1/recordings",
+    "/api/v1/policy-checks",
 }
 PAGING = {
     "offset": {"type": "integer", "minimum": 0, "maximum": INT64_MAX, "default": 0},
