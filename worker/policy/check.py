@@ -23,7 +23,7 @@ from typing import Any
 
 from worker.policy.config import BCRNNConfig
 from worker.policy.rollout import RolloutReport, evaluate_policy, rollout_horizon
-from worker.sim.env import OBS_KEYS, ROBOSUITE_ENV_TYPE
+from worker.sim.env import OBS_KEYS, ROBOSUITE_ENV_TYPE, UnsafeEnvArgs, check_env_kwargs
 
 ProgressFn = Callable[[float, str], None]
 # Shares of the whole check's progress: training, then rollouts, then filming.
@@ -67,6 +67,10 @@ def simulation_of(env_args: Mapping[str, Any] | None, obs_keys: Sequence[str], *
     kwargs = env_args.get("env_kwargs")
     if kwargs is not None and not isinstance(kwargs, Mapping):
         raise NotSimulatable("env_args' env_kwargs is not an object")
+    try:
+        check_env_kwargs(kwargs or {})
+    except UnsafeEnvArgs as exc:
+        raise NotSimulatable(str(exc)) from exc
     uncomputed = [key for key in obs_keys if key not in OBS_KEYS]
     if uncomputed:
         raise NotSimulatable(f"the policy would read obs {', '.join(uncomputed)}, which rollouts do not compute "

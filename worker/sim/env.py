@@ -122,11 +122,69 @@ def make_env(env_name: str, env_kwargs: Mapping[str, Any] | None = None, **overr
         return robosuite.make(env_name, **kwargs)
 
 
+class UnsafeEnvArgs(DemoFileError):
+    """A file's env_kwargs ask robosuite for something robomimic data never needs: a file read, a window, a
+    renderer of their own, or camera images large enough to exhaust memory."""
+
+
+# The robosuite constructor arguments robomimic and Discern files carry, and what each may be. Anything else is
+# refused: a string `controller_configs` is a path robosuite reads, `renderer_config` another, `has_renderer`
+# opens a window on the worker, and camera sizes set what every step allocates.
+_FLAG_KWARGS = {"has_renderer", "has_offscreen_renderer", "use_camera_obs", "use_object_obs", "reward_shaping",
+                "ignore_done", "hard_reset", "render_collision_mesh", "render_visual_mesh", "lite_physics"}
+_NUMBER_KWARGS = {"control_freq", "horizon", "reward_scale", "render_gpu_device_id", "seed"}
+_NAME_KWARGS = {"robots", "env_configuration", "gripper_types", "camera_names", "render_camera", "base_types",
+                "mount_types", "renderer"}
+_OTHER_KWARGS = {"controller_configs", "initialization_noise", "table_full_size", "table_friction",
+                 "table_offset", "camera_heights", "camera_widths", "camera_depths", "camera_segmentations",
+                 "renderer_config", "env_version", "env_name"}
+MAX_CAMERA_SIDE = 1024
+MAX_CAMERAS = 8
+
+
+def _names(value: Any) -> list[Any]:
+    return list(value) if isinstance(value, list | tuple) else [value]
+
+
+def check_env_kwargs(kwargs: Mapping[str, Any]) -> None:
+    """Refuse (UnsafeEnvArgs, naming the key) env_kwargs that could read this machine's files, open a window,
+    choose a renderer or allocate without bound; robomimic's own files pass."""
+    unknown = sorted(set(kwargs) - _FLAG_KWARGS - _NUMBER_KWARGS - _NAME_KWARGS - _OTHER_KWARGS)
+    if unknown:
+        raise UnsafeEnvArgs(f"env_kwargs: {', '.join(unknown)} are not robosuite arguments robomimic files use")
+    for key in _FLAG_KWARGS & set(kwargs):
+        if not isinstance(kwargs[key], bool | int | type(None)):
+            raise UnsafeEnvArgs(f"env_kwargs: {key} must be true or false")
+    for key in _NUMBER_KWARGS & set(kwargs):
+        if kwargs[key] is not None and (isinstance(kwargs[key], bool) or not isinstance(kwargs[key], int | float)):
+            raise UnsafeEnvArgs(f"env_kwargs: {key} must be a number")
+    for key in _NAME_KWARGS & set(kwargs):
+        if not all(isinstance(v, str | type(None)) for v in _names(kwargs[key])):
+            raise UnsafeEnvArgs(f"env_kwargs: {key} must be a name or a list of names")
+    if kwargs.get("has_renderer"):
+        raise UnsafeEnvArgs("env_kwargs: has_renderer would open a window on the worker; robomimic files say false")
+    if kwargs.get("renderer") not in (None, "mujoco") or kwargs.get("renderer_config") is not None:
+        raise UnsafeEnvArgs("env_kwargs: only robosuite's default renderer (mujoco, no renderer_config) is used")
+    controllers = kwargs.get("controller_configs")
+    if controllers is not None and not isinstance(controllers, Mapping):
+        raise UnsafeEnvArgs("env_kwargs: controller_configs must be the controller's settings; a name or path "
+                            "would make robosuite read a file of this machine")
+    cameras = _names(kwargs.get("camera_names", []))
+    if len(cameras) > MAX_CAMERAS:
+        raise UnsafeEnvArgs(f"env_kwargs: {len(cameras)} camera_names, at most {MAX_CAMERAS}")
+    for key in ("camera_heights", "camera_widths"):
+        for side in _names(kwargs.get(key, [])):
+            if not (isinstance(side, int) and not isinstance(side, bool) and 0 < side <= MAX_CAMERA_SIDE):
+                raise UnsafeEnvArgs(f"env_kwargs: {key} must be whole numbers of pixels up to {MAX_CAMERA_SIDE}")
+
+
 def make_env_from_args(env_args: Mapping[str, Any], **overrides: Any) -> Any:
-    """A robosuite environment from a file's parsed `env_args` attribute."""
+    """A robosuite environment from a file's parsed `env_args` attribute, its env_kwargs checked first."""
     if env_args.get("type", ROBOSUITE_ENV_TYPE) != ROBOSUITE_ENV_TYPE:
         raise ValueError(f"env_args type {env_args.get('type')!r} is not a robosuite environment")
-    return make_env(env_args["env_name"], env_args.get("env_kwargs", {}), **overrides)
+    kwargs = env_args.get("env_kwargs") or {}
+    check_env_kwargs(kwargs)
+    return make_env(env_args["env_name"], kwargs, **overrides)
 
 
 def observation(env: Any, raw: Mapping[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
