@@ -1,11 +1,16 @@
-"""Equal, independent fits side by side in spawned processes of their own, with their progress.
+"""Equal, independent fits side by side in processes of their own, with their progress.
 
 The label check's folds (`agreement.cross_validate`) are fits that share nothing while they run, each on one
 torch thread by default (`L2DConfig.cpu_threads`); on a CPU they finish sooner side by side, as the ensemble's
-members do (`ensemble.py`, whose rule `processes_at_once` is). Spawned, not forked: a fork would copy torch's
-thread pools mid-state. What each process runs must be picklable (a module-level function, or an instance of a
+members do (`ensemble.py`, whose rule `processes_at_once` is). What each process runs must be picklable (a module-level function, or an instance of a
 module-level class), and so must its input and result. Each process's work is what it would be in this one, so
 the results do not depend on how many processes ran them.
+
+Not forked from this process, whose torch may have thread pools mid-state, but from multiprocessing's fork
+server: a fresh process that loads torch (with torch._dynamo, which torch.optim loads) and L2D's modules once
+per parent process and runs nothing. A spawned process spent seconds on those imports alone, more than a small
+fit's training, and a job starts six (three members, three folds); `python bench/process_start.py` times
+both. Where there is no fork server (not POSIX) they are spawned.
 """
 
 from __future__ import annotations
@@ -26,6 +31,9 @@ R = TypeVar("R")
 
 # Everything at once while there are at most this many per core; beyond that, rounds of one per core.
 PER_CORE_AT_ONCE = 2
+# What the fork server loads before it forks: what every fit and fold needs (bench/process_start.py times it).
+PRELOAD = ("torch", "torch._dynamo", "torch.optim", "worker.l2d.pipeline", "worker.l2d.ensemble",
+           "worker.l2d.agreement")
 
 
 def processes_at_once(tasks: int, device: torch.device, asked: int | None = None, cores: int | None = None) -> int:
@@ -43,12 +51,22 @@ def processes_at_once(tasks: int, device: torch.device, asked: int | None = None
     return tasks if tasks <= PER_CORE_AT_ONCE * cores else cores
 
 
+def process_context(start_method: str | None = None) -> multiprocessing.context.BaseContext:
+    """The fork server's context with its preloads (loaded when it starts, once per parent process), else
+    spawn's; `start_method` picks one (bench/process_start.py compares them)."""
+    if start_method == "spawn" or "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(list(PRELOAD))
+    return context
+
+
 class ProcessDied(RuntimeError):
     """A process ended without a result (killed, out of memory, or it could not start)."""
 
 
 def _run_in_child(index: int, task: Callable[[Any, ProgressFn], Any], argument: Any,
-                  messages: Any) -> None:  # a multiprocessing Queue of the spawn context
+                  messages: Any) -> None:  # a multiprocessing Queue of process_context()
     # reports on the queue: ("progress", fraction, message), then ("done", result) or ("error", the exception)
     try:
         result = task(argument, lambda fraction, message: messages.put((index, "progress", fraction, message)))
@@ -59,12 +77,12 @@ def _run_in_child(index: int, task: Callable[[Any, ProgressFn], Any], argument: 
 
 def run_side_by_side(task: Callable[[T, ProgressFn], R], inputs: Sequence[T], processes: int,
                      progress: Callable[[int, float, str], None] | None = None, *, what: str = "fit",
-                     hint: str = "") -> list[R]:
-    """`task(input, progress)` for every input, `processes` at a time, each in a spawned process; the results in
-    the order of `inputs`. `progress(index, done, message)` gets each one's reports. A task's exception is raised
-    here; so is one from `progress` (to stop), and either way no process goes on alone. A process that dies
+                     hint: str = "", start_method: str | None = None) -> list[R]:
+    """`task(input, progress)` for every input, `processes` at a time, each in a process of its own (of
+    `process_context(start_method)`); the results in the order of `inputs`. `progress(index, done, message)`
+    gets each one's reports. A task's exception is raised here; so is one from `progress` (to stop), and either way no process goes on alone. A process that dies
     without a result is a ProcessDied naming `what` (and `hint`, what the caller can do instead)."""
-    context = multiprocessing.get_context("spawn")
+    context = process_context(start_method)
     messages = context.Queue()
     waiting = list(range(len(inputs)))
     running: dict[int, multiprocessing.process.BaseProcess] = {}
