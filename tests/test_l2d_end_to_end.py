@@ -16,12 +16,12 @@ from worker.l2d.metrics import roc_auc_good_vs_rest
 from worker.l2d.pipeline import L2D
 
 pytestmark = pytest.mark.slow
-# One model on torch's own threads: the ensemble has tests of its own (test_l2d_ensemble.py), and a fit here is
-# about 40 s on 2 cores.
-SMALL = L2DConfig(contrastive_steps=100, critic_steps=150, num_segments=4000, seed=0, device="cpu", ensemble_size=1,
-                  cpu_threads=None)
+# One model on torch's own threads: the ensemble has tests of its own (test_l2d_ensemble.py). Batches of 32
+# segments keep a fit near 10 s on one thread (batches of 128 took twice as long and separated no better here).
+SMALL = L2DConfig(contrastive_steps=100, critic_steps=150, num_segments=4000, batch_size=32, seed=0, device="cpu",
+                  ensemble_size=1, cpu_threads=None)
 # 18 unseen demos of three people, 6 good: real labels reach 1.0 (seed 0, measured with a one-off script on
-# this fixture's file); for shuffled and reversed labels see their test.
+# this fixture's file, as with batches of 64 and 128); for shuffled and reversed labels see their test.
 BOUND = 0.75
 
 
@@ -53,7 +53,8 @@ def test_shuffled_or_reversed_labels_do_not_separate(split):
     ROC-AUC is mostly where the good person happens to land: near 1, 0.5 or 0. A ranking drawn from the data
     and not the labels (a built-in prior) lands the same under every shuffle; one that follows the labels
     does not, so over three shuffles the mean stays below the bound. Measured with a one-off script on this
-    fixture's file, seed 0: 0.819, 0.556 and 0.042 (mean 0.472); reversed 0.083."""
+    fixture's file, seed 0: 0.778, 0.500 and 0.028 (mean 0.435); reversed 0.056 (with batches of 128: mean
+    0.509, reversed 0.083)."""
     known, unknown, truth = split
 
     def auc_with(labels) -> float:

@@ -8,14 +8,16 @@ import shutil
 import h5py
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
+from server.cli import app
 from tests.conftest import SMALL_PER_OPERATOR as PER_OPERATOR
 from worker.demo_statistics import file_statistics, separability
 from worker.demofile import DemoFile, validate
 from worker.sim.env import OBS_KEYS
 from worker.sim.generate import generate
 from worker.sim.operators import OPERATORS
-from worker.sim.replay import replay_states
+from worker.sim.replay import replay_demos
 
 pytestmark = pytest.mark.slow
 
@@ -47,24 +49,28 @@ def test_every_demo_succeeds_and_ends_done(lift_file):
 
 
 def test_replay_reproduces_a_demo_of_every_operator(lift_file):
-    # one demo per operator (each replay is ~10 s of simulation): every style of hand, not every repeat of it
+    # one demo per operator, in one environment: every style of hand, not every repeat of it
     with DemoFile(lift_file) as f:
         demos = [f.masks[op.name][-1] for op in OPERATORS]
-    for demo in demos:
-        report = replay_states(lift_file, demo)
+    reports = list(replay_demos(lift_file, demos))
+    assert [r.demo for r in reports] == demos
+    for demo, report in zip(demos, reports):
         assert report.reproduced, (demo, report.max_error)
         assert set(report.max_error) == set(OBS_KEYS)
         assert report.success_at_end
 
 
-def test_replay_catches_observations_that_do_not_match_states(lift_file, tmp_path):
+def test_discern_sim_replay_names_the_demo_whose_observations_do_not_match_its_states(lift_file, tmp_path):
     tampered = tmp_path / "tampered.hdf5"
     shutil.copy(lift_file, tampered)
     with h5py.File(tampered, "r+") as f:
         f["data/demo_1/obs/robot0_eef_pos"][5, 0] += 0.01
-    report = replay_states(tampered, "demo_1")
-    assert not report.reproduced
-    assert report.max_error["robot0_eef_pos"] == pytest.approx(0.01, rel=1e-3)
+    result = CliRunner().invoke(app, ["sim", "replay", str(tampered), "--demo", "demo_1", "--demo", "demo_2"])
+    assert result.exit_code == 1, result.output
+    lines = result.stdout.splitlines()
+    assert lines[0].startswith("demo_1: DIFFERS - ") and lines[0].endswith("largest error 1.00e-02 (robot0_eef_pos)")
+    assert lines[1].startswith("demo_2: reproduced - ")
+    assert "1 of 2 demos did not reproduce within 1e-06" in result.stderr
 
 
 def test_filter_keys_follow_robomimic_mh_and_the_paper_splits(lift_file):

@@ -22,6 +22,8 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, TypeVar
 
 if TYPE_CHECKING:  # the API loads the label check's module, and must start without torch
+    from multiprocessing.context import ForkServerContext, SpawnContext  # no ForkServerContext off POSIX
+
     import torch
 
 from worker.l2d.data import ProgressFn
@@ -51,7 +53,7 @@ def processes_at_once(tasks: int, device: torch.device, asked: int | None = None
     return tasks if tasks <= PER_CORE_AT_ONCE * cores else cores
 
 
-def process_context(start_method: str | None = None) -> multiprocessing.context.BaseContext:
+def process_context(start_method: str | None = None) -> SpawnContext | ForkServerContext:
     """The fork server's context with its preloads (loaded when it starts, once per parent process), else
     spawn's; `start_method` picks one (bench/process_start.py compares them)."""
     if start_method == "spawn" or "forkserver" not in multiprocessing.get_all_start_methods():

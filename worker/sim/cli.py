@@ -94,7 +94,7 @@ def replay(
     tolerance: Annotated[float, typer.Option(help="Largest allowed difference per observation value.")] = 1e-6,
 ) -> None:
     """Restore each stored state in robosuite and check it reproduces the stored observations."""
-    from worker.sim.replay import replay_states
+    from worker.sim.replay import replay_demos
 
     if not file.exists():
         _fail(f"{file} does not exist")
@@ -104,8 +104,8 @@ def replay(
             for name in demos:
                 f.info(name)  # unknown demo names fail here, before any simulation
         failed = 0
-        for name in demos:
-            report = replay_states(file, name, tolerance=tolerance)
+        for report in replay_demos(file, demos, tolerance=tolerance):
+            name = report.demo
             worst = max(report.max_error.items(), key=lambda kv: kv[1], default=("-", 0.0))
             verdict = "reproduced" if report.reproduced else "DIFFERS"
             typer.echo(f"{name}: {verdict} - {report.steps} states, largest error {worst[1]:.2e} ({worst[0]})")

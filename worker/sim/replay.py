@@ -1,14 +1,16 @@
 """Replay of stored simulator states: proves a file's observations are what its states say.
 
-Each stored state is restored in a fresh environment built from the file's own `env_args` and model, and the
-observation computed there is compared with the stored one. This is how robomimic datasets are checked and
-re-rendered; the same restore is what renders frames for Rerun later.
+Each stored state is restored in an environment built from the file's own `env_args`, reset to the demo's
+model, and the observation computed there is compared with the stored one. This is how robomimic datasets are
+checked and re-rendered; the same restore is what renders frames for Rerun later.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -31,31 +33,45 @@ class ReplayReport:
         return all(error <= self.tolerance for error in self.max_error.values())
 
 
-def replay_states(path: str | os.PathLike, demo: str, *, tolerance: float = DEFAULT_TOLERANCE) -> ReplayReport:
-    """Restore every stored state of `demo` and compare the observation with the stored one."""
+def replay_demos(path: str | os.PathLike, demos: Sequence[str], *,
+                 tolerance: float = DEFAULT_TOLERANCE) -> Iterator[ReplayReport]:
+    """Restore every stored state of each of `demos` in turn and compare the observation with the stored one.
+
+    One environment replays them all: building it again for every demo cost more than a short demo's replay.
+    The file is open only while a demo is read, never across a yield."""
     with DemoFile(path) as f:
         if f.env_args is None:
             raise DemoFileError(f"{path}: data has no env_args, so the environment cannot be rebuilt")
-        info = f.info(demo)
-        states = f.states(demo)
-        if states is None:
-            raise DemoFileError(f"{demo}: no states stored, nothing to replay")
-        model_xml = f.model_file(demo)
-        stored = {key: f.obs(demo, key) for key in info.obs}
-        env = make_env_from_args(f.env_args)
+        env_args = f.env_args
+    env = None
     try:
-        if model_xml:
-            env.reset_from_xml_string(localise_model_xml(model_xml))
-        else:
-            env.reset()
-        errors: dict[str, float] = {}
-        for t, state in enumerate(states):
-            restore_state(env, state)
-            now = observation(env)
-            for key in stored.keys() & now.keys():  # keys Discern does not compute are not compared
-                error = float(np.max(np.abs(now[key] - stored[key][t])))
-                errors[key] = max(errors.get(key, 0.0), error)
-        success = bool(env._check_success())
+        for demo in demos:
+            with DemoFile(path) as f:
+                info = f.info(demo)
+                states = f.states(demo)
+                if states is None:
+                    raise DemoFileError(f"{demo}: no states stored, nothing to replay")
+                model_xml = f.model_file(demo)
+                stored = {key: f.obs(demo, key) for key in info.obs}
+            if env is None:
+                env = make_env_from_args(env_args)
+            yield _replay(env, demo, states, model_xml, stored, tolerance)
     finally:
-        env.close()
-    return ReplayReport(demo, len(states), errors, tolerance, success)
+        if env is not None:
+            env.close()
+
+
+def _replay(env: Any, demo: str, states: np.ndarray, model_xml: str | None, stored: dict[str, np.ndarray],
+            tolerance: float) -> ReplayReport:
+    if model_xml:
+        env.reset_from_xml_string(localise_model_xml(model_xml))
+    else:
+        env.reset()
+    errors: dict[str, float] = {}
+    for t, state in enumerate(states):
+        restore_state(env, state)
+        now = observation(env)
+        for key in stored.keys() & now.keys():  # keys Discern does not compute are not compared
+            error = float(np.max(np.abs(now[key] - stored[key][t])))
+            errors[key] = max(errors.get(key, 0.0), error)
+    return ReplayReport(demo, len(states), errors, tolerance, bool(env._check_success()))
