@@ -10,7 +10,8 @@ Not forked from this process, whose torch may have thread pools mid-state, but f
 server: a fresh process that loads torch (with torch._dynamo, which torch.optim loads) and L2D's modules once
 per parent process and runs nothing. A spawned process spent seconds on those imports alone, more than a small
 fit's training, and a job starts six (three members, three folds); `python bench/process_start.py` times
-both. Where there is no fork server (not POSIX) they are spawned.
+both. The fork server stays while the process that started it lives (about 400 MB resident, its pages shared
+with the processes forked from it). Where there is no fork server (not POSIX) they are spawned.
 """
 
 from __future__ import annotations
