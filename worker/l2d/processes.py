@@ -2,9 +2,9 @@
 
 The label check's folds (`agreement.cross_validate`) are fits that share nothing while they run, each on one
 torch thread by default (`L2DConfig.cpu_threads`); on a CPU they finish sooner side by side, as the ensemble's
-members do (`ensemble.py`, whose rule `processes_at_once` is). What each process runs must be picklable (a module-level function, or an instance of a
-module-level class), and so must its input and result. Each process's work is what it would be in this one, so
-the results do not depend on how many processes ran them.
+members do (`ensemble.py`, whose rule `processes_at_once` is). What each process runs must be picklable (a
+module-level function, or an instance of a module-level class), and so must its input and result. Each
+process's work is what it would be in this one, so the results do not depend on how many processes ran them.
 
 Not forked from this process, whose torch may have thread pools mid-state, but from multiprocessing's fork
 server: a fresh process that loads torch (with torch._dynamo, which torch.optim loads) and L2D's modules once
@@ -83,8 +83,9 @@ def run_side_by_side(task: Callable[[T, ProgressFn], R], inputs: Sequence[T], pr
                      hint: str = "", start_method: str | None = None) -> list[R]:
     """`task(input, progress)` for every input, `processes` at a time, each in a process of its own (of
     `process_context(start_method)`); the results in the order of `inputs`. `progress(index, done, message)`
-    gets each one's reports. A task's exception is raised here; so is one from `progress` (to stop), and either way no process goes on alone. A process that dies
-    without a result is a ProcessDied naming `what` (and `hint`, what the caller can do instead)."""
+    gets each one's reports. A task's exception is raised here; so is one from `progress` (to stop), and either
+    way no process goes on alone. A process that dies without a result is a ProcessDied naming `what` (and
+    `hint`, what the caller can do instead)."""
     context = process_context(start_method)
     messages = context.Queue()
     waiting = list(range(len(inputs)))
