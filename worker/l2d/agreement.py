@@ -184,9 +184,9 @@ def cross_validate(labeled: Sequence[Demo], fit_and_score: FitAndScore, *, folds
     """Each fold's held-out demos scored by a model fitted on the other folds, with their labels: the groups
     `agreement` takes. Raises NotEnoughLabels when the labels cannot be split into `folds` (fold_splits).
 
-    With `processes` above 1 the folds are fitted side by side in spawned processes (`processes_at_once` says how
-    many suit a device), so `fit_and_score` must be picklable; each fold's fit is what it would be here, so the
-    groups are the same."""
+    With `processes` above 1 the folds are fitted side by side in processes of their own (`processes_at_once`
+    says how many suit a device), so `fit_and_score` must be picklable; each fold's fit is what it would be
+    here, so the groups are the same."""
     by_name = {d.name: d for d in labeled}
     labels = {d.name: d.label for d in labeled if d.label is not None}
     splits = fold_splits(labels, folds, min_per_level=min_per_level, seed=seed)

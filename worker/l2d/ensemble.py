@@ -2,10 +2,10 @@
 
 Not in the paper. A single L2D model's selection moves with its seed: on generated Lift's unseen split, the
 four members of seed 0 chose 44 to 48 good demos of 50 on their own, any three of them together 47 to 50
-(`bench/l2d_ensemble.py`; see L2DConfig.ensemble_size). Members share nothing while they
-train, so on a CPU they run in parallel processes (spawned, one torch thread each), by default all at once
-(`processes_for`): the ensemble costs about one model's time per core's share of the members. Each member is
-seeded on its own, so the result does not depend on how many processes trained it.
+(`bench/l2d_ensemble.py`; see L2DConfig.ensemble_size). Members share nothing while they train, so on a CPU
+they run in parallel processes (forked from processes.py's fork server, one torch thread each), by default all
+at once (`processes_for`): the ensemble costs about one model's time per core's share of the members. Each
+member is seeded on its own, so the result does not depend on how many processes trained it.
 """
 
 from __future__ import annotations
