@@ -57,6 +57,18 @@ def test_velocity_and_acceleration_channels_are_the_per_frame_changes_of_the_obs
     np.testing.assert_array_equal(both.raw(demo), [[0, 0, 0], [1, 1, 1], [3, 2, 1], [6, 3, 1]])
 
 
+def test_a_demo_with_a_gap_is_refused_naming_the_demo_and_the_key():
+    gap = ramp_demo("demo_7", 10)
+    gap.obs["x"][4, 1] = np.nan
+    spec = FeatureSpec(("x",), use_actions=False, position_encoding=True)
+    with pytest.raises(ValueError, match=r"demo_7: obs/x holds non-finite values"):
+        spec.raw(gap)
+    normalizer = Normalizer.fit([spec.raw(ramp_demo("demo_0", 10))])
+    gap.obs["x"][4, 1] = np.inf
+    with pytest.raises(ValueError, match=r"demo_7: obs/x holds non-finite values"):  # scoring builds them too
+        spec.build(gap, normalizer)
+
+
 def test_per_demo_derivatives_take_out_an_operators_pace_but_keep_a_stop():
     """The same path at twice the speed has the same per-demo velocity channel; a pause still shows as a dip."""
     path = np.cumsum(np.random.default_rng(0).uniform(0.5, 1.5, (40, 2)), axis=0)
