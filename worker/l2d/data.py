@@ -35,6 +35,11 @@ class Demo:
     def length(self) -> int:
         return len(self.actions)
 
+    def non_finite_keys(self, keys: Sequence[str] | None = None) -> list[str]:
+        """The obs keys (of `keys`, else all) whose numbers hold a NaN or an infinity: a gap in a recording."""
+        arrays = {key: np.asarray(self.obs[key]) for key in (self.obs if keys is None else keys)}
+        return [key for key, values in arrays.items() if values.dtype.kind in "fc" and not np.isfinite(values).all()]
+
 
 @dataclass(frozen=True)
 class DemoScore:

@@ -34,12 +34,12 @@ def raw_features(demo: Demo, obs_keys: Sequence[str], use_actions: bool, use_vel
     accelerations by theirs: what is left is how a demo's motion varies against its own pace and shake (a stop,
     a reversal, a burst), not how fast or how shaky its operator is overall, which is style.
     """
-    channels = [np.asarray(demo.obs[key], dtype=np.float64).reshape(demo.length, -1) for key in obs_keys]
-    for key, values in zip(obs_keys, channels):  # a NaN would make every score NaN, or fail deep in the cues
-        if not np.isfinite(values).all():
-            raise ValueError(f"{demo.name}: obs/{key} holds non-finite values (a gap in the recording?); "
-                             "leave the demo out or fill the gap")
-    obs = np.concatenate(channels, axis=1)
+    gaps = demo.non_finite_keys(obs_keys)  # a NaN would make every score NaN, or fail deep in the cues
+    if gaps:
+        raise ValueError(f"{demo.name}: obs/{gaps[0]} holds non-finite values (a gap in the recording?); "
+                         "leave the demo out or fill the gap")
+    obs = np.concatenate([np.asarray(demo.obs[key], dtype=np.float64).reshape(demo.length, -1)
+                          for key in obs_keys], axis=1)
     parts = [obs]
     velocities = np.diff(obs, axis=0, prepend=obs[:1])
     if use_velocities:

@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -87,8 +86,7 @@ def finite(demos: list[Demo], skipped: dict[str, str]) -> list[Demo]:
     """
     kept = []
     for demo in demos:
-        bad = [key for key, values in demo.obs.items()
-               if values.dtype.kind in "fc" and not np.isfinite(values).all()]
+        bad = demo.non_finite_keys()
         if bad:
             skipped[demo.name] = f"non-finite values in {', '.join(f'obs/{k}' for k in bad)}"
         else:
