@@ -312,6 +312,15 @@ def test_upload_label_train_rank_export_and_download(page, site: Site, small_fil
     ranking = site.api.get(f"/api/v1/jobs/{job_id}/ranking", params={"limit": 1000}).json()["items"]
     assert [r.get_attribute("data-demo") for r in ranking_rows.all()] == [r["demo"] for r in ranking]
     expect(ranking_rows.first.locator("td").nth(1)).to_have_text("1")
+    ranking_head = page.locator("table[aria-label=Ranking] thead")
+    by_name = site.api.get(f"/api/v1/jobs/{job_id}/ranking", params={"limit": 1000, "sort": "-name"}).json()["items"]
+    ranking_head.get_by_role("button", name="Demo", exact=True).click()
+    ranking_head.get_by_role("button", name="Demo", exact=True).click()  # again: the other way round
+    expect(ranking_head.locator("th", has_text="Demo")).to_have_attribute("aria-sort", "descending")
+    expect(ranking_rows.first).to_have_attribute("data-demo", by_name[0]["demo"])
+    ranking_head.get_by_role("button", name="Rank", exact=True).click()
+    expect(ranking_head.locator("th", has_text="Rank")).to_have_attribute("aria-sort", "ascending")
+    expect(ranking_rows.first).to_have_attribute("data-demo", ranking[0]["demo"])
 
     # A demo's segment timeline under its channels, on the same frame axis.
     best = ranking[0]["demo"]
@@ -508,6 +517,49 @@ def test_a_suggested_order_orders_a_dataset_no_one_has_labeled(page, site: Site,
     expect(note).to_be_hidden()
     expect(names).to_have_text([f"demo_{n}" for n in range(8)])  # lengths grow with the number
     expect(rows.first).not_to_have_attribute("title", re.compile("."))
+
+
+def test_a_sort_click_holds_while_the_table_redraws_under_it(page, site: Site, tmp_path: Path) -> None:
+    """The mouse goes down on a header, a slow page answers and the rows redraw, then the mouse comes up.
+
+    The browser fires a click only if both land on one element, so a header drawn again with the rows
+    lost such clicks: a labeler who filtered and then sorted quickly saw the sort ignored."""
+    dataset = upload(site, write_demo_file(tmp_path / "redraw_mh.hdf5", n_demos=6, seed=19))
+    sign_in(page, site)
+    page.goto(f"{site.url}/#/datasets/{dataset['id']}")
+    rows = page.locator("table[aria-label=Demos] tbody tr")
+    expect(rows).to_have_count(6)
+    held: list = []  # the filter's page, held back until the mouse is down on a header
+    asked: list = []
+
+    def hold_the_filters_page(route) -> None:  # type: ignore[no-untyped-def]
+        if "unlabeled=true" in route.request.url and not asked:
+            asked.append(route.request.url)
+            held.append(route)
+        else:
+            route.continue_()
+
+    page.route(re.compile(r".*/api/v1/datasets/[^/]+/demos\?.*"), hold_the_filters_page)
+    page.get_by_role("group", name="Filters").get_by_label("unlabeled").check()
+    for _ in range(250):  # the filter's page is asked for, and held back
+        if held:
+            break
+        page.wait_for_timeout(20)
+    assert held, "the filter asked for no page"
+
+    length = page.get_by_role("button", name="Length", exact=True)
+    box = length.bounding_box()
+    assert box is not None
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    first_row = "document.querySelector('table[aria-label=Demos] tbody tr')"
+    page.evaluate(f"() => {{ {first_row}.dataset.drawnBefore = 'yes'; }}")
+    page.mouse.down()
+    held.pop().continue_()
+    page.wait_for_function(f"() => !{first_row}.dataset.drawnBefore")  # the rows are drawn again
+    page.mouse.up()
+    expect(page.locator("th", has=length)).to_have_attribute("aria-sort", "ascending")
+    expect(page.locator("th", has=page.get_by_role("button", name="Demo", exact=True))).to_have_attribute(
+        "aria-sort", "none")
 
 
 def test_deleting_a_dataset_asks_first(page, site: Site, tmp_path: Path) -> None:

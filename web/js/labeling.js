@@ -15,6 +15,7 @@ import { importLabelsDialog } from './labelimport.js';
 import { labelBar } from './labelbar.js';
 import { replaceHash } from './router.js';
 import { isAdmin } from './session.js';
+import { SortHeader, nextSort } from './sortheader.js';
 import { notify, showError } from './toast.js';
 
 const PAGE_SIZE = 50;
@@ -62,7 +63,13 @@ class Labeler {
 
     this.countsBox = h('div', { class: 'counts-box', 'data-testid': 'label-counts' });
     this.tableBody = h('tbody');
-    this.tableHead = h('thead');
+    this.head = new SortHeader(this.columns, (key) => {
+      this.sort = this.order ? key : nextSort(this.sort, key); // from a suggested order, a column sorts upwards
+      this.order = ''; // sorting by a column leaves the suggested order
+      this.orderSelect.value = '';
+      this.orderNote.hidden = true;
+      this.reload();
+    });
     this.pager = h('div', { class: 'pager' });
     this.demoPanel = h('section', { class: 'card demo-panel', 'aria-labelledby': 'demo-title' });
     this.markBar = h('div', { class: 'mark-bar', 'data-testid': 'mark-bar', role: 'status', hidden: true });
@@ -80,7 +87,7 @@ class Labeler {
           this.filterBar(),
           this.markBar,
           h('div', { class: 'table-wrap scroll' },
-            h('table', { class: 'data-table compact', 'aria-label': 'Demos' }, this.tableHead, this.tableBody)),
+            h('table', { class: 'data-table compact', 'aria-label': 'Demos' }, this.head.element, this.tableBody)),
           this.pager,
           this.agreement.element),
         this.demoPanel));
@@ -186,23 +193,7 @@ class Labeler {
   }
 
   renderTable() {
-    const [desc, key] = this.sort.startsWith('-') ? [true, this.sort.slice(1)] : [false, this.sort];
-    const sorted = (c) => !this.order && c.key === key; // a suggested order is sorted by its score alone
-    setChildren(this.tableHead, h('tr', {}, this.columns.map((c) => h('th', {
-      scope: 'col', class: c.num ? 'num' : null,
-      'aria-sort': sorted(c) ? (desc ? 'descending' : 'ascending') : 'none',
-    }, h('button', {
-      type: 'button', class: 'sort',
-      onclick: () => {
-        // From the sort as it is now, not as this header was drawn: a second click before the page is
-        // drawn again (a double click, a slow answer) must still turn the order round.
-        this.sort = !this.order && this.sort === c.key ? `-${c.key}` : c.key;
-        this.order = ''; // sorting by a column leaves the suggested order
-        this.orderSelect.value = '';
-        this.orderNote.hidden = true;
-        this.reload();
-      },
-    }, c.title, sorted(c) ? h('span', { 'aria-hidden': 'true' }, desc ? ' ▼' : ' ▲') : null)))));
+    this.head.show(this.order ? null : this.sort); // a suggested order is sorted by its score alone
     if (!this.items.length) {
       setChildren(this.tableBody, h('tr', {}, h('td', { colspan: this.columns.length, class: 'empty' }, 'No demos match these filters.')));
     } else {

@@ -12,6 +12,7 @@ import { ACTIVE, cancelJob, progressView, statusChip } from './jobs.js';
 import { demoRecording, rankingRecording } from './rerun.js';
 import { replaceHash } from './router.js';
 import { isAdmin } from './session.js';
+import { SortHeader, nextSort } from './sortheader.js';
 import { showError } from './toast.js';
 
 const PAGE_SIZE = 25;
@@ -98,7 +99,10 @@ class Results {
     this.current = initialDemo;
     this.stops = [];
     this.demoView = new DemoView(dataset, { onError: (err) => showError(err) });
-    this.tableHead = h('thead');
+    this.head = new SortHeader(this.columns, (key) => {
+      this.sort = nextSort(this.sort, key);
+      this.load(0);
+    }, { leading: [h('th', { scope: 'col', class: 'sel-col' }, h('span', { class: 'visually-hidden' }, 'In selection'))] });
     this.tableBody = h('tbody');
     this.pager = h('div', { class: 'pager' });
     this.detail = h('section', { class: 'card demo-panel', 'aria-labelledby': 'ranked-demo-title' },
@@ -148,7 +152,7 @@ class Results {
             h('label', { class: 'check' }, this.ruleMin, 'score ≥'), this.minScore,
             this.selectionText),
           h('div', { class: 'table-wrap scroll' },
-            h('table', { class: 'data-table compact', 'aria-label': 'Ranking' }, this.tableHead, this.tableBody)),
+            h('table', { class: 'data-table compact', 'aria-label': 'Ranking' }, this.head.element, this.tableBody)),
           this.pager),
         h('div', { class: 'stack' }, this.detail, this.exports.element)));
     this.selectionChanged();
@@ -211,21 +215,7 @@ class Results {
   }
 
   renderTable() {
-    const [desc, key] = this.sort.startsWith('-') ? [true, this.sort.slice(1)] : [false, this.sort];
-    setChildren(this.tableHead, h('tr', {},
-      h('th', { scope: 'col', class: 'sel-col' }, h('span', { class: 'visually-hidden' }, 'In selection')),
-      this.columns.map((c) => h('th', {
-        scope: 'col', class: c.num ? 'num' : null, title: c.help || null,
-        'aria-sort': c.key && c.key === key ? (desc ? 'descending' : 'ascending') : null,
-      }, c.key
-        ? h('button', {
-          type: 'button', class: 'sort',
-          onclick: () => {
-            this.sort = c.key === key && !desc ? `-${c.key}` : c.key;
-            this.load(0);
-          },
-        }, c.title, c.key === key ? h('span', { 'aria-hidden': 'true' }, desc ? ' ▼' : ' ▲') : null)
-        : c.title))));
+    this.head.show(this.sort);
     setChildren(this.tableBody, this.items.map((d) => {
       const on = this.selected?.has(d.demo);
       return h('tr', {
