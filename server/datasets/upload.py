@@ -2,8 +2,8 @@
 
 Two ways to send a file: the raw body (`Content-Type: application/x-hdf5`, name in `?name=`) or a
 `multipart/form-data` form with a `file` part (and optionally a `name` field), parsed as it streams by
-python-multipart's push parser. Chunks are gathered into ~1 MiB batches that a worker thread parses,
-hashes and writes, so the event loop stays free and memory stays flat whatever the file's size.
+python-multipart's push parser. Chunks are gathered into 4 MiB batches that a worker thread parses and writes
+while another hashes them, so the event loop stays free and memory stays flat whatever the file's size.
 
 A client that stops sending is cut off after `DISCERN_UPLOAD_IDLE_TIMEOUT_SECONDS` without a byte (408). While
 an upload is live, its process holds an advisory lock on a file beside its staging file, so the sweep a starting
@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import os
 import secrets
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,7 +45,9 @@ except ImportError:  # not POSIX: no locks, the age alone decides (and an open f
 log = logging.getLogger(__name__)
 
 RAW_TYPES = {"application/x-hdf5", "application/x-hdf", "application/octet-stream"}
-BATCH_BYTES = 1 << 20
+BATCH_BYTES = 4 << 20  # received bytes a worker thread takes at once: one batch in flight, one gathered
+WRITEBACK_BYTES = 16 << 20  # how much is written before the kernel is asked to start putting it on disk
+_FADVISE = getattr(os, "posix_fadvise", None)  # not on macOS or Windows: the fsync at the end does it all
 _TEXT_FIELDS = {"name"}
 _TEXT_LIMIT = 4096
 
@@ -92,28 +96,55 @@ class _StagingLock:
 
 
 class _Sink:
-    """The temporary file plus the running SHA-256 of what went into it."""
+    """The temporary file plus the running SHA-256 of what went into it.
+
+    A batch is hashed on a thread of its own while it is written (both release the GIL), and the kernel is told
+    to start writing each batch to disk as soon as it is in, so the fsync at the end waits for the last batch
+    rather than for the whole file: on the 1 GiB upload bench these were most of the time an upload took beyond
+    receiving it."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
         self._file = open(path, "xb")  # noqa: SIM115 - closed by finish/close
         self._hash = hashlib.sha256()
+        self._hasher = ThreadPoolExecutor(1, thread_name_prefix="upload-sha256")
         self.size = 0
+        self._written_back = 0  # the bytes whose writeback to disk has been started
 
-    def write(self, data: bytes | memoryview) -> None:
-        self._file.write(data)
-        self._hash.update(data)
-        self.size += len(data)
+    def write(self, pieces: Sequence[bytes | memoryview]) -> None:
+        """Append a batch of pieces; returns once they are written and hashed."""
+        hashing = self._hasher.submit(self._hash_all, pieces)
+        try:
+            for piece in pieces:
+                self._file.write(piece)
+                self.size += len(piece)
+        finally:
+            hashing.result()
+        self._start_writeback()
+
+    def _hash_all(self, pieces: Sequence[bytes | memoryview]) -> None:
+        for piece in pieces:
+            self._hash.update(piece)
+
+    def _start_writeback(self) -> None:
+        # POSIX_FADV_DONTNEED starts writeback of the range's dirty pages without waiting for it (Linux); pages
+        # still dirty stay cached, so nothing is lost, and the upload does not fill the page cache either
+        if _FADVISE is None or self.size - self._written_back < WRITEBACK_BYTES:
+            return
+        self._file.flush()
+        _FADVISE(self._file.fileno(), self._written_back, self.size - self._written_back, os.POSIX_FADV_DONTNEED)
+        self._written_back = self.size
 
     def finish(self) -> str:
         """Flush to disk (the file is about to become the stored dataset) and return the hex digest."""
         self._file.flush()
         os.fsync(self._file.fileno())
-        self._file.close()
+        self.close()
         return self._hash.hexdigest()
 
     def close(self) -> None:
         self._file.close()
+        self._hasher.shutdown(wait=True)
 
 
 class _RawBody:
@@ -121,8 +152,7 @@ class _RawBody:
         self.sink = sink
 
     def feed(self, chunks: Sequence[bytes]) -> None:
-        for chunk in chunks:
-            self.sink.write(chunk)
+        self.sink.write(chunks)
 
     def finish(self) -> None:
         pass
@@ -145,6 +175,7 @@ class _MultipartBody:
         self._header_field = bytearray()
         self._header_value = bytearray()
         self._headers: dict[str, str] = {}
+        self._file_pieces: list[memoryview] = []  # the file's bytes in the batch being parsed
         self.parser = MultipartParser(boundary, {
             "on_part_begin": self._part_begin,
             "on_header_field": self._header_field_data,
@@ -196,7 +227,7 @@ class _MultipartBody:
 
     def _part_data(self, data: bytes, start: int, end: int) -> None:
         if self._target == "file":
-            self.sink.write(memoryview(data)[start:end])
+            self._file_pieces.append(memoryview(data)[start:end])  # a view of the chunk, which stays as it is
             return
         assert self._target is not None
         value = self.fields[self._target]
@@ -217,6 +248,9 @@ class _MultipartBody:
                 self.parser.write(chunk)
         except FormParserError as exc:
             raise BadRequest(f"malformed multipart body: {exc}") from None
+        pieces, self._file_pieces = self._file_pieces, []
+        if pieces:
+            self.sink.write(pieces)
 
     def finish(self) -> None:
         try:
@@ -275,25 +309,29 @@ async def _pump(request: Request, body: _RawBody | _MultipartBody, limit: int, i
             batch: list[bytes] = []
             pending = 0
             chunks = request.stream()
-            try:
-                while True:
-                    try:
-                        with anyio.fail_after(idle_timeout):
+            # One scope whose deadline moves on with each chunk: a scope per chunk cost a tenth of the time it
+            # takes to receive a GiB. Only waiting for the client counts, not waiting for the writer.
+            with anyio.CancelScope() as idle:
+                try:
+                    while True:
+                        idle.deadline = anyio.current_time() + idle_timeout
+                        try:
                             chunk = await anext(chunks)
-                    except StopAsyncIteration:
-                        break
-                    except TimeoutError:
-                        raise _idle(idle_timeout, received) from None
-                    received += len(chunk)
-                    if received > limit:
-                        raise _too_large(limit)
-                    batch.append(chunk)
-                    pending += len(chunk)
-                    if pending >= BATCH_BYTES:
-                        await send.send(batch)
-                        batch, pending = [], 0
-            except ClientDisconnect:
-                raise BadRequest(f"upload aborted by the client after {received} bytes") from None
+                        except StopAsyncIteration:
+                            break
+                        received += len(chunk)
+                        if received > limit:
+                            raise _too_large(limit)
+                        batch.append(chunk)
+                        pending += len(chunk)
+                        if pending >= BATCH_BYTES:
+                            idle.deadline = math.inf
+                            await send.send(batch)
+                            batch, pending = [], 0
+                except ClientDisconnect:
+                    raise BadRequest(f"upload aborted by the client after {received} bytes") from None
+            if idle.cancelled_caught:
+                raise _idle(idle_timeout, received)
             if batch:
                 await send.send(batch)
 

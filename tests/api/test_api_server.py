@@ -3,6 +3,7 @@ streamed upload, and a client that hangs up halfway through one."""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import queue
 import re
@@ -16,7 +17,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
+
+from worker.demofile import DemoWriter
 
 
 def _free_port() -> int:
@@ -96,6 +100,16 @@ def _abort_upload(url: str, token: str, data: bytes) -> None:
         time.sleep(0.3)  # let the server write some of it to its staging file
 
 
+def write_image_file(path: Path, demos: int, steps: int) -> Path:
+    """A valid robomimic file of incompressible camera frames, demos * steps * 21 KiB."""
+    rng = np.random.default_rng(0)
+    with DemoWriter(path, {"env_name": "Lift", "type": 1, "env_kwargs": {}}, compression=None) as writer:
+        for _ in range(demos):
+            writer.add_demo({"agentview_image": rng.integers(0, 256, size=(steps, 84, 84, 3), dtype=np.uint8),
+                             "robot0_eef_pos": rng.normal(size=(steps, 3))}, rng.uniform(-1, 1, size=(steps, 7)))
+    return path
+
+
 def test_serve_end_to_end(server: Server, data_dir: Path, demo_file: Path, other_demo_file: Path) -> None:
     lines = server.stdout_lines()
     sign_in = [line for line in lines if line.startswith("Sign in: ")]
@@ -134,6 +148,25 @@ def test_serve_end_to_end(server: Server, data_dir: Path, demo_file: Path, other
     assert response.status_code == 201, response.text
     assert client.get("/docs").status_code == 200
     assert "/api/v1/datasets" in client.get("/openapi.json").json()["paths"]
+
+    # A file of many receive batches and writeback ranges keeps every byte, and both ways of sending it hash
+    # the same: the multipart copy is found to be the raw one.
+    big = write_image_file(data_dir.parent / "big.hdf5", demos=8, steps=250)
+    assert big.stat().st_size > 40 * 2**20
+    with open(big, "rb") as f:
+        response = client.post("/api/v1/datasets", params={"name": "big"}, content=iter(lambda: f.read(1 << 16), b""),
+                               headers={"Content-Type": "application/x-hdf5"})
+    assert response.status_code == 201, response.text
+    dataset = response.json()
+    assert dataset["sha256"] == hashlib.sha256(big.read_bytes()).hexdigest()
+    assert dataset["num_demos"] == 8
+    stored = [p for p in (data_dir / "blobs").rglob("*") if p.is_file() and p.name not in blobs]
+    assert [p.read_bytes() == big.read_bytes() for p in stored if p.stat().st_size == big.stat().st_size] == [True]
+    with open(big, "rb") as f:
+        again_multipart = client.post("/api/v1/datasets", files={"file": ("big.hdf5", f, "application/x-hdf5")})
+    assert again_multipart.status_code == 200, again_multipart.text
+    assert again_multipart.json()["id"] == dataset["id"]
+    client.delete(f"/api/v1/datasets/{dataset['id']}").raise_for_status()
 
     # A second start on the same data: no new admin token, the first still works, the data is there.
     server.stop()
