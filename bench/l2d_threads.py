@@ -4,7 +4,8 @@
 
 A step is what `worker/l2d/contrastive.py` does: the encoder on 384 segments of 48 frames (64 triplets each of
 S1 and S2), backward, Adam. "Busy" runs one spinning process per core beside it, as a simulator or a test run
-would. Also times the same step as six separate encoder passes of 64 (the code before one pass per step).
+would. Also times the same step as six separate encoder passes of 64 (the code before one pass per step), and
+in bfloat16 (`precision`, worker/l2d/encoder.py), with whether this CPU has bfloat16 units.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import time
 
 import torch
 
-from worker.l2d.encoder import SegmentEncoder
+from worker.l2d.encoder import SegmentEncoder, bfloat16_is_fast
 
 
 def spin(stop) -> None:
@@ -24,10 +25,10 @@ def spin(stop) -> None:
         pass
 
 
-def seconds_per_step(threads: int, passes: int, steps: int) -> float:
+def seconds_per_step(threads: int, passes: int, steps: int, precision: str = "float32") -> float:
     torch.set_num_threads(threads)
     torch.manual_seed(0)
-    encoder = SegmentEncoder(58)  # default features of Lift: 19 obs channels x 3 + position
+    encoder = SegmentEncoder(58, precision=precision)  # default features of Lift: 19 obs channels x 3 + position
     optimizer = torch.optim.Adam(encoder.parameters(), 1e-3)
     segments = torch.randn(384, 48, 58)
     started = time.perf_counter()
@@ -43,16 +44,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=10)
     args = parser.parse_args()
-    print("| machine | threads | passes per step | seconds per step |\n| --- | ---: | ---: | ---: |")
+    print(f"bfloat16 units on this CPU: {bfloat16_is_fast(torch.device('cpu'))}\n")
+    print("| machine | threads | passes per step | precision | seconds per step |\n| --- | ---: | ---: | --- | ---: |")
     for busy in (False, True):
         stop = multiprocessing.Event()
         spinners = [multiprocessing.Process(target=spin, args=(stop,)) for _ in range(os.cpu_count() if busy else 0)]
         for p in spinners:
             p.start()
         try:
-            for threads, passes in ((1, 1), (2, 1), (1, 6)):
-                s = seconds_per_step(threads, passes, args.steps)
-                print(f"| {'busy' if busy else 'idle'} | {threads} | {passes} | {s:.3f} |", flush=True)
+            for threads, passes, precision in ((1, 1, "float32"), (2, 1, "float32"), (1, 6, "float32"),
+                                               (1, 1, "bfloat16")):
+                s = seconds_per_step(threads, passes, args.steps, precision)
+                print(f"| {'busy' if busy else 'idle'} | {threads} | {passes} | {precision} | {s:.3f} |", flush=True)
         finally:
             stop.set()
             for p in spinners:

@@ -190,6 +190,24 @@ def test_encoder_and_critic_shapes():
     assert critic(embeddings).shape == (5,)
 
 
+def test_a_bfloat16_encoder_gives_float32_embeddings_near_float32s_and_float32_gradients():
+    torch.manual_seed(0)
+    exact = SegmentEncoder(input_size=7, hidden_size=16, embedding_size=12, heads=4)
+    fast = SegmentEncoder(input_size=7, hidden_size=16, embedding_size=12, heads=4, precision="bfloat16")
+    fast.load_state_dict(exact.state_dict())  # the weights stay float32: a saved model loads either way
+    segments = torch.randn(32, 48, 7)
+    near, far = exact(segments), fast(segments)
+    assert far.dtype == torch.float32
+    assert not torch.equal(near, far)  # it did run in bfloat16
+    assert float((far - near).norm() / near.norm()) < 0.05
+    fast(segments).pow(2).sum().backward()
+    for name, weight in fast.named_parameters():
+        assert weight.grad is not None and weight.grad.dtype == torch.float32, name
+        assert torch.isfinite(weight.grad).all() and weight.grad.abs().sum() > 0, name
+    with pytest.raises(ValueError, match="precision must be one of float32, bfloat16"):
+        SegmentEncoder(input_size=7, precision="float16")
+
+
 def test_bradley_terry_loss_with_label_noise_matches_a_hand_computation():
     better, worse = torch.tensor([2.0, 0.0]), torch.tensor([1.0, 1.0])
     eps = 0.1

@@ -100,6 +100,16 @@ def test_an_ensemble_saves_and_loads_with_the_same_scores(tmp_path):
     assert [s.score for s in loaded.score(DEMOS)] == [s.score for s in model.score(DEMOS)]
 
 
+def test_a_bfloat16_model_saves_and_loads_with_its_precision_and_scores(tmp_path):
+    model = L2D(CONFIG.replace(precision="bfloat16")).fit(DEMOS)
+    loaded = L2D.load(model.save(tmp_path))
+    assert loaded.config.precision == "bfloat16"
+    assert [m.encoder.precision for m in loaded.members] == ["bfloat16", "bfloat16"]
+    assert [s.score for s in loaded.score(DEMOS)] == [s.score for s in model.score(DEMOS)]
+    as_float32 = L2D(CONFIG).fit(DEMOS)
+    assert [s.score for s in as_float32.score(DEMOS)] != [s.score for s in model.score(DEMOS)]
+
+
 def test_a_model_saved_before_the_ensemble_loads_as_one_member_on_raw_scores(tmp_path):
     model = L2D(CONFIG.replace(ensemble_size=1)).fit(DEMOS)
     model.save(tmp_path)

@@ -22,6 +22,9 @@ from typing import Any
 
 from worker.l2d.data import DEFAULT_OBS_KEYS
 
+# The encoder's arithmetic (encoder.py); here, so reading a config never imports torch.
+PRECISIONS = ("float32", "bfloat16")
+
 # Fields read only when scoring: a fitted model may score under other values of them (config.replace).
 SCORING_FIELDS = ("task_cues", "cue_view", "cue_significance", "critic_gate", "propagation", "neighbours",
                   "anchor_labels")
@@ -85,6 +88,7 @@ LIMITS: dict[str, Limits] = {
     "min_demos_per_level": Limits(1, maximum=1_000_000),
     "seed": Limits(0, maximum=2**32 - 1),
     "device": Limits(choices=("auto", "cpu", "cuda")),
+    "precision": Limits(choices=PRECISIONS),
     "cpu_threads": Limits(1, maximum=1024),
 }
 
@@ -158,6 +162,9 @@ class L2DConfig:
     # -- reproducibility
     seed: int = 0
     device: str = "auto"  # "auto", "cpu", "cuda"
+    # Under trial: "bfloat16" runs the encoder under bfloat16 autocast (encoder.py), about twice as fast where the
+    # hardware has bfloat16 units (AMX, AVX512-BF16, CUDA) and slower where it is emulated.
+    precision: str = "float32"
     cpu_threads: int | None = 1  # torch intra-op threads while fitting/scoring; None leaves torch's setting
 
     def __post_init__(self) -> None:

@@ -6,6 +6,11 @@ CLS token, lets the whole segment inform one summary; an MLP maps that to the em
 With one attention layer only the CLS token's output is used, so only its query row is computed: the result
 is the same as a full transformer layer's CLS output, at O(L) instead of O(L^2) cost, which is what makes
 training fit in minutes on a CPU.
+
+`precision="bfloat16"` runs the forward pass (and so its backward) under torch's bfloat16 autocast and hands back
+float32 embeddings, so losses, the critic and everything after stay in float32. Where the hardware has bfloat16
+matrix units (Intel AMX or AVX512-BF16 on a CPU, any recent CUDA GPU) this roughly halves a training step;
+elsewhere bfloat16 is emulated and slower (`bfloat16_is_fast` says which).
 """
 
 from __future__ import annotations
@@ -13,10 +18,26 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from worker.l2d.config import PRECISIONS
+
+
+def bfloat16_is_fast(device: torch.device) -> bool:
+    """Whether `device` has bfloat16 matrix units: a CUDA device that supports bfloat16, or a CPU with AMX or
+    AVX512-BF16 (torch's oneDNN uses them for the LSTM and the linear layers)."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type != "cpu":
+        return False
+    return torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+
 
 class SegmentEncoder(nn.Module):
-    def __init__(self, input_size: int, hidden_size: int = 64, embedding_size: int = 12, heads: int = 4):
+    def __init__(self, input_size: int, hidden_size: int = 64, embedding_size: int = 12, heads: int = 4,
+                 precision: str = "float32"):
         super().__init__()
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+        self.precision = precision
         self.lstm = nn.LSTM(input_size, hidden_size, batch_first=True)
         self.cls = nn.Parameter(torch.randn(1, 1, hidden_size) * 0.02)
         self.attention = nn.MultiheadAttention(hidden_size, heads, batch_first=True)
@@ -30,7 +51,13 @@ class SegmentEncoder(nn.Module):
         )
 
     def forward(self, segments: torch.Tensor) -> torch.Tensor:
-        """(B, L, D) -> (B, embedding_size)."""
+        """(B, L, D) -> (B, embedding_size), in float32 whatever the precision."""
+        if self.precision == "bfloat16":
+            with torch.autocast(segments.device.type, dtype=torch.bfloat16):
+                return self._embed(segments).float()
+        return self._embed(segments)
+
+    def _embed(self, segments: torch.Tensor) -> torch.Tensor:
         states, _ = self.lstm(segments)
         cls = self.cls.expand(len(segments), -1, -1)
         tokens = torch.cat([cls, states], dim=1)

@@ -74,7 +74,8 @@ def _critic_step_cost(config: L2DConfig) -> float:
 def build_networks(config: L2DConfig, width: int, device: torch.device) -> tuple[SegmentEncoder, QualityCritic]:
     """Freshly initialised encoder and critic, seeded by `config.seed`."""
     torch.manual_seed(config.seed)
-    encoder = SegmentEncoder(width, config.hidden_size, config.embedding_size, config.attention_heads)
+    encoder = SegmentEncoder(width, config.hidden_size, config.embedding_size, config.attention_heads,
+                             config.precision)
     return encoder.to(device), QualityCritic(config.embedding_size).to(device)
 
 
