@@ -1,0 +1,311 @@
+"""The API under load on big datasets: latency at a fixed request rate, and what uploading and indexing cost as
+the number of demos grows (issue 20, item 4).
+
+    python bench/api_load.py [--demos 1000 10000] [--rate 200] [--seconds 20] [--databases sqlite postgresql]
+                             [--source bench/data/lift_mh_50x6_seed0.hdf5]
+
+For each size N a dataset is made fast, not simulated: the demos of a generated file (--source) copied round
+and round with a little noise on every obs, state and action, each copy keeping the quality filter keys and
+operator of the demo it copies. Then for each database a fresh `discern serve --no-worker` (SQLite: the
+embedded default; PostgreSQL: a fresh schema, dropped after) and:
+
+- **upload**: the seconds to upload and index the file (curl), and the server's peak RSS;
+- **labels**: 1,000 demos (at most half) labelled one PUT at a time, by a client that waits for each answer;
+- **load**: an open-loop client on loopback sends --rate requests a second for --seconds, a fixed mix of demo
+  pages sorted by length at random offsets, pages filtered by label and by operator, label PUTs, label counts
+  and a job's status. Each request is sent at its scheduled time whether or not the ones before it have
+  answered, and its latency counts from that time, so a server that falls behind shows it in the figures
+  rather than slowing the client down. At most --max-in-flight requests are open at once; requests that would
+  go over are counted as dropped.
+
+Prints and writes bench/results/api_load.md: p50 and p99 per kind of request per size and database, and the
+upload, indexing and memory figures against N.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import random
+import secrets
+import statistics
+import tempfile
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+import numpy as np
+import sqlalchemy as sa
+
+from worker.demofile import DemoFile, DemoWriter
+
+HERE = Path(__file__).parent
+RESULTS = HERE / "results"
+DEFAULT_SOURCE = HERE / "data" / "lift_mh_50x6_seed0.hdf5"
+LEVELS = ("better", "okay", "worse")
+LABEL_OF = {"better": "good", "okay": "okay", "worse": "bad"}
+NOISE = 1e-3  # relative to each channel's spread: copies stay plausible demos, and no two are the same bytes
+
+
+def copied_dataset(source: Path, target: Path, demos: int, seed: int = 0) -> Path:
+    """`demos` demos made by copying the source's round and round, each with noise; masks by level and operator."""
+    if target.exists():
+        with DemoFile(target) as f:
+            if len(f.demo_names) == demos:
+                return target
+    rng = np.random.default_rng(seed)
+    with DemoFile(source) as f:
+        names = f.demo_names
+        masks = f.masks
+        originals = [(f.obs_dict(d), f.actions(d), f.states(d)) for d in names]
+        env_args = f.env_args or {"env_name": "Bench", "type": 1, "env_kwargs": {}}
+    member_of = {key: set(members) for key, members in masks.items()
+                 if key in LEVELS or any(key == f"{level}_operator_{n}" for level in LEVELS for n in (1, 2))}
+
+    def noisy(array: np.ndarray) -> np.ndarray:  # a value that is not finite stays as it is
+        with np.errstate(invalid="ignore"):
+            spread = np.nan_to_num(np.nanstd(np.where(np.isfinite(array), array, np.nan), axis=0, keepdims=True))
+        return array + rng.normal(size=array.shape) * spread * NOISE
+
+    kept: dict[str, list[str]] = {key: [] for key in member_of}
+    with DemoWriter(target, env_args, compression=None) as writer:
+        for i in range(demos):
+            original = names[i % len(names)]
+            obs, actions, states = originals[i % len(names)]
+            name = writer.add_demo({k: noisy(v) for k, v in obs.items()}, noisy(actions),
+                                   states=None if states is None else noisy(states))
+            for key, originals_in_key in member_of.items():
+                if original in originals_in_key:
+                    kept[key].append(name)
+        for key, copies in kept.items():
+            writer.set_mask(key, copies)
+    return target
+
+
+@dataclass
+class Timings:
+    """Latencies in ms per kind of request, and the requests that failed or were dropped."""
+
+    ms: dict[str, list[float]] = field(default_factory=dict)
+    errors: dict[str, int] = field(default_factory=dict)
+    why: dict[str, int] = field(default_factory=dict)  # what the failures were: status codes, exceptions
+    dropped: int = 0
+
+    def add(self, kind: str, ms: float) -> None:
+        self.ms.setdefault(kind, []).append(ms)
+
+    def fail(self, kind: str, why: str) -> None:
+        self.errors[kind] = self.errors.get(kind, 0) + 1
+        self.why[why] = self.why.get(why, 0) + 1
+
+
+def percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
+
+
+Send = Callable[[httpx.AsyncClient], Awaitable[httpx.Response]]
+
+
+def request_mix(dataset_id: int, demos: int, job_id: int, rng: random.Random) -> list[tuple[str, float, Send]]:
+    """(kind, share, send) of each kind of request the load sends."""
+    base = f"/api/v1/datasets/{dataset_id}"
+
+    def page() -> int:
+        return rng.randrange(0, max(1, demos - 50))
+
+    def sorted_page(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
+        return c.get(f"{base}/demos", params={"sort": "-length", "offset": page(), "limit": 50})
+
+    def by_label(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
+        return c.get(f"{base}/demos", params={"label": rng.choice(["good", "okay", "bad"]), "limit": 50})
+
+    def by_operator(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
+        source = f"{rng.choice(LEVELS)}_operator_{rng.choice((1, 2))}"
+        return c.get(f"{base}/demos", params={"filter_key": source, "offset": rng.randrange(0, 50), "limit": 50})
+
+    def put_label(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
+        return c.put(f"{base}/demos/demo_{rng.randrange(demos)}/label",
+                     json={"label": rng.choice(["good", "okay", "bad"])})
+
+    def counts(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
+        return c.get(f"{base}/label-counts")
+
+    def job_status(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
+        return c.get(f"/api/v1/jobs/{job_id}")
+
+    return [("demo page, sorted by length", 0.3, sorted_page), ("demo page, filtered by label", 0.15, by_label),
+            ("demo page, filtered by operator", 0.15, by_operator), ("label PUT", 0.2, put_label),
+            ("label counts", 0.1, counts), ("job status", 0.1, job_status)]
+
+
+async def open_loop(url: str, token: str, mix: list[tuple[str, float, Send]], rate: float, seconds: float, max_in_flight: int,
+                    rng: random.Random) -> Timings:
+    """Send rate x seconds requests at their scheduled times, whatever the answers; latency from the schedule."""
+    if not url.startswith("http://127.0.0.1:"):
+        raise SystemExit("the load generator only drives a server on loopback")
+    timings = Timings()
+    kinds = [kind for kind, _, _ in mix]
+    shares = [share for _, share, _ in mix]
+    send_of = {kind: send for kind, _, send in mix}
+    limits = httpx.Limits(max_connections=max_in_flight, max_keepalive_connections=max_in_flight)
+    in_flight = 0
+    async with httpx.AsyncClient(base_url=url, headers={"Authorization": f"Bearer {token}"}, limits=limits,
+                                 timeout=30) as client:
+        async def one(kind: str, scheduled: float) -> None:
+            nonlocal in_flight
+            try:
+                response = await send_of[kind](client)
+                if response.status_code >= 400:
+                    timings.fail(kind, f"HTTP {response.status_code}")
+                else:
+                    timings.add(kind, (time.perf_counter() - scheduled) * 1000)
+            except httpx.HTTPError as exc:
+                timings.fail(kind, type(exc).__name__)
+            finally:
+                in_flight -= 1
+
+        tasks = []
+        start = time.perf_counter()
+        for i in range(int(rate * seconds)):
+            scheduled = start + i / rate
+            delay = scheduled - time.perf_counter()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            if in_flight >= max_in_flight:
+                timings.dropped += 1
+                continue
+            in_flight += 1
+            tasks.append(asyncio.create_task(one(rng.choices(kinds, shares)[0], scheduled)))
+        await asyncio.gather(*tasks)
+    return timings
+
+
+def measure(database: str, data_dir: Path, env: dict[str, str], dataset: Path, args: argparse.Namespace) -> dict:
+    from upload_service import Service  # bench/ is on the path when this runs as a script
+
+    def peak_rss_mib(service: Service) -> float:
+        return service.rss_bytes()[1] / 2**20
+
+    demos = int(dataset.stem.split("_")[-1])
+    service = Service(data_dir, env)
+    client = httpx.Client(base_url=service.url, headers={"Authorization": f"Bearer {service.token}"}, timeout=600)
+    rng = random.Random(0)
+    try:
+        before = peak_rss_mib(service)
+        seconds, status = service.upload(dataset, "raw")
+        if status != "201":
+            raise SystemExit(f"upload of {dataset.name} answered {status}")
+        uploaded = client.get("/api/v1/datasets").json()[0]
+        after_upload = peak_rss_mib(service)
+
+        labels: list[float] = []
+        for i in range(min(args.labels, demos // 2)):  # the other half is there to rank
+            started = time.perf_counter()
+            client.put(f"/api/v1/datasets/{uploaded['id']}/demos/demo_{i}/label",
+                       json={"label": rng.choice(["good", "okay", "bad"])}).raise_for_status()
+            labels.append((time.perf_counter() - started) * 1000)
+        job = client.post("/api/v1/jobs", json={"dataset_id": uploaded["id"],
+                                                "hyperparameters": {"contrastive_steps": 5, "critic_steps": 10,
+                                                                    "num_segments": 200}})
+        job.raise_for_status()  # queued: no worker runs here, the status is what the load reads
+
+        mix = request_mix(uploaded["id"], demos, job.json()["id"], rng)
+        timings = asyncio.run(open_loop(service.url, service.token, mix, args.rate, args.seconds,
+                                        args.max_in_flight, rng))
+        return {"database": database, "demos": demos, "upload_s": seconds, "rss_before": before,
+                "rss_after_upload": after_upload, "rss_peak": peak_rss_mib(service), "labels_ms": labels,
+                "timings": timings, "offered": int(args.rate * args.seconds)}
+    finally:
+        client.close()
+        service.stop()
+
+
+def postgres_env(url: str, schema: str) -> dict[str, str]:
+    with_schema = sa.make_url(url).update_query_dict({"options": f"-csearch_path={schema}"})
+    return {"DISCERN_DATABASE_URL": with_schema.render_as_string(hide_password=False),
+            "DISCERN_AUTO_MIGRATE": "true"}
+
+
+def markdown(rows: list[dict], args: argparse.Namespace, source: Path) -> str:
+    lines = [
+        f"# API under load ({args.rate:g} requests a second offered for {args.seconds:g} s, open loop, loopback)",
+        "",
+        (f"`python bench/api_load.py --demos {' '.join(map(str, args.demos))} --rate {args.rate:g} "
+         f"--seconds {args.seconds:g} --databases {' '.join(args.databases)}`; datasets copied with noise from "
+         f"{source.name}; `discern serve --no-worker`, no job running. Latency from each request's scheduled time."),
+        "",
+        "| database | demos | request | n | p50 ms | p99 ms | errors |",
+        "| --- | ---: | --- | ---: | ---: | ---: | ---: |",
+    ]
+    for row in rows:
+        t: Timings = row["timings"]
+        for kind, values in t.ms.items():
+            lines.append(f"| {row['database']} | {row['demos']} | {kind} | {len(values)} | "
+                         f"{percentile(values, 0.5):.1f} | {percentile(values, 0.99):.1f} | {t.errors.get(kind, 0)} |")
+        served = sum(len(v) for v in t.ms.values())
+        why = ", ".join(f"{n} {w}" for w, n in sorted(t.why.items())) or "none"
+        lines.append(f"| {row['database']} | {row['demos']} | all: {served} of {row['offered']} answered, "
+                     f"{t.dropped} dropped; failures: {why} | | | | {sum(t.errors.values())} |")
+    lines += ["", ("| database | demos | upload and index s | RSS before MiB | after upload MiB | peak MiB | "
+                   "label PUT, one at a time: p50 ms | p99 ms |"), "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for row in rows:
+        labels = row["labels_ms"]
+        lines.append(f"| {row['database']} | {row['demos']} | {row['upload_s']:.1f} | {row['rss_before']:.0f} | "
+                     f"{row['rss_after_upload']:.0f} | {row['rss_peak']:.0f} | {statistics.median(labels):.1f} | "
+                     f"{percentile(labels, 0.99):.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--demos", type=int, nargs="+", default=[1000, 10000])
+    parser.add_argument("--rate", type=float, default=200.0)
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--labels", type=int, default=1000, help="demos labelled one PUT at a time before the load")
+    parser.add_argument("--max-in-flight", type=int, default=64)
+    parser.add_argument("--databases", nargs="+", choices=("sqlite", "postgresql"), default=["sqlite", "postgresql"])
+    parser.add_argument("--source", type=Path, default=DEFAULT_SOURCE)
+    parser.add_argument("--data-dir", type=Path, default=HERE / "data" / "api_load")
+    parser.add_argument("--pg-url", default=os.environ.get("DISCERN_TEST_POSTGRES_URL",
+                                                           "postgresql+psycopg://postgres@127.0.0.1:5432/test"))
+    args = parser.parse_args()
+    from upload_service import require_curl
+
+    require_curl()
+    if not args.source.exists():
+        raise SystemExit(f"{args.source} is missing: discern sim generate --task lift --per-operator 50 --seed 0 "
+                         f"--out {args.source}")
+    args.data_dir.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for demos in args.demos:
+        started = time.perf_counter()
+        dataset = copied_dataset(args.source, args.data_dir / f"copied_{demos}.hdf5", demos)
+        print(f"{dataset.name}: {dataset.stat().st_size / 2**20:.0f} MiB, made in {time.perf_counter() - started:.0f} s",
+              flush=True)
+        for database in args.databases:
+            with tempfile.TemporaryDirectory(prefix="discern-load-") as tmp:
+                if database == "sqlite":
+                    rows.append(measure(database, Path(tmp), {}, dataset, args))
+                else:
+                    schema = f"discern_load_{secrets.token_hex(4)}"
+                    admin = sa.create_engine(args.pg_url)
+                    with admin.begin() as connection:
+                        connection.execute(sa.text(f'CREATE SCHEMA "{schema}"'))
+                    try:
+                        rows.append(measure(database, Path(tmp), postgres_env(args.pg_url, schema), dataset, args))
+                    finally:
+                        with admin.begin() as connection:
+                            connection.execute(sa.text(f'DROP SCHEMA "{schema}" CASCADE'))
+                        admin.dispose()
+            print(markdown(rows[-1:], args, args.source), flush=True)
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "api_load.md").write_text(markdown(rows, args, args.source))
+    print(markdown(rows, args, args.source))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,36 @@
+"""bench/api_load.py's datasets and figures: copies keep each original's filter keys and length, differ from it
+by a little noise only, and the percentiles are of the sorted values."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from bench.api_load import copied_dataset, percentile
+from tests.api.conftest import write_demo_file
+from worker.demofile import DemoFile
+
+
+def test_copies_keep_their_originals_keys_and_length_and_differ_by_a_little_noise(tmp_path: Path) -> None:
+    source = write_demo_file(tmp_path / "source.hdf5", n_demos=6, seed=3)
+    copied = copied_dataset(source, tmp_path / "copied_14.hdf5", 14)
+    with DemoFile(source) as src, DemoFile(copied) as out:
+        assert out.demo_names == [f"demo_{i}" for i in range(14)]
+        for i, name in enumerate(out.demo_names):
+            original = src.demo_names[i % 6]
+            assert out.length(name) == src.length(original)
+            for key in ("better", "okay", "worse", "better_operator_1", "worse_operator_2"):
+                assert (name in out.mask(key)) == (original in src.mask(key)), (name, key)
+            before, after = src.obs(original, "robot0_eef_pos"), out.obs(name, "robot0_eef_pos")
+            assert not np.array_equal(before, after)
+            np.testing.assert_allclose(after, before, rtol=0, atol=0.01 * np.nanmax(np.abs(before)))  # NaN stays NaN
+        assert not np.array_equal(out.actions("demo_0"), out.actions("demo_6"))  # two copies of one demo differ
+    assert copied_dataset(source, copied, 14) == copied  # made once
+
+
+def test_percentiles_are_of_the_sorted_values() -> None:
+    values = [5.0, 1.0, 3.0, 2.0, 4.0]
+    assert percentile(values, 0.5) == 3.0
+    assert percentile(values, 0.99) == 5.0
+    assert percentile(values, 0.0) == 1.0
