@@ -102,18 +102,27 @@ def pct(value: float) -> str:
     return f"{100 * value:.0f} %"
 
 
-def markdown(rows: list[dict[str, Any]], args: argparse.Namespace, command: str) -> str:
+def markdown(rows: list[dict[str, Any]], commands: dict[str, str]) -> str:
+    """The table of every task's rows; each task's budget is read off its rows, its command from `commands`."""
     tasks = list(dict.fromkeys(r["task"] for r in rows))
     lines = [
         "# Policy success by selection (bench/policy.py)",
         "",
-        f"`{command}`",
+        "BC-RNN trained only on the chosen `unseen_unknown` demos of a generated file (K = the good ones among them).",
+        "Each cell: mean success over the seeds, and per seed the successes with the Wilson 95 % interval; `good` is",
+        "how many of the chosen demos are good. The paper's column is Square on robomimic's human data at the full",
+        "budget (table 2), for scale, not for comparison with these cells.",
         "",
-        "BC-RNN trained only on the chosen `unseen_unknown` demos of a generated file (K = the good ones among them),",
-        (f"{args.epochs} epochs of 100 steps (robomimic: 2000), {args.episodes} rollouts per check, seeds "
-         f"{', '.join(map(str, args.seeds))}. Each cell: mean success over the seeds, and per seed the successes with"),
-        "the Wilson 95 % interval; `good` is how many of the chosen demos are good. The paper's column is Square on",
-        "robomimic's human data at the full budget (table 2), for scale, not for comparison with these cells.",
+    ]
+    for task in tasks:
+        mine = [r for r in rows if r["task"] == task]
+        epochs = sorted({r["config"]["epochs"] for r in mine if "config" in r})
+        episodes = sorted({r["episodes"] for r in mine})
+        seeds = sorted({r["seed"] for r in mine})
+        lines.append(f"- {task}: `{commands.get(task, 'python bench/policy.py')}`: "
+                     f"{'/'.join(map(str, epochs)) or '?'} epochs of 100 steps (robomimic: 2000), "
+                     f"{'/'.join(map(str, episodes))} rollouts per check, seeds {', '.join(map(str, seeds))}")
+    lines += [
         "",
         "| selection | " + " | ".join(f"{t}: success | {t}: good/chosen" for t in tasks) + " | paper (Square) |",
         "| --- | " + " | ".join("--- | ---" for _ in tasks) + " | --- |",
@@ -152,6 +161,9 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2, help="rollout and generation processes")
     parser.add_argument("--l2d-config", type=json.loads, default={}, help="L2DConfig fields over the bench's budget")
     parser.add_argument("--data-dir", type=Path, default=Path("/tmp/discern-policy-bench"))
+    parser.add_argument("--keep-other-tasks", action="store_true",
+                        help="keep the rows of tasks this run does not measure from --results (one table, runs with "
+                             "budgets of their own per task)")
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--table", type=Path, default=TABLE)
     args = parser.parse_args()
@@ -166,11 +178,20 @@ def main() -> None:
         overrides[name] = check_field(name, json.loads(raw))
     rows: list[dict[str, Any]] = []
     files: list[dict[str, Any]] = []
+    commands: dict[str, str] = {}
+    if args.keep_other_tasks and args.results.exists():  # another run's tasks stay in the table
+        previous = json.loads(args.results.read_text())
+        rows = [r for r in previous["rows"] if r["task"] not in args.tasks]
+        files = [f for f in previous["files"] if f["task"] not in args.tasks]
+        commands = {t: c for t, c in previous.get("commands", {}).items() if t not in args.tasks}
+        if "command" in previous:  # written before runs kept each other's tasks: one command for all its rows
+            commands.update({r["task"]: previous["command"] for r in rows})
+    commands.update(dict.fromkeys(args.tasks, command))
     began = time.monotonic()
 
     def save() -> None:
-        args.results.write_text(json.dumps({"command": command, "files": files, "rows": rows}, indent=1) + "\n")
-        args.table.write_text(markdown(rows, args, command))
+        args.results.write_text(json.dumps({"commands": commands, "files": files, "rows": rows}, indent=1) + "\n")
+        args.table.write_text(markdown(rows, commands))
 
     for task in args.tasks:
         for seed in args.seeds:
