@@ -28,7 +28,7 @@ from server.jobs import service as jobs_service
 from server.jobs.queue import JobQueue, make_queue
 from server.jobs.router import router as jobs_router
 from server.labels.router import router as labels_router
-from server.limits import BodyLimitMiddleware, NulInUrlMiddleware
+from server.limits import BodyLimitMiddleware, NulInUrlMiddleware, RequestSlotsMiddleware
 from server.orphans import remove_orphan_blobs
 from server.policy_checks.router import router as policy_checks_router
 from server.recordings.router import router as recordings_router
@@ -130,6 +130,7 @@ def create_app(
     app.state.dataset_delete_hooks = [jobs_service.delete_dataset_jobs, videos_service.delete_dataset_videos]
     install_handlers(app)
     app.add_middleware(BodyLimitMiddleware, limit=settings.max_json_bytes, exempt={UPLOAD_ROUTE})
+    app.add_middleware(RequestSlotsMiddleware, slots=settings.max_concurrent_requests, exempt={UPLOAD_ROUTE})
     app.add_middleware(NulInUrlMiddleware)
 
     api = APIRouter(prefix=API_PREFIX)

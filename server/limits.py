@@ -1,8 +1,11 @@
-"""A cap on request bodies other than uploads, so a huge JSON body is refused instead of read into memory."""
+"""Limits on what one request may take: its body (other than an upload's), a NUL in its URL, and a slot among
+the requests the server handles at once."""
 
 from __future__ import annotations
 
 import json
+
+import anyio
 
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -90,3 +93,50 @@ class NulInUrlMiddleware:
             await send({"type": "http.response.body", "body": body.encode()})
             return
         await self.app(scope, receive, send)
+
+
+class RequestSlotsMiddleware:
+    """At most `slots` requests are handled at once; the others wait their turn in the event loop.
+
+    Each route runs its session dependency, its body and its commit as separate calls into the thread pool, and
+    a write transaction on SQLite holds the database's write lock from its first statement to its commit. With
+    every pool thread taken by requests waiting on that lock (or on a pooled connection), the request holding it
+    found no thread to commit in, and the server stalled until timeouts fired (bench/api_load.py: 55 of 4,000
+    requests answered at 200 a second, most failing after 30 s). Fewer slots than threads keeps a thread free
+    for every request that holds one. A slot is given back when the response starts (the commit has run by
+    then: the session dependency ends before the response is sent), so a long download or event stream holds
+    none; uploads (`exempt`) stream their body for minutes and take none either.
+    """
+
+    def __init__(self, app: ASGIApp, slots: int, exempt: set[tuple[str, str]]) -> None:
+        self.app = app
+        self.slots = slots
+        self.exempt = exempt
+        self._limiter: anyio.CapacityLimiter | None = None  # made in the event loop that serves
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or (scope["method"], scope["path"].rstrip("/")) in self.exempt:
+            await self.app(scope, receive, send)
+            return
+        if self._limiter is None:
+            self._limiter = anyio.CapacityLimiter(self.slots)
+        limiter = self._limiter
+        borrower = object()
+        await limiter.acquire_on_behalf_of(borrower)
+        held = True
+
+        def give_back() -> None:
+            nonlocal held
+            if held:
+                held = False
+                limiter.release_on_behalf_of(borrower)
+
+        async def releasing_send(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                give_back()
+            await send(message)
+
+        try:
+            await self.app(scope, receive, releasing_send)
+        finally:
+            give_back()

@@ -47,6 +47,10 @@ class Settings(BaseSettings):
     max_json_bytes: int = Field(default=1 * MiB, ge=1)
     """Largest accepted body of every request other than an upload."""
 
+    max_concurrent_requests: int = Field(default=16, ge=1, le=32)
+    """Requests handled at once (uploads aside); the rest wait their turn. At most 32, fewer than the 40 threads
+    routes run in, so one holding SQLite's write lock always finds a thread to commit in (server/limits.py)."""
+
     max_trajectory_values: int = Field(default=2_000_000, ge=1)
     """Most numbers one trajectory response may carry (ask for fewer keys or a larger stride beyond it)."""
 
