@@ -644,3 +644,30 @@ def test_abbreviated_names_the_first_ten_and_how_many_in_all():
     assert abbreviated(names) == ", ".join(names[:10]) + ", ... (12 in all)"
     assert abbreviated(names, limit=2) == "demo_0, demo_1, ... (12 in all)"
     assert abbreviated([]) == ""
+
+
+def test_reading_every_demo_of_a_big_file_keeps_a_bounded_number_of_hdf5_objects_open(tmp_path):
+    """Every open HDF5 object pins its metadata: a reader that kept each demo's groups and datasets open grew
+    the server by 1.2 GB while it validated a 10,000-demo upload."""
+    from worker.demofile.reading import OPEN_DEMOS
+
+    path = tmp_path / "many.hdf5"
+    with DemoWriter(path, ENV_ARGS, compression=None) as w:
+        for i in range(4 * OPEN_DEMOS):
+            w.add_demo({"eef_pos": np.full((3, 3), float(i))}, np.zeros((3, 7)), states=np.zeros((3, 5)))
+
+    def open_objects(f: DemoFile) -> int:
+        return h5py.h5f.get_obj_count(f._h5.id, h5py.h5f.OBJ_ALL)
+
+    with DemoFile(path) as f:
+        names = f.demo_names
+        for name in names[: 2 * OPEN_DEMOS]:
+            f.info(name)
+            f.obs(name, "eef_pos")
+        halfway = open_objects(f)
+        for name in names[2 * OPEN_DEMOS:]:
+            f.info(name)
+            assert f.obs(name, "eef_pos")[0, 0] == float(names.index(name))
+        assert open_objects(f) == halfway
+        assert f.obs(names[0], "eef_pos")[0, 0] == 0.0  # a demo dropped from the cache opens again
+    assert len(validate(path)) == 4 * OPEN_DEMOS

@@ -8,18 +8,22 @@ from __future__ import annotations
 
 import json
 import os
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Self
+from typing import Any, Generic, Self, TypeVar
 
 import h5py
 import numpy as np
 
 from worker.demofile.common import _DEMO_NAME, _DEMO_PREFIX, MAX_DEMO_NAME, _to_str, abbreviated, demo_sort_key
 from worker.hdf5_guard import DemoFileError, member, member_names
+
+K = TypeVar("K")
+V = TypeVar("V")
 
 # Optional per-demo arrays that, when present, must have one entry per time step.
 _OPTIONAL_ARRAYS = ("states", "rewards", "dones")
@@ -119,6 +123,29 @@ def _refuse_constant(name: str) -> Any:
     raise DemoFileError(f"data attr env_args holds {name}, which JSON (and the database) cannot store")
 
 
+OPEN_DEMOS = 64  # demos whose HDF5 groups and obs datasets a DemoFile keeps open for the next read
+
+
+class _Recent(Generic[K, V]):
+    """A mapping that keeps only its `size` most recently used entries."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._items: OrderedDict[K, V] = OrderedDict()
+
+    def get(self, key: K) -> V | None:
+        value = self._items.get(key)
+        if value is not None:
+            self._items.move_to_end(key)
+        return value
+
+    def put(self, key: K, value: V) -> None:
+        self._items[key] = value
+        self._items.move_to_end(key)
+        while len(self._items) > self.size:
+            self._items.popitem(last=False)
+
+
 class DemoFile:
     """Lazy reader: opens the HDF5 read-only, reads arrays only when asked.
 
@@ -141,8 +168,10 @@ class DemoFile:
             self._h5.close()
             raise
         self._infos: dict[str, DemoInfo] = {}
-        self._groups: dict[str, h5py.Group] = {}  # lookups through `member`, once per demo
-        self._members: dict[tuple[str, str], dict[str, h5py.Dataset]] = {}
+        # Lookups through `member`, kept for the demos used last only: every open HDF5 object pins its metadata,
+        # and keeping all of them made validating a 10,000-demo file grow the server by 1.2 GB.
+        self._groups: _Recent[str, h5py.Group] = _Recent(OPEN_DEMOS)
+        self._members: _Recent[tuple[str, str], dict[str, h5py.Dataset]] = _Recent(2 * OPEN_DEMOS)
 
     @classmethod
     def open(cls, path: str | os.PathLike[str]) -> Self:
@@ -252,7 +281,7 @@ class DemoFile:
             )
         if not isinstance(group, h5py.Group):
             raise DemoFileError(f"data/{demo} is not a group")
-        self._groups[demo] = group
+        self._groups.put(demo, group)
         return group
 
     def _obs_group(self, demo: str) -> h5py.Group:
@@ -293,7 +322,7 @@ class DemoFile:
             obj = member(group, key, f"{demo}/{group_name}")
             _time_steps(obj, f"{demo}/{group_name}/{key}")
             found[key] = obj
-        self._members[(demo, group_name)] = found
+        self._members.put((demo, group_name), found)
         return found
 
     def info(self, demo: str) -> DemoInfo:
