@@ -113,7 +113,7 @@ class Database:
         self.engine.dispose()
 
 
-def get_database(request: Request) -> Database:
+async def get_database(request: Request) -> Database:  # app state only: no thread hop (server/deps.py)
     return request.app.state.database
 
 

@@ -1,4 +1,8 @@
-"""App-wide dependencies (settings, blob store, job queue, dataset hooks), swappable per app in tests."""
+"""App-wide dependencies (settings, blob store, job queue, dataset hooks), swappable per app in tests.
+
+They only read app state, so they are `async def`: FastAPI runs a plain `def` dependency in the thread pool,
+one hop per dependency per request, and those hops were a good part of what a small request cost.
+"""
 
 from __future__ import annotations
 
@@ -14,23 +18,23 @@ from server.settings import Settings
 API_PREFIX = "/api/v1"
 
 
-def get_settings_dep(request: Request) -> Settings:
+async def get_settings_dep(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_blobs(request: Request) -> BlobStore:
+async def get_blobs(request: Request) -> BlobStore:
     return request.app.state.blobs
 
 
-def get_usage_checks(request: Request) -> list[UsageCheck]:
+async def get_usage_checks(request: Request) -> list[UsageCheck]:
     return request.app.state.dataset_usage_checks
 
 
-def get_delete_hooks(request: Request) -> list[DeleteHook]:
+async def get_delete_hooks(request: Request) -> list[DeleteHook]:
     return request.app.state.dataset_delete_hooks
 
 
-def get_queue(request: Request) -> JobQueue:
+async def get_queue(request: Request) -> JobQueue:
     return request.app.state.queue
 
 

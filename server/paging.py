@@ -37,7 +37,7 @@ class PageQuery:
         return model(items=items, total=total, offset=self.offset, limit=self.limit, **fields)
 
 
-def page_query(offset: Offset = 0, limit: Limit = DEFAULT_LIMIT) -> PageQuery:
+async def page_query(offset: Offset = 0, limit: Limit = DEFAULT_LIMIT) -> PageQuery:
     """The `offset` and `limit` query parameters, with their bounds (server/bounds.py), for every list route: a
     value out of bounds is a 422 naming `query.offset` or `query.limit`, as when each route declared them."""
     return PageQuery(offset=offset, limit=limit)

@@ -46,7 +46,7 @@ def get_principal(
     return principal
 
 
-def require_admin(principal: Annotated[Principal, Depends(get_principal)]) -> Principal:
+async def require_admin(principal: Annotated[Principal, Depends(get_principal)]) -> Principal:
     if principal.role != Role.admin:
         raise Forbidden(f"this needs the admin role; token {principal.name!r} has role {principal.role.value}")
     return principal
