@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 
 import anyio
-
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
