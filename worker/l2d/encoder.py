@@ -28,7 +28,8 @@ def bfloat16_is_fast(device: torch.device) -> bool:
         return torch.cuda.is_bf16_supported()
     if device.type != "cpu":
         return False
-    return torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    supported = getattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", None)  # torch's own check, not public
+    return bool(torch.backends.mkldnn.is_available() and supported is not None and supported())
 
 
 class SegmentEncoder(nn.Module):
