@@ -10,6 +10,11 @@ from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 
+def _passes_by(scope: Scope, exempt: set[tuple[str, str]]) -> bool:
+    """Whether a limit leaves this request alone: not HTTP, or one of the (method, path) routes it exempts."""
+    return scope["type"] != "http" or (scope["method"], scope["path"].rstrip("/")) in exempt
+
+
 class _TooLarge(HTTPException):
     """An HTTPException, so FastAPI's body parsing passes it on as a 413 rather than a generic 400."""
 
@@ -37,7 +42,7 @@ class BodyLimitMiddleware:
         await send({"type": "http.response.body", "body": body})
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or (scope["method"], scope["path"].rstrip("/")) in self.exempt:
+        if _passes_by(scope, self.exempt):
             await self.app(scope, receive, send)
             return
         for name, value in scope.get("headers", []):
@@ -114,7 +119,7 @@ class RequestSlotsMiddleware:
         self._limiter: anyio.CapacityLimiter | None = None  # made in the event loop that serves
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or (scope["method"], scope["path"].rstrip("/")) in self.exempt:
+        if _passes_by(scope, self.exempt):
             await self.app(scope, receive, send)
             return
         if self._limiter is None:
