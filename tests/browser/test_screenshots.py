@@ -52,12 +52,18 @@ def shot(page, screenshots: Path, name: str) -> None:  # type: ignore[no-untyped
 
 
 def _video_at(page, step: int) -> None:  # type: ignore[no-untyped-def]
-    """Wait for the demo's video, then hold it at `step` so every screenshot shows a frame, not a black box."""
+    """Wait for the demo's video, then hold it at `step` so every screenshot shows a frame, not a black box.
+
+    The seek is made again on every poll until it holds: the page puts the playhead back at its slider's step
+    when the plots finish loading, and that may land after a single seek made from here."""
     expect(page.get_by_test_id("demo-video")).to_be_visible(timeout=60_000)
     page.wait_for_function(f"{VIDEO}.readyState >= 2")
-    page.evaluate(f"{VIDEO}.pause(); {VIDEO}.currentTime = {(step + 0.5) / 20}")
-    page.wait_for_function(f"Math.floor({VIDEO}.currentTime * 20) === {step} && !{VIDEO}.seeking "
-                           f"&& {VIDEO}.readyState === 4")
+    page.wait_for_function(f"""(() => {{
+        const video = {VIDEO};
+        if (!video.paused) video.pause();
+        if (!video.seeking && Math.floor(video.currentTime * 20) !== {step}) video.currentTime = {(step + 0.5) / 20};
+        return Math.floor(video.currentTime * 20) === {step} && !video.seeking && video.readyState === 4;
+    }})()""")
 
 
 @pytest.mark.timeout(900)
