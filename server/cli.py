@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import TYPE_CHECKING, Annotated, NoReturn
 
 import typer
@@ -152,6 +153,8 @@ def worker_command(
     default_mujoco_gl()  # before robosuite loads: recording jobs render frames from states
     from server.jobs.consumer import run_worker
 
+    if settings.worker_nice:
+        os.nice(settings.worker_nice)  # the API on this machine is served before training (DISCERN_WORKER_NICE)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     logging.getLogger("alembic").setLevel(logging.WARNING)  # the embedded default migrates at every start
     database = _open_database(settings)

@@ -113,6 +113,11 @@ class Settings(BaseSettings):
     """`discern serve` starts one worker process next to the API (the embedded default). Off where workers
     run on their own (`discern worker`, the compose file)."""
 
+    worker_nice: int = Field(default=10, ge=0, le=19)
+    """How far `discern worker` (the embedded one too) lowers its CPU priority at start (os.nice), for itself
+    and the processes its jobs start. Training takes every core it is given; at a lower priority it still
+    does, but the API beside it on the same machine is served first, so a labeler does not wait on a fit."""
+
     worker_alive_file: Path | None = None
     """A file `discern worker` touches while it runs, for container health checks; unset means none."""
 

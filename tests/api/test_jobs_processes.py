@@ -55,6 +55,12 @@ def _events(lines: Iterator[str], sink: list[tuple[str, dict]]) -> None:
             sink.append((event, json.loads(line[len("data: "):])))
 
 
+def _children(pid: int) -> list[int]:
+    """The processes `pid` started (Linux: /proc/PID/task/*/children)."""
+    return [int(child) for task in Path(f"/proc/{pid}/task").iterdir()
+            for child in (task / "children").read_text().split()]
+
+
 @pytest.fixture
 def pg_url(_pg_migrated: str) -> str:
     engine = make_engine(_pg_migrated)
@@ -93,6 +99,9 @@ def test_the_whole_flow_over_http_with_discern_serve(tmp_path: Path, lift_file: 
         latencies = []
         state = wait_for(lambda: client.get(f"/api/v1/jobs/{job['id']}").json(),
                          lambda s: s["status"] != "queued", what="a worker to take the job")
+        # The worker trains at a lower CPU priority than the API (DISCERN_WORKER_NICE, 10 by default).
+        api_priority = os.getpriority(os.PRIO_PROCESS, server.process.pid)
+        assert [os.getpriority(os.PRIO_PROCESS, pid) - api_priority for pid in _children(server.process.pid)] == [10]
         while not finished(state):
             started = time.monotonic()
             assert client.get("/api/v1/health").status_code == 200
