@@ -1,36 +1,43 @@
-"""The API under load on big datasets: latency at a fixed request rate, and what uploading and indexing cost as
-the number of demos grows (issue 20, item 4).
+"""The API under load on big datasets: latency at a fixed request rate, alone and beside a training, and what
+uploading, indexing, training and ranking cost as the number of demos grows (issue 20, item 4).
 
-    python bench/api_load.py [--demos 1000 10000] [--rate 200] [--seconds 20] [--databases sqlite postgresql]
+    python bench/api_load.py [--demos 1000 10000] [--rate 200] [--beside-rate 50] [--seconds 20]
+                             [--databases sqlite postgresql] [--train '{}'] [--worker-nice 10]
                              [--source bench/data/lift_mh_50x6_seed0.hdf5]
 
 For each size N a dataset is made fast, not simulated: the demos of a generated file (--source) copied round
 and round with a little noise on every obs, state and action, each copy keeping the quality filter keys and
-operator of the demo it copies. Then for each database a fresh `discern serve --no-worker` (SQLite: the
-embedded default; PostgreSQL: a fresh schema, dropped after) and:
+operator of the demo it copies. Then for each database a fresh `discern serve` with its embedded worker
+(SQLite: the embedded default; PostgreSQL: a fresh schema, dropped after) and:
 
 - **upload**: the seconds to upload and index the file (curl), and the server's peak RSS;
 - **labels**: 1,000 demos (at most half) labelled one PUT at a time, by a client that waits for each answer;
-- **load**: an open-loop client on loopback sends --rate requests a second for --seconds, a fixed mix of demo
+- **training**: a train job (--train: its hyperparameters, the defaults when empty) fits on those labels and
+  ranks the rest, while the load below runs at --beside-rate: the job's seconds (fit, score) and the peak
+  memory of the server and the worker's processes together;
+- **load**: an open-loop client on loopback sends requests at a fixed rate for --seconds, a fixed mix of demo
   pages sorted by length at random offsets, pages filtered by label and by operator, label PUTs, label counts
-  and a job's status. Each request is sent at its scheduled time whether or not the ones before it have
-  answered, and its latency counts from that time, so a server that falls behind shows it in the figures
-  rather than slowing the client down. At most --max-in-flight requests are open at once; requests that would
-  go over are counted as dropped.
+  and a job's status (and, once the job has succeeded, pages of its ranking: the *idle* phase, at --rate). Each
+  request is sent at its scheduled time whether or not the ones before it have answered, and its latency
+  counts from that time, so a server that falls behind shows it in the figures rather than slowing the client
+  down. At most --max-in-flight requests are open at once; requests that would go over are counted as dropped.
 
-Prints and writes bench/results/api_load.md: p50 and p99 per kind of request per size and database, and the
-upload, indexing and memory figures against N.
+Prints and writes bench/results/api_load.md: p50 and p99 per kind of request per size, database and phase, and
+the upload, indexing, training and memory figures against N; with more than one N, a plot of them
+(docs/api_scale.png, needs the bench extra's matplotlib).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import os
 import random
 import secrets
 import statistics
 import tempfile
+import threading
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
@@ -110,8 +117,10 @@ def percentile(values: list[float], q: float) -> float:
 Send = Callable[[httpx.AsyncClient], Awaitable[httpx.Response]]
 
 
-def request_mix(dataset_id: int, demos: int, job_id: int, rng: random.Random) -> list[tuple[str, float, Send]]:
-    """(kind, share, send) of each kind of request the load sends."""
+def request_mix(dataset_id: int, demos: int, job_id: int, rng: random.Random, *, ranked: int = 0
+                ) -> list[tuple[str, float, Send]]:
+    """(kind, share, send) of each kind of request the load sends; with `ranked` (the demos the job ranked,
+    once it has succeeded), pages of its ranking as well."""
     base = f"/api/v1/datasets/{dataset_id}"
 
     def page() -> int:
@@ -137,9 +146,17 @@ def request_mix(dataset_id: int, demos: int, job_id: int, rng: random.Random) ->
     def job_status(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
         return c.get(f"/api/v1/jobs/{job_id}")
 
-    return [("demo page, sorted by length", 0.3, sorted_page), ("demo page, filtered by label", 0.15, by_label),
-            ("demo page, filtered by operator", 0.15, by_operator), ("label PUT", 0.2, put_label),
-            ("label counts", 0.1, counts), ("job status", 0.1, job_status)]
+    def ranking_page(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
+        return c.get(f"/api/v1/jobs/{job_id}/ranking", params={"offset": rng.randrange(0, max(1, ranked - 50)),
+                                                              "limit": 50})
+
+    mix: list[tuple[str, float, Send]] = [
+        ("demo page, sorted by length", 0.3, sorted_page), ("demo page, filtered by label", 0.15, by_label),
+        ("demo page, filtered by operator", 0.15, by_operator), ("label PUT", 0.2, put_label),
+        ("label counts", 0.1, counts), ("job status", 0.1, job_status)]
+    if ranked:
+        mix = [(kind, share * 0.9, send) for kind, share, send in mix] + [("ranking page", 0.1, ranking_page)]
+    return mix
 
 
 async def open_loop(url: str, token: str, mix: list[tuple[str, float, Send]], rate: float, seconds: float, max_in_flight: int,
@@ -184,14 +201,65 @@ async def open_loop(url: str, token: str, mix: list[tuple[str, float, Send]], ra
     return timings
 
 
+class TreeMemory:
+    """The peak resident memory of a process and everything it started, summed, sampled twice a second (the
+    worker's jobs run in processes of their own, so no single VmHWM holds it)."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.peak = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._thread.start()
+
+    def _tree(self, pid: int) -> list[int]:
+        try:
+            children = [int(c) for task in Path(f"/proc/{pid}/task").iterdir()
+                        for c in (task / "children").read_text().split()]
+        except OSError:  # it ended between two reads
+            return []
+        return [pid] + [p for c in children for p in self._tree(c)]
+
+    def rss(self) -> int:
+        total = 0
+        for pid in self._tree(self.pid):
+            try:
+                total += int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+            except OSError:
+                continue
+        return total
+
+    def _sample(self) -> None:
+        while not self._stop.wait(0.5):
+            self.peak = max(self.peak, self.rss())
+
+    def stop(self) -> int:
+        self._stop.set()
+        self._thread.join()
+        return self.peak
+
+
+def wait_for_job(client: httpx.Client, job_id: int, done: Callable[[dict], bool], timeout: float) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        job = client.get(f"/api/v1/jobs/{job_id}").json()
+        if done(job):
+            return job
+        time.sleep(0.5)
+    raise SystemExit(f"job {job_id} did not get there in {timeout:.0f} s: {job['status']}, {job['message']}")
+
+
 def measure(database: str, data_dir: Path, env: dict[str, str], dataset: Path, args: argparse.Namespace) -> dict:
+    """Upload, label, train and rank with the load beside the training, then the load alone."""
     from upload_service import Service  # bench/ is on the path when this runs as a script
 
     def peak_rss_mib(service: Service) -> float:
         return service.rss_bytes()[1] / 2**20
 
     demos = int(dataset.stem.split("_")[-1])
-    service = Service(data_dir, env)
+    # The embedded worker trains the job; the ranking's automatic recording (a job of its own) is left out.
+    service = Service(data_dir, {**env, "DISCERN_RECORD_RANKINGS": "false",
+                                 "DISCERN_WORKER_NICE": str(args.worker_nice)}, worker=True)
     client = httpx.Client(base_url=service.url, headers={"Authorization": f"Bearer {service.token}"}, timeout=600)
     rng = random.Random(0)
     try:
@@ -208,20 +276,39 @@ def measure(database: str, data_dir: Path, env: dict[str, str], dataset: Path, a
             client.put(f"/api/v1/datasets/{uploaded['id']}/demos/demo_{i}/label",
                        json={"label": rng.choice(["good", "okay", "bad"])}).raise_for_status()
             labels.append((time.perf_counter() - started) * 1000)
-        job = client.post("/api/v1/jobs", json={"dataset_id": uploaded["id"],
-                                                "hyperparameters": {"contrastive_steps": 5, "critic_steps": 10,
-                                                                    "num_segments": 200}})
-        job.raise_for_status()  # queued: no worker runs here, the status is what the load reads
-
-        mix = request_mix(uploaded["id"], demos, job.json()["id"], rng)
+        memory = TreeMemory(service.process.pid)
+        job = client.post("/api/v1/jobs", json={"dataset_id": uploaded["id"], "hyperparameters": args.train})
+        job.raise_for_status()
+        job_id = job.json()["id"]
+        wait_for_job(client, job_id, lambda j: j["status"] != "queued", timeout=120)
+        beside = asyncio.run(open_loop(service.url, service.token, request_mix(uploaded["id"], demos, job_id, rng),
+                                       args.beside_rate, args.seconds, args.max_in_flight, rng))
+        trained = wait_for_job(client, job_id, lambda j: j["status"] in ("succeeded", "failed", "cancelled"),
+                               timeout=3600)
+        if trained["status"] != "succeeded":
+            raise SystemExit(f"the training job {trained['status']}: {trained['error']}")
+        training_peak = memory.stop()
+        mix = request_mix(uploaded["id"], demos, job_id, rng, ranked=trained["demos_to_rank"])
         timings = asyncio.run(open_loop(service.url, service.token, mix, args.rate, args.seconds,
                                         args.max_in_flight, rng))
+        metrics = trained["metrics"]
         return {"database": database, "demos": demos, "upload_s": seconds, "rss_before": before,
                 "rss_after_upload": after_upload, "rss_peak": peak_rss_mib(service), "labels_ms": labels,
-                "timings": timings, "offered": int(args.rate * args.seconds)}
+                "timings": timings, "offered": int(args.rate * args.seconds), "beside": beside,
+                "beside_offered": int(args.beside_rate * args.seconds), "labelled": len(labels),
+                "ranked": trained["demos_to_rank"], "fit_s": metrics["fit_seconds"],
+                "score_s": metrics["score_seconds"],
+                "job_s": (_time(trained["finished_at"]) - _time(trained["started_at"])),
+                "training_peak_mib": training_peak / 2**20}
     finally:
         client.close()
         service.stop()
+
+
+def _time(stamp: str) -> float:
+    from datetime import datetime
+
+    return datetime.fromisoformat(stamp).timestamp()
 
 
 def postgres_env(url: str, schema: str) -> dict[str, str]:
@@ -230,34 +317,75 @@ def postgres_env(url: str, schema: str) -> dict[str, str]:
             "DISCERN_AUTO_MIGRATE": "true"}
 
 
+def _load_rows(database: str, demos: int, t: Timings, offered: int, phase: str) -> list[str]:
+    lines = [f"| {database} | {demos} | {phase} | {kind} | {len(values)} | {percentile(values, 0.5):.1f} | "
+             f"{percentile(values, 0.99):.1f} | {t.errors.get(kind, 0)} |" for kind, values in t.ms.items()]
+    served = sum(len(v) for v in t.ms.values())
+    why = ", ".join(f"{n} {w}" for w, n in sorted(t.why.items())) or "none"
+    lines.append(f"| {database} | {demos} | {phase} | all: {served} of {offered} answered, {t.dropped} dropped; "
+                 f"failures: {why} | | | | {sum(t.errors.values())} |")
+    return lines
+
+
 def markdown(rows: list[dict], args: argparse.Namespace, source: Path) -> str:
+    train = json.dumps(args.train) if args.train else "the defaults"
     lines = [
-        f"# API under load ({args.rate:g} requests a second offered for {args.seconds:g} s, open loop, loopback)",
+        (f"# API under load ({args.rate:g} requests a second alone, {args.beside_rate:g} beside a training, "
+         f"{args.seconds:g} s each, open loop, loopback)"),
         "",
         (f"`python bench/api_load.py --demos {' '.join(map(str, args.demos))} --rate {args.rate:g} "
-         f"--seconds {args.seconds:g} --databases {' '.join(args.databases)}`; datasets copied with noise from "
-         f"{source.name}; `discern serve --no-worker`, no job running. Latency from each request's scheduled time."),
+         f"--beside-rate {args.beside_rate:g} --seconds {args.seconds:g} --databases {' '.join(args.databases)}"
+         f"{f' --worker-nice {args.worker_nice}' if args.worker_nice != 10 else ''}`; datasets copied with noise "
+         f"from {source.name}; `discern serve` with its embedded worker at nice {args.worker_nice}. First "
+         f"{args.labels} demos (at most half) are labelled, one PUT at a time; a train job ({train}) ranks the "
+         "rest while the load runs beside it (phase *training*); once it has succeeded the load runs alone "
+         "(phase *idle*), ranking pages added. Latency from each request's scheduled time."),
         "",
-        "| database | demos | request | n | p50 ms | p99 ms | errors |",
-        "| --- | ---: | --- | ---: | ---: | ---: | ---: |",
+        "| database | demos | phase | request | n | p50 ms | p99 ms | errors |",
+        "| --- | ---: | --- | --- | ---: | ---: | ---: | ---: |",
     ]
     for row in rows:
-        t: Timings = row["timings"]
-        for kind, values in t.ms.items():
-            lines.append(f"| {row['database']} | {row['demos']} | {kind} | {len(values)} | "
-                         f"{percentile(values, 0.5):.1f} | {percentile(values, 0.99):.1f} | {t.errors.get(kind, 0)} |")
-        served = sum(len(v) for v in t.ms.values())
-        why = ", ".join(f"{n} {w}" for w, n in sorted(t.why.items())) or "none"
-        lines.append(f"| {row['database']} | {row['demos']} | all: {served} of {row['offered']} answered, "
-                     f"{t.dropped} dropped; failures: {why} | | | | {sum(t.errors.values())} |")
-    lines += ["", ("| database | demos | upload and index s | RSS before MiB | after upload MiB | peak MiB | "
-                   "label PUT, one at a time: p50 ms | p99 ms |"), "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+        lines += _load_rows(row["database"], row["demos"], row["beside"], row["beside_offered"], "training")
+        lines += _load_rows(row["database"], row["demos"], row["timings"], row["offered"], "idle")
+    lines += ["", ("| database | demos | upload and index s | server RSS before MiB | after upload MiB | "
+                   "peak MiB | label PUT, one at a time: p50 ms | p99 ms | labelled | ranked | job s | fit s | "
+                   "score s | peak MiB while training (server and worker) |"),
+              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for row in rows:
         labels = row["labels_ms"]
         lines.append(f"| {row['database']} | {row['demos']} | {row['upload_s']:.1f} | {row['rss_before']:.0f} | "
                      f"{row['rss_after_upload']:.0f} | {row['rss_peak']:.0f} | {statistics.median(labels):.1f} | "
-                     f"{percentile(labels, 0.99):.1f} |")
+                     f"{percentile(labels, 0.99):.1f} | {row['labelled']} | {row['ranked']} | {row['job_s']:.0f} | "
+                     f"{row['fit_s']:.0f} | {row['score_s']:.1f} | {row['training_peak_mib']:.0f} |")
     return "\n".join(lines) + "\n"
+
+
+def plot(rows: list[dict], out: Path) -> None:
+    """How time and memory grow with the number of demos, one line per database (matplotlib: the bench extra)."""
+    try:
+        import matplotlib
+    except ImportError:
+        print("no plot: pip install -e '.[bench]' for matplotlib")
+        return
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("upload and index, s", lambda r: r["upload_s"]), ("train and rank job, s", lambda r: r["job_s"]),
+              ("peak MiB while training", lambda r: r["training_peak_mib"]),
+              ("demo page p99 ms, idle", lambda r: percentile(r["timings"].ms.get("demo page, sorted by length",
+                                                                                  [float("nan")]), 0.99))]
+    figure, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.2), constrained_layout=True)
+    for axis, (title, value) in zip(axes, panels):
+        for database in sorted({r["database"] for r in rows}):
+            mine = sorted((r for r in rows if r["database"] == database), key=lambda r: r["demos"])
+            axis.plot([r["demos"] for r in mine], [value(r) for r in mine], marker="o", label=database)
+        axis.set_xscale("log")
+        axis.set_xlabel("demos in the dataset")
+        axis.set_title(title)
+        axis.set_ylim(bottom=0)
+    axes[0].legend()
+    figure.savefig(out, dpi=100)
+    print(f"wrote {out}")
 
 
 def main() -> None:
@@ -265,7 +393,11 @@ def main() -> None:
     parser.add_argument("--demos", type=int, nargs="+", default=[1000, 10000])
     parser.add_argument("--rate", type=float, default=200.0)
     parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--beside-rate", type=float, default=50.0, help="requests a second while the job trains")
     parser.add_argument("--labels", type=int, default=1000, help="demos labelled one PUT at a time before the load")
+    parser.add_argument("--train", type=json.loads, default={}, help="the train job's hyperparameters, as JSON")
+    parser.add_argument("--worker-nice", type=int, default=10, help="DISCERN_WORKER_NICE of the embedded worker")
+    parser.add_argument("--plot", type=Path, default=HERE.parent / "docs" / "api_scale.png")
     parser.add_argument("--max-in-flight", type=int, default=64)
     parser.add_argument("--databases", nargs="+", choices=("sqlite", "postgresql"), default=["sqlite", "postgresql"])
     parser.add_argument("--source", type=Path, default=DEFAULT_SOURCE)
@@ -305,6 +437,8 @@ def main() -> None:
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "api_load.md").write_text(markdown(rows, args, args.source))
     print(markdown(rows, args, args.source))
+    if len({r["demos"] for r in rows}) > 1:
+        plot(rows, args.plot)
 
 
 if __name__ == "__main__":
