@@ -146,7 +146,9 @@ class IndexedDemo(Base):
     __table_args__ = (
         UniqueConstraint("dataset_id", "name", name="uq_demos_dataset_id_name"),
         Index("ix_demos_dataset_id_number", "dataset_id", "number"),
-        Index("ix_demos_dataset_id_label", "dataset_id", "label"),
+        # A page sorted by length, or of one label in name order, reads in index order (no sort of every demo).
+        Index("ix_demos_dataset_id_length_number", "dataset_id", "length", "number"),
+        Index("ix_demos_dataset_id_label_number", "dataset_id", "label", "number"),
         Index("ix_demos_dataset_id_source", "dataset_id", "source"),
         {"sqlite_autoincrement": True},
     )

@@ -25,8 +25,8 @@ class DemoOut(BaseModel):
     def shown(cls, demo: Any, blind: bool, label: Label | None) -> DemoOut:
         """The demo as the caller may see it: without its source when they label blind (`server.datasets.blind`),
         with the label they are shown (`server.seen_labels`: a blind labeler's own)."""
-        out = cls.model_validate(demo)
-        return out.model_copy(update={"label": label, **({"source": None} if blind else {})})
+        return cls.model_validate({"id": demo.id, "name": demo.name, "length": demo.length, "label": label,
+                                   "source": None if blind else demo.source, "obs": demo.obs, "action": demo.action})
 
 
 class DemoDetail(DemoOut):

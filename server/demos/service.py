@@ -81,13 +81,20 @@ def list_demos(
     source: str | None,
     filter_key: str | None,
     shown_label: ShownLabel = IndexedDemo.label,
-) -> tuple[list[IndexedDemo], int]:
+) -> tuple[list[Any], int]:
     """One page of demos and the number matching the filters (`demo_filters`); `shown_label` is the label the
-    caller is shown, which the label filters and sort read."""
+    caller is shown, which the label filters and sort read.
+
+    The demos are rows of the table's columns (read like an `IndexedDemo`: `.id`, `.label`, ...), not ORM objects:
+    a page is read-only, and building 50 ORM objects took longer than the query. Without filters the total is
+    the dataset's demo count, which upload fixed, so no count runs over every demo.
+    """
     dataset = get_dataset(session, dataset_id)
-    query = select(IndexedDemo).where(*demo_filters(session, dataset, labels=labels, unlabeled=unlabeled, source=source,
-                                                    filter_key=filter_key, shown_label=shown_label))
-    total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
+    conditions = demo_filters(session, dataset, labels=labels, unlabeled=unlabeled, source=source,
+                              filter_key=filter_key, shown_label=shown_label)
+    query = select(*IndexedDemo.__table__.columns).where(*conditions)
+    filtered = len(conditions) > 1  # the first condition is the dataset's
+    total = (session.scalar(select(func.count()).select_from(query.subquery())) or 0) if filtered else dataset.num_demos
     descending = sort.startswith("-")
     key = sort.lstrip("-")
     column: Any = {"name": IndexedDemo.number, "length": IndexedDemo.length, "label": _label_rank(shown_label),
@@ -99,7 +106,7 @@ def list_demos(
         order.append((IndexedDemo.source.is_(None)).asc())
     order.append(column.desc() if descending else column.asc())
     order.append(IndexedDemo.number.desc() if descending and key == "name" else IndexedDemo.number.asc())
-    items = list(session.scalars(query.order_by(*order).offset(offset).limit(limit)))
+    items = list(session.execute(query.order_by(*order).offset(offset).limit(limit)).all())
     return items, total
 
 
