@@ -44,7 +44,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=10)
     args = parser.parse_args()
-    print(f"bfloat16 units on this CPU: {bfloat16_is_fast(torch.device('cpu'))}\n")
+    units = bfloat16_is_fast(torch.device("cpu"))
+    print(f"bfloat16 units on this CPU: {units}{'' if units else ' (the bfloat16 rows are left out)'}\n")
     print("| machine | threads | passes per step | precision | seconds per step |\n| --- | ---: | ---: | --- | ---: |")
     for busy in (False, True):
         stop = multiprocessing.Event()
@@ -52,8 +53,8 @@ def main() -> None:
         for p in spinners:
             p.start()
         try:
-            for threads, passes, precision in ((1, 1, "float32"), (2, 1, "float32"), (1, 6, "float32"),
-                                               (1, 1, "bfloat16")):
+            runs = [(1, 1, "float32"), (2, 1, "float32"), (1, 6, "float32")] + ([(1, 1, "bfloat16")] if units else [])
+            for threads, passes, precision in runs:
                 s = seconds_per_step(threads, passes, args.steps, precision)
                 print(f"| {'busy' if busy else 'idle'} | {threads} | {passes} | {precision} | {s:.3f} |", flush=True)
         finally:

@@ -13,7 +13,7 @@ from worker.l2d.config import L2DConfig
 from worker.l2d.contrastive import SegmentPool, TripletSampler
 from worker.l2d.critic import QualityCritic, bradley_terry_loss
 from worker.l2d.data import Demo, DemoScore, Ranking, labels_from_masks, labels_of
-from worker.l2d.encoder import SegmentEncoder
+from worker.l2d.encoder import SegmentEncoder, bfloat16_is_fast
 from worker.l2d.features import FeatureSpec, Normalizer, position_encoding
 from worker.l2d.gmm import QualityGMM, map_components_by_mean
 from worker.l2d.pipeline import NotEnoughLabels, check_labels
@@ -190,6 +190,10 @@ def test_encoder_and_critic_shapes():
     assert critic(embeddings).shape == (5,)
 
 
+BFLOAT16 = bfloat16_is_fast(torch.device("cpu"))
+
+
+@pytest.mark.skipif(not BFLOAT16, reason="this CPU has no bfloat16 units (AMX or AVX512-BF16)")
 def test_a_bfloat16_encoder_gives_float32_embeddings_near_float32s_and_float32_gradients():
     torch.manual_seed(0)
     exact = SegmentEncoder(input_size=7, hidden_size=16, embedding_size=12, heads=4)
@@ -204,6 +208,20 @@ def test_a_bfloat16_encoder_gives_float32_embeddings_near_float32s_and_float32_g
     for name, weight in fast.named_parameters():
         assert weight.grad is not None and weight.grad.dtype == torch.float32, name
         assert torch.isfinite(weight.grad).all() and weight.grad.abs().sum() > 0, name
+    with pytest.raises(ValueError, match="precision must be one of float32, bfloat16"):
+        SegmentEncoder(input_size=7, precision="float16")
+
+
+@pytest.mark.skipif(BFLOAT16, reason="this CPU has bfloat16 units: the test above runs instead")
+def test_a_bfloat16_encoder_computes_in_float32_where_the_cpu_has_no_bfloat16():
+    """oneDNN has no bfloat16 LSTM on such a CPU: a bfloat16 model (float32 weights) still scores, exactly as
+    its float32 twin, instead of failing."""
+    torch.manual_seed(0)
+    exact = SegmentEncoder(input_size=7, hidden_size=16, embedding_size=12, heads=4)
+    model = SegmentEncoder(input_size=7, hidden_size=16, embedding_size=12, heads=4, precision="bfloat16")
+    model.load_state_dict(exact.state_dict())
+    segments = torch.randn(32, 48, 7)
+    assert torch.equal(model(segments), exact(segments))
     with pytest.raises(ValueError, match="precision must be one of float32, bfloat16"):
         SegmentEncoder(input_size=7, precision="float16")
 

@@ -13,6 +13,7 @@ import torch
 
 from worker.l2d.config import L2DConfig
 from worker.l2d.data import Demo
+from worker.l2d.encoder import bfloat16_is_fast
 from worker.l2d.member import member_seed
 from worker.l2d.pipeline import L2D
 from worker.l2d.scoring import critic_scores, scoring_segments
@@ -100,6 +101,7 @@ def test_an_ensemble_saves_and_loads_with_the_same_scores(tmp_path):
     assert [s.score for s in loaded.score(DEMOS)] == [s.score for s in model.score(DEMOS)]
 
 
+@pytest.mark.skipif(not bfloat16_is_fast(torch.device("cpu")), reason="this CPU has no bfloat16 units")
 def test_a_bfloat16_model_saves_and_loads_with_its_precision_and_scores(tmp_path):
     model = L2D(CONFIG.replace(precision="bfloat16")).fit(DEMOS)
     loaded = L2D.load(model.save(tmp_path))
@@ -108,6 +110,12 @@ def test_a_bfloat16_model_saves_and_loads_with_its_precision_and_scores(tmp_path
     assert [s.score for s in loaded.score(DEMOS)] == [s.score for s in model.score(DEMOS)]
     as_float32 = L2D(CONFIG).fit(DEMOS)
     assert [s.score for s in as_float32.score(DEMOS)] != [s.score for s in model.score(DEMOS)]
+
+
+@pytest.mark.skipif(bfloat16_is_fast(torch.device("cpu")), reason="this CPU has bfloat16 units")
+def test_bfloat16_is_refused_before_training_where_the_cpu_has_no_bfloat16():
+    with pytest.raises(ValueError, match="precision 'bfloat16' asked for, but this machine's cpu has no bfloat16"):
+        L2D(CONFIG.replace(precision="bfloat16")).fit(DEMOS)
 
 
 def test_a_model_saved_before_the_ensemble_loads_as_one_member_on_raw_scores(tmp_path):

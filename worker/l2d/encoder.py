@@ -9,11 +9,15 @@ training fit in minutes on a CPU.
 
 `precision="bfloat16"` runs the forward pass (and so its backward) under torch's bfloat16 autocast and hands back
 float32 embeddings, so losses, the critic and everything after stay in float32. Where the hardware has bfloat16
-matrix units (Intel AMX or AVX512-BF16 on a CPU, any recent CUDA GPU) this roughly halves a training step;
-elsewhere bfloat16 is emulated and slower (`bfloat16_is_fast` says which).
+matrix units (Intel AMX or AVX512-BF16 on a CPU, any recent CUDA GPU) this roughly halves a training step.
+Elsewhere torch's oneDNN has no bfloat16 LSTM at all ("could not create a primitive descriptor", seen on an
+AVX2-only AMD EPYC), so there the encoder computes in float32 (its weights are float32 either way): a model
+trained in bfloat16 still scores on such a machine, and `L2D.fit` refuses to train one there.
 """
 
 from __future__ import annotations
+
+from functools import cache
 
 import torch
 from torch import nn
@@ -23,10 +27,15 @@ from worker.l2d.config import PRECISIONS
 
 def bfloat16_is_fast(device: torch.device) -> bool:
     """Whether `device` has bfloat16 matrix units: a CUDA device that supports bfloat16, or a CPU with AMX or
-    AVX512-BF16 (torch's oneDNN uses them for the LSTM and the linear layers)."""
-    if device.type == "cuda":
+    AVX512-BF16 (torch's oneDNN uses them for the LSTM and the linear layers). Asked once per kind of device."""
+    return _bfloat16_units(device.type)
+
+
+@cache
+def _bfloat16_units(device_type: str) -> bool:
+    if device_type == "cuda":
         return torch.cuda.is_bf16_supported()
-    if device.type != "cpu":
+    if device_type != "cpu":
         return False
     supported = getattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", None)  # torch's own check, not public
     return bool(torch.backends.mkldnn.is_available() and supported is not None and supported())
@@ -52,8 +61,9 @@ class SegmentEncoder(nn.Module):
         )
 
     def forward(self, segments: torch.Tensor) -> torch.Tensor:
-        """(B, L, D) -> (B, embedding_size), in float32 whatever the precision."""
-        if self.precision == "bfloat16":
+        """(B, L, D) -> (B, embedding_size), in float32 whatever the precision (bfloat16 only where the device
+        has it: see the module docstring)."""
+        if self.precision == "bfloat16" and bfloat16_is_fast(segments.device):
             with torch.autocast(segments.device.type, dtype=torch.bfloat16):
                 return self._embed(segments).float()
         return self._embed(segments)

@@ -35,6 +35,7 @@ from worker.l2d.data import (
     check_labels,
     labels_of,
 )
+from worker.l2d.encoder import bfloat16_is_fast
 from worker.l2d.ensemble import train_members
 from worker.l2d.evidence import LabelledEvidence, combine, fit_evidence
 from worker.l2d.features import FeatureSpec, Normalizer
@@ -118,6 +119,9 @@ class L2D:
     @with_cpu_threads
     def fit(self, labeled: Sequence[Demo], *, progress: ProgressFn | None = None) -> L2D:
         cfg = self.config
+        if cfg.precision == "bfloat16" and not bfloat16_is_fast(self.device):
+            raise ValueError(f"precision 'bfloat16' asked for, but this machine's {self.device.type} has no bfloat16 "
+                             "units (a CPU with AMX or AVX512-BF16, or a CUDA GPU with bfloat16): use 'float32'")
         self.labels_seen = check_labels(labels_of(labeled), cfg.min_demos_per_level)
         total = cfg.ensemble_size * member_work(cfg) + 1
 
