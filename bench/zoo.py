@@ -75,6 +75,8 @@ CANDIDATES = {
     "l2d - label anchors": {"anchor_labels": False},
     "l2d + style augmentation": {"style_copies": 2},
     "l2d + per-demo derivatives": {"derivative_scale": "per_demo"},
+    "l2d, bfloat16": {"precision": "bfloat16"},
+    "l2d, 250 contrastive steps": {"contrastive_steps": 250},
 }
 
 
