@@ -93,7 +93,7 @@ def list_demos(
     conditions = demo_filters(session, dataset, labels=labels, unlabeled=unlabeled, source=source,
                               filter_key=filter_key, shown_label=shown_label)
     query = select(*IndexedDemo.__table__.columns).where(*conditions)
-    filtered = len(conditions) > 1  # the first condition is the dataset's
+    filtered = bool(labels) or unlabeled is not None or source is not None or filter_key is not None
     total = (session.scalar(select(func.count()).select_from(query.subquery())) or 0) if filtered else dataset.num_demos
     descending = sort.startswith("-")
     key = sort.lstrip("-")
