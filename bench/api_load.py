@@ -1,7 +1,7 @@
 """The API under load on big datasets: latency at a fixed request rate, alone and beside a training, and what
 uploading, indexing, training and ranking cost as the number of demos grows (issue 20, item 4).
 
-    python bench/api_load.py [--demos 1000 10000] [--rate 200] [--beside-rate 50] [--seconds 20]
+    python bench/api_load.py [--demos 1000 10000] [--rate 50 100 200] [--beside-rate 50] [--seconds 20]
                              [--databases sqlite postgresql] [--train '{}'] [--worker-nice 10]
                              [--source bench/data/lift_mh_50x6_seed0.hdf5]
 
@@ -17,7 +17,7 @@ operator of the demo it copies. Then for each database a fresh `discern serve` w
   memory of the server and the worker's processes together;
 - **load**: an open-loop client on loopback sends requests at a fixed rate for --seconds, a fixed mix of demo
   pages sorted by length at random offsets, pages filtered by label and by operator, label PUTs, label counts
-  and a job's status (and, once the job has succeeded, pages of its ranking: the *idle* phase, at --rate). Each
+  and a job's status (and, once the job has succeeded, pages of its ranking: the *idle* phase, at each --rate). Each
   request is sent at its scheduled time whether or not the ones before it have answered, and its latency
   counts from that time, so a server that falls behind shows it in the figures rather than slowing the client
   down. At most --max-in-flight requests are open at once; requests that would go over are counted as dropped.
@@ -289,12 +289,12 @@ def measure(database: str, data_dir: Path, env: dict[str, str], dataset: Path, a
             raise SystemExit(f"the training job {trained['status']}: {trained['error']}")
         training_peak = memory.stop()
         mix = request_mix(uploaded["id"], demos, job_id, rng, ranked=trained["demos_to_rank"])
-        timings = asyncio.run(open_loop(service.url, service.token, mix, args.rate, args.seconds,
-                                        args.max_in_flight, rng))
+        idle = {rate: asyncio.run(open_loop(service.url, service.token, mix, rate, args.seconds, args.max_in_flight,
+                                            rng)) for rate in args.rate}
         metrics = trained["metrics"]
         return {"database": database, "demos": demos, "upload_s": seconds, "rss_before": before,
                 "rss_after_upload": after_upload, "rss_peak": peak_rss_mib(service), "labels_ms": labels,
-                "timings": timings, "offered": int(args.rate * args.seconds), "beside": beside,
+                "idle": idle, "beside": beside,
                 "beside_offered": int(args.beside_rate * args.seconds), "labelled": len(labels),
                 "ranked": trained["demos_to_rank"], "fit_s": metrics["fit_seconds"],
                 "score_s": metrics["score_seconds"],
@@ -329,11 +329,13 @@ def _load_rows(database: str, demos: int, t: Timings, offered: int, phase: str) 
 
 def markdown(rows: list[dict], args: argparse.Namespace, source: Path) -> str:
     train = json.dumps(args.train) if args.train else "the defaults"
+    fmt = "{:g}".format
+    rates = ", ".join(map(fmt, args.rate))
     lines = [
-        (f"# API under load ({args.rate:g} requests a second alone, {args.beside_rate:g} beside a training, "
+        (f"# API under load ({rates} requests a second alone, {args.beside_rate:g} beside a training, "
          f"{args.seconds:g} s each, open loop, loopback)"),
         "",
-        (f"`python bench/api_load.py --demos {' '.join(map(str, args.demos))} --rate {args.rate:g} "
+        (f"`python bench/api_load.py --demos {' '.join(map(str, args.demos))} --rate {' '.join(map(fmt, args.rate))} "
          f"--beside-rate {args.beside_rate:g} --seconds {args.seconds:g} --databases {' '.join(args.databases)}"
          f"{f' --worker-nice {args.worker_nice}' if args.worker_nice != 10 else ''}`; datasets copied with noise "
          f"from {source.name}; `discern serve` with its embedded worker at nice {args.worker_nice}. First "
@@ -346,7 +348,8 @@ def markdown(rows: list[dict], args: argparse.Namespace, source: Path) -> str:
     ]
     for row in rows:
         lines += _load_rows(row["database"], row["demos"], row["beside"], row["beside_offered"], "training")
-        lines += _load_rows(row["database"], row["demos"], row["timings"], row["offered"], "idle")
+        for rate, timings in row["idle"].items():
+            lines += _load_rows(row["database"], row["demos"], timings, int(rate * args.seconds), f"idle, {rate:g}/s")
     lines += ["", ("| database | demos | upload and index s | server RSS before MiB | after upload MiB | "
                    "peak MiB | label PUT, one at a time: p50 ms | p99 ms | labelled | ranked | job s | fit s | "
                    "score s | peak MiB while training (server and worker) |"),
@@ -372,8 +375,9 @@ def plot(rows: list[dict], out: Path) -> None:
 
     panels = [("upload and index, s", lambda r: r["upload_s"]), ("train and rank job, s", lambda r: r["job_s"]),
               ("peak MiB while training", lambda r: r["training_peak_mib"]),
-              ("demo page p99 ms, idle", lambda r: percentile(r["timings"].ms.get("demo page, sorted by length",
-                                                                                  [float("nan")]), 0.99))]
+              ("demo page p99 ms, idle, lowest rate",
+               lambda r: percentile(r["idle"][min(r["idle"])].ms.get("demo page, sorted by length", [float("nan")]),
+                                    0.99))]
     figure, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.2), constrained_layout=True)
     for axis, (title, value) in zip(axes, panels):
         for database in sorted({r["database"] for r in rows}):
@@ -391,7 +395,8 @@ def plot(rows: list[dict], out: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--demos", type=int, nargs="+", default=[1000, 10000])
-    parser.add_argument("--rate", type=float, default=200.0)
+    parser.add_argument("--rate", type=float, nargs="+", default=[50.0, 100.0, 200.0],
+                        help="requests a second once the job is done, one run of --seconds each")
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--beside-rate", type=float, default=50.0, help="requests a second while the job trains")
     parser.add_argument("--labels", type=int, default=1000, help="demos labelled one PUT at a time before the load")
