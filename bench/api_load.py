@@ -403,6 +403,7 @@ def main() -> None:
     parser.add_argument("--train", type=json.loads, default={}, help="the train job's hyperparameters, as JSON")
     parser.add_argument("--worker-nice", type=int, default=10, help="DISCERN_WORKER_NICE of the embedded worker")
     parser.add_argument("--plot", type=Path, default=HERE.parent / "docs" / "api_scale.png")
+    parser.add_argument("--out", type=Path, default=RESULTS / "api_load.md", help="where the tables go")
     parser.add_argument("--max-in-flight", type=int, default=64)
     parser.add_argument("--databases", nargs="+", choices=("sqlite", "postgresql"), default=["sqlite", "postgresql"])
     parser.add_argument("--source", type=Path, default=DEFAULT_SOURCE)
@@ -439,8 +440,8 @@ def main() -> None:
                             connection.execute(sa.text(f'DROP SCHEMA "{schema}" CASCADE'))
                         admin.dispose()
             print(markdown(rows[-1:], args, args.source), flush=True)
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "api_load.md").write_text(markdown(rows, args, args.source))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(markdown(rows, args, args.source))
     print(markdown(rows, args, args.source))
     if len({r["demos"] for r in rows}) > 1:
         plot(rows, args.plot)

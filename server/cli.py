@@ -262,7 +262,7 @@ def token_delete(name: Annotated[str, typer.Option(help="Name of the token to re
     _say(f"Deleted token {name!r}.")
 
 
-# The first ranking quickstart makes: one model instead of three and 200 contrastive steps instead of 500 (the
+# The first ranking quickstart makes: one model instead of three and 200 contrastive steps instead of 250 (the
 # critic's 1000 are cheap), so it ends in about a minute (README: as measured); the full one drops these options.
 QUICK_RANK = ("--ensemble-size", "1", "--set", "contrastive_steps=200")
 

@@ -1,7 +1,7 @@
 """L2D's hyperparameters in one place; defaults quote the paper's appendix table where it gives one.
 
-The paper trains for 500k steps on a GPU; the CPU budget below (500 contrastive + 1000 critic steps) keeps a
-fit of 150 demos near two minutes on one thread. Each departure from the paper has a one-line comment here;
+The paper trains for 500k steps on a GPU; the CPU budget below (250 contrastive + 1000 critic steps) keeps a
+fit of 150 demos near a minute on one thread. Each departure from the paper has a one-line comment here;
 why it is on or off, and the figures that decided it, are in docs/method.md.
 
 The config checks itself: every value's type (where a JSON client could send the wrong one), its range or
@@ -118,7 +118,8 @@ class L2DConfig:
     use_s2: bool = True
     time_warp: float = 0.25  # how far the warp may move a segment's inner knot, as a share of its length
     triplet_margin: float = 1.0
-    contrastive_steps: int = 500
+    # 250: the same good demos as 500 on every zoo world measured (8 Lift, 1 Square, both splits), in half the fit
+    contrastive_steps: int = 250
     contrastive_learning_rate: float = 1e-3
     # -- quality critic (Bradley-Terry)
     critic_steps: int = 1000
