@@ -117,6 +117,25 @@ def test_no_good_demo_leaves_the_figures_out_and_says_why() -> None:
         agreement([(scores, {"a": "good"})], cut_fraction=0.5)
 
 
+def test_the_roc_auc_counts_every_good_and_other_pair_with_ties_as_halves() -> None:
+    rng = np.random.default_rng(3)
+    groups = []
+    for size in (40, 25):
+        values = rng.integers(0, 6, size=size).astype(float)  # few distinct scores: many ties
+        labels = {f"d{size}_{i}": rng.choice(["good", "okay", "bad"]) for i in range(size)}
+        groups.append(([DemoScore(name, v) for name, v in zip(labels, values)], labels))
+    expected, weights = [], []
+    for scores, labels in groups:  # every (good, other) pair, counted one by one
+        good = [s.score for s in scores if labels[s.demo] == "good"]
+        rest = [s.score for s in scores if labels[s.demo] != "good"]
+        expected.append(np.mean([1.0 if g > r else 0.5 if g == r else 0.0 for g in good for r in rest]))
+        weights.append(len(scores))
+    result = agreement(groups, cut_fraction=0.2, resamples=200)
+    assert result.roc_auc is not None
+    assert result.roc_auc.value == pytest.approx(np.average(expected, weights=weights), abs=1e-12)
+    assert result.roc_auc.low <= result.roc_auc.value <= result.roc_auc.high
+
+
 def test_folds_fitted_side_by_side_in_processes_are_the_folds_fitted_in_turn() -> None:
     """L2D itself (a tiny config without task cues, 12 demos, 2 folds), as a train job's label check fits it: the
     same groups either way."""

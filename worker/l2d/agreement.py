@@ -74,10 +74,16 @@ def cut_of(size: int, cut_fraction: float) -> int:
     return max(1, min(size, round(cut_fraction * size)))
 
 
-def _auc_matrix(scores: np.ndarray, positive: np.ndarray) -> np.ndarray:
-    """(good, rest): 1 where the good demo outscores the other, 1/2 on a tie."""
-    good, rest = scores[positive], scores[~positive]
-    return (good[:, None] > rest[None, :]) + 0.5 * (good[:, None] == rest[None, :])
+def _auc(good: np.ndarray, rest: np.ndarray) -> float:
+    """The share of (good, other) pairs whose good demo scores higher, a tie counting a half (Mann-Whitney).
+
+    Counted by binary search in the sorted others, O(n log n): the pairs themselves, a matrix of good x rest
+    entries copied once per bootstrap draw, took minutes on a ranking of 9,000 demos (bench/api_load.py).
+    """
+    ordered = np.sort(rest)
+    below = np.searchsorted(ordered, good, side="left")
+    not_above = np.searchsorted(ordered, good, side="right")
+    return float((below + not_above).sum() / (2 * len(good) * len(rest)))
 
 
 def _precision(scores: np.ndarray, positive: np.ndarray, k: int) -> float:
@@ -115,15 +121,15 @@ def agreement(groups: Sequence[tuple[Sequence[DemoScore], Mapping[str, str]]], c
 
     rng = np.random.default_rng(seed)
     weights = np.array([len(v) for v, _ in scorable], dtype=float)
-    matrices = [_auc_matrix(v, p) for v, p in scorable]
+    split = [(v[p], v[~p]) for v, p in scorable]  # each group's good demos' scores and the others'
     roc = None
-    if matrices:
-        point = float(np.average([m.mean() for m in matrices], weights=weights))
+    if split:
+        point = float(np.average([_auc(ones, others) for ones, others in split], weights=weights))
         draws = np.zeros(resamples)
-        for m, w in zip(matrices, weights):
-            rows = rng.integers(0, m.shape[0], size=(resamples, m.shape[0]))
-            cols = rng.integers(0, m.shape[1], size=(resamples, m.shape[1]))
-            draws += w * np.array([m[r][:, c].mean() for r, c in zip(rows, cols)])
+        for (ones, others), w in zip(split, weights):
+            rows = rng.integers(0, len(ones), size=(resamples, len(ones)))
+            cols = rng.integers(0, len(others), size=(resamples, len(others)))
+            draws += w * np.array([_auc(ones[r], others[c]) for r, c in zip(rows, cols)])
         roc = _figure(point, draws / weights.sum())
 
     precision = None
