@@ -25,6 +25,7 @@ import torch
 from worker.demofile import DemoFile
 from worker.l2d.config import PRECISIONS, L2DConfig
 from worker.l2d.data import labels_from_masks, load_demos
+from worker.l2d.encoder import bfloat16_is_fast
 from worker.l2d.pipeline import L2D
 from worker.l2d.scoring import ensemble_scores, scoring_segments
 
@@ -76,8 +77,6 @@ def main() -> None:
     everything = load_demos(args.data, obs_keys=base.obs_keys)
     rows = []
     before = torch.get_num_threads()
-    from worker.l2d.encoder import bfloat16_is_fast
-
     if "bfloat16" in args.precisions and not bfloat16_is_fast(torch.device("cpu")):
         print("this CPU has no bfloat16 units: bfloat16 is left out")
         args.precisions = [p for p in args.precisions if p != "bfloat16"]

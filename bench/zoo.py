@@ -376,6 +376,16 @@ def main() -> None:
 
     every = entries()
     chosen = args.entries or list(every)
+    if not args.report_only:  # a bfloat16 row cannot be fitted without the units (L2D.fit refuses it)
+        import torch
+
+        from worker.l2d.encoder import bfloat16_is_fast
+
+        if not bfloat16_is_fast(torch.device("cpu")):
+            skipped = [n for n in chosen if n in every and every[n][1].get("precision") == "bfloat16"]
+            chosen = [n for n in chosen if n not in skipped]
+            if skipped:
+                log(f"left out, this CPU has no bfloat16 units: {', '.join(skipped)}")
     unknown = [name for name in chosen if name not in every
                or every[name][0].removesuffix(POOLED) not in (*METHODS, TRUE_FAULTS)]
     if unknown:
