@@ -11,7 +11,15 @@ import numpy as np
 import pytest
 
 from worker.l2d.config import L2DConfig
-from worker.l2d.cues import CUES, WEIGHT_PENALTY, CueWeights, _fit_weights, position_key, task_cues
+from worker.l2d.cues import (
+    CUES,
+    WEIGHT_PENALTY,
+    CueWeights,
+    _fit_weights,
+    object_position,
+    position_key,
+    task_cues,
+)
 from worker.l2d.data import Demo
 from worker.l2d.evidence import (
     FAMILIAR_NOVELTY,
@@ -72,6 +80,29 @@ def test_each_fault_lowers_its_own_cue():
     assert _cue(_pick("l", relift=True), "height_swings") == _cue(clean, "height_swings") - 2
     assert _cue(_pick("s", stop=30), "long_stops") < _cue(_pick("s", stop=5), "long_stops") == 0
     assert _cue(_pick("s", stop=30), "length") < _cue(clean, "length")
+
+
+def _hand_first(demo: Demo) -> Demo:
+    """The same demo with its `object` observation laid out as robosuite 1.5.1's Square and Can lay it out: the
+    object relative to the hand (position, quaternion), then the object's own position and quaternion."""
+    obj, hand = demo.obs["object"][:, :3], demo.obs["robot0_eef_pos"]
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (demo.length, 1))
+    layout = np.concatenate([obj - hand, quat, obj, quat], axis=1)
+    return Demo(demo.name, {**demo.obs, "object": layout}, demo.actions, demo.label)
+
+
+@pytest.mark.parametrize("faults", [{}, {"backtrack": 0.5}, {"relift": True, "regrasp": True}])
+def test_the_object_is_found_where_the_task_puts_it_in_the_object_observation(faults):
+    """Square and Can files made with robosuite 1.5 start `object` with the object's offset from the hand:
+    read as the object's position, that moves with the hand and every object cue measures the hand instead.
+    The cues and the style signature find the object's own position, whichever layout the file has."""
+    lift = _pick("p", **faults)
+    square = _hand_first(lift)
+    np.testing.assert_array_equal(object_position(square), lift.obs["object"][:, :3])
+    np.testing.assert_array_equal(object_position(lift), lift.obs["object"][:, :3])
+    np.testing.assert_allclose(task_cues(square), task_cues(lift))
+    np.testing.assert_allclose(signatures_of([square], "robot0_eef_pos"), signatures_of([lift], "robot0_eef_pos"))
+    assert object_position(Demo("bare", {"robot0_eef_pos": lift.obs["robot0_eef_pos"]}, lift.actions)) is None
 
 
 def test_without_the_object_the_object_cues_are_zero_and_the_hand_key_may_be_another():

@@ -4,7 +4,7 @@ Across operators drawn at random (the zoo, worker/sim/zoo.py), what tells the le
 faults: a reach that backs off and comes again, a regrasp, an object lifted and set down, a long stop. How a
 person moves -- speed, path shape, tremor -- is style, and a critic trained on three labelled people learns their
 style as readily as their quality. These cues read the task instead, from the end effector, the object's
-position (the first three numbers of robomimic's `object` observation) and the gripper command (the last
+position (found in robomimic's `object` observation by `object_position`) and the gripper command (the last
 action), and each is oriented so that higher is better.
 
 `CueWeights` lets the user's labels decide how much each cue counts: non-negative weights fitted by a pairwise
@@ -39,6 +39,11 @@ LONG_STOP = 12  # frames (0.6 s at 20 Hz): a stop this long is a pause in the ta
 WEIGHT_PENALTY = 1.0  # L2 on the cue weights (per cue), against fitting the labelled people's accidents
 # Label shufflings behind a fit's p-value; the smallest p-value is 1 / (PERMUTATIONS + 1) = 0.01.
 PERMUTATIONS = 99
+# Where an object's position may start in robosuite's `object` observation. Each object there is a position (3)
+# and a quaternion (4), in the world and relative to the hand, in an order that depends on the task: robosuite
+# 1.5.1's Lift starts with the cube's position (then its quaternion and the gripper-to-cube position), its Can
+# and Square with the object relative to the hand (then that quaternion, then the object's own position).
+POSITION_OFFSETS = (0, 7)
 
 
 def _legs(values: np.ndarray, threshold: float) -> int:
@@ -62,6 +67,33 @@ def _stop_frames(speed: np.ndarray) -> int:
     return total
 
 
+def _first_grasp(closed: np.ndarray) -> int:
+    """The frame where the gripper first closes after being open (the whole demo if it never does)."""
+    closings = np.flatnonzero(closed[1:] & ~closed[:-1]) + 1
+    return int(closings[0]) if len(closings) else len(closed)
+
+
+def object_position(demo: Demo) -> np.ndarray | None:
+    """(frames, 3) the object's position in the world from the demo's `object` observation, or None without one.
+
+    Of the places a position may sit (POSITION_OFFSETS), the one that moves least while the hand reaches for
+    the object, before the gripper first closes: an object at rest stays put then, while its position relative
+    to the hand moves as far as the hand does. Reading the first three numbers instead, as this did before,
+    took the nut's offset from the hand for its position in Square and Can files made with robosuite 1.5."""
+    objects = demo.obs.get(OBJECT_KEY)
+    if objects is None:
+        return None
+    values = np.asarray(objects, dtype=float).reshape(demo.length, -1)
+    offsets = [o for o in POSITION_OFFSETS if values.shape[1] >= o + 3]
+    if not offsets:
+        return None
+    closed = np.asarray(demo.actions, dtype=float).reshape(demo.length, -1)[:, -1] > 0
+    reach = values[: max(_first_grasp(closed), 2)]
+    travel = [float(np.sum(np.linalg.norm(np.diff(reach[:, o:o + 3], axis=0), axis=1))) for o in offsets]
+    start = offsets[int(np.argmin(travel))]
+    return values[:, start:start + 3]
+
+
 def position_key(obs_keys: Sequence[str]) -> str:
     """The obs key the cues read as the hand's position: robomimic's end effector, else the first key given."""
     return EEF_KEY if EEF_KEY in obs_keys or not obs_keys else obs_keys[0]
@@ -80,9 +112,8 @@ def task_cues(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTROL_RATE
     cues = dict.fromkeys(CUES, 0.0)
     cues.update(length=-float(demo.length), regrasps=-float(regrasps), long_stops=-float(_stop_frames(speed)),
                 sparc=sparc(speed, rate_hz) if len(speed) > 1 else 0.0)
-    objects = demo.obs.get(OBJECT_KEY)
-    if objects is not None and np.asarray(objects).reshape(demo.length, -1).shape[1] >= 3:
-        obj = np.asarray(objects, dtype=float).reshape(demo.length, -1)[:, :3]
+    obj = object_position(demo)
+    if obj is not None:
         moved = np.linalg.norm(obj - obj[0], axis=1) > MOVED
         start = int(np.argmax(moved)) if moved.any() else demo.length - 1
         # before the object moves the hand should close in on it; after, the object on its final place

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from worker.l2d.cues import EEF_KEY, MOVED, OBJECT_KEY
+from worker.l2d.cues import EEF_KEY, MOVED, object_position
 from worker.l2d.data import Demo
 from worker.motion import CONTROL_RATE_HZ, speed_profile
 
@@ -55,10 +55,8 @@ def style_signature(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTRO
         spectrum[frequencies > HIGH_FREQUENCY_HZ].sum() / max(float(spectrum.sum()), 1e-12),
         *(quat[close, :4] if quat.shape[1] >= 4 else np.zeros(4)),
     ]
-    objects = demo.obs.get(OBJECT_KEY)
-    obj = np.asarray(objects, dtype=float).reshape(length, -1) if objects is not None else np.zeros((length, 0))
-    if obj.shape[1] >= 3:
-        obj = obj[:, :3]
+    obj = object_position(demo)
+    if obj is not None:
         moved = np.linalg.norm(obj - obj[0], axis=1) > MOVED
         lifted = int(np.argmax(moved)) if moved.any() else length - 1
         approach = eef[: close + 1] - eef[0]
