@@ -84,24 +84,40 @@ def test_each_fault_lowers_its_own_cue():
 
 def _hand_first(demo: Demo) -> Demo:
     """The same demo with its `object` observation laid out as robosuite 1.5.1's Square and Can lay it out: the
-    object relative to the hand (position, quaternion), then the object's own position and quaternion."""
+    object's offset from the hand in the hand's frame (here turned about z), its quaternion, then the object's
+    own position and quaternion."""
     obj, hand = demo.obs["object"][:, :3], demo.obs["robot0_eef_pos"]
+    turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
     quat = np.tile([0.0, 0.0, 0.0, 1.0], (demo.length, 1))
-    layout = np.concatenate([obj - hand, quat, obj, quat], axis=1)
+    layout = np.concatenate([(obj - hand) @ turn.T, quat, obj, quat], axis=1)
     return Demo(demo.name, {**demo.obs, "object": layout}, demo.actions, demo.label)
+
+
+def _pushed(demo: Demo) -> Demo:
+    """The same demo with the object pushed along by the hand for the last 15 frames of its reach, as Lift
+    lays it out (the cube, its quaternion, then the cube relative to the gripper)."""
+    obj, hand = demo.obs["object"][:, :3].copy(), demo.obs["robot0_eef_pos"]
+    grasp = int(np.argmax(demo.actions[:, -1] > 0))
+    obj[grasp - 15 : grasp] += np.linspace(0, 0.2, 15)[:, None] * np.array([0.0, 1.0, 0.0])
+    obj[grasp:] += np.array([0.0, 0.2, 0.0])
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (demo.length, 1))
+    return Demo(demo.name, {**demo.obs, "object": np.concatenate([obj, quat, obj - hand], axis=1)}, demo.actions)
 
 
 @pytest.mark.parametrize("faults", [{}, {"backtrack": 0.5}, {"relift": True, "regrasp": True}])
 def test_the_object_is_found_where_the_task_puts_it_in_the_object_observation(faults):
     """Square and Can files made with robosuite 1.5 start `object` with the object's offset from the hand:
     read as the object's position, that moves with the hand and every object cue measures the hand instead.
-    The cues and the style signature find the object's own position, whichever layout the file has."""
+    The cues and the style signature find the object's own position, whichever layout the file has, and an
+    object pushed before the grasp is still told from its offset from the hand."""
     lift = _pick("p", **faults)
     square = _hand_first(lift)
     np.testing.assert_array_equal(object_position(square), lift.obs["object"][:, :3])
     np.testing.assert_array_equal(object_position(lift), lift.obs["object"][:, :3])
     np.testing.assert_allclose(task_cues(square), task_cues(lift))
     np.testing.assert_allclose(signatures_of([square], "robot0_eef_pos"), signatures_of([lift], "robot0_eef_pos"))
+    pushed = _pushed(lift)
+    np.testing.assert_array_equal(object_position(pushed), pushed.obs["object"][:, :3])
     assert object_position(Demo("bare", {"robot0_eef_pos": lift.obs["robot0_eef_pos"]}, lift.actions)) is None
 
 

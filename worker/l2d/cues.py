@@ -67,26 +67,41 @@ def _stop_frames(speed: np.ndarray) -> int:
     return total
 
 
+# A position read relative to the hand has the length of the object's offset from the hand up to this much (m):
+# the frames differ (world in Lift, the hand's in Square and Can), the distance does not.
+RELATIVE_TOLERANCE = 0.005
+
+
 def _first_grasp(closed: np.ndarray) -> int:
     """The frame where the gripper first closes after being open (the whole demo if it never does)."""
     closings = np.flatnonzero(closed[1:] & ~closed[:-1]) + 1
     return int(closings[0]) if len(closings) else len(closed)
 
 
-def object_position(demo: Demo) -> np.ndarray | None:
+def object_position(demo: Demo, hand_key: str = EEF_KEY) -> np.ndarray | None:
     """(frames, 3) the object's position in the world from the demo's `object` observation, or None without one.
 
-    Of the places a position may sit (POSITION_OFFSETS), the one that moves least while the hand reaches for
-    the object, before the gripper first closes: an object at rest stays put then, while its position relative
-    to the hand moves as far as the hand does. Reading the first three numbers instead, as this did before,
-    took the nut's offset from the hand for its position in Square and Can files made with robosuite 1.5."""
+    Of the places a position may sit (POSITION_OFFSETS), the one whose offset from the hand has, frame by frame,
+    the length of another's (the object relative to the hand, in whatever frame); failing that, the one that
+    moves least before the gripper first closes (an object at rest while the hand reaches for it). Reading
+    the first three numbers instead, as this did before, took the nut's offset from the hand for its position
+    in Square and Can files made with robosuite 1.5."""
     objects = demo.obs.get(OBJECT_KEY)
     if objects is None:
         return None
     values = np.asarray(objects, dtype=float).reshape(demo.length, -1)
     offsets = [o for o in POSITION_OFFSETS if values.shape[1] >= o + 3]
-    if not offsets:
-        return None
+    if len(offsets) < 2:
+        return values[:, :3] if offsets else None
+    hand = demo.obs.get(hand_key)
+    if hand is not None:
+        eef = np.asarray(hand, dtype=float).reshape(demo.length, -1)[:, :3]
+        misfit = {a: float(np.mean(np.abs(np.linalg.norm(values[:, b:b + 3], axis=1)
+                                            - np.linalg.norm(values[:, a:a + 3] - eef, axis=1))))
+                  for a in offsets for b in offsets if a != b}
+        best = min(misfit, key=misfit.__getitem__)
+        if misfit[best] <= RELATIVE_TOLERANCE:
+            return values[:, best:best + 3]
     closed = np.asarray(demo.actions, dtype=float).reshape(demo.length, -1)[:, -1] > 0
     reach = values[: max(_first_grasp(closed), 2)]
     travel = [float(np.sum(np.linalg.norm(np.diff(reach[:, o:o + 3], axis=0), axis=1))) for o in offsets]
@@ -112,7 +127,7 @@ def task_cues(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTROL_RATE
     cues = dict.fromkeys(CUES, 0.0)
     cues.update(length=-float(demo.length), regrasps=-float(regrasps), long_stops=-float(_stop_frames(speed)),
                 sparc=sparc(speed, rate_hz) if len(speed) > 1 else 0.0)
-    obj = object_position(demo)
+    obj = object_position(demo, hand_key)
     if obj is not None:
         moved = np.linalg.norm(obj - obj[0], axis=1) > MOVED
         start = int(np.argmax(moved)) if moved.any() else demo.length - 1

@@ -55,7 +55,7 @@ def style_signature(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTRO
         spectrum[frequencies > HIGH_FREQUENCY_HZ].sum() / max(float(spectrum.sum()), 1e-12),
         *(quat[close, :4] if quat.shape[1] >= 4 else np.zeros(4)),
     ]
-    obj = object_position(demo)
+    obj = object_position(demo, hand_key)
     if obj is not None:
         moved = np.linalg.norm(obj - obj[0], axis=1) > MOVED
         lifted = int(np.argmax(moved)) if moved.any() else length - 1
