@@ -57,6 +57,7 @@ DEPARTURES_OFF = {
     "l2d - critic gate": {"critic_gate": False},
     "l2d - cue chance check": {"cue_significance": 1.0},
     "l2d, cues as measured": {"cue_view": "level"},
+    "l2d, every cue against the best (the default until 2026-12-23)": {"cue_view": "shortfall"},
     # the default until 2026-12-16
     "l2d, cues as measured, unchecked, tremor pairs": {"cue_view": "level", "cue_significance": 1.0,
                                                        "tremor_pairs": 0.5},
@@ -69,6 +70,9 @@ CANDIDATES = {
     "l2d + encoder fine-tuning": {"train_encoder_with_critic": True},
     "l2d + tremor pairs": {"tremor_pairs": 0.5},
     "l2d + cue spread": {"cue_view": "spread"},
+    "l2d, cues as measured and against the best": {"cue_view": "both"},
+    "l2d, cue view chosen on a held-out level": {"cue_view": "validated"},
+    "l2d, cues as measured and against the best, averaged": {"cue_view": "blend"},
     "l2d, propagation 0.8": {"propagation": 0.8},
     "l2d, propagation 0.9": {"propagation": 0.9},
     "l2d, 10 style neighbours": {"neighbours": 10},
@@ -76,7 +80,6 @@ CANDIDATES = {
     "l2d + style augmentation": {"style_copies": 2},
     "l2d + per-demo derivatives": {"derivative_scale": "per_demo"},
     "l2d, bfloat16": {"precision": "bfloat16"},
-    "l2d, 250 contrastive steps": {"contrastive_steps": 250},
 }
 
 

@@ -16,6 +16,7 @@ from worker.l2d.cues import (
     WEIGHT_PENALTY,
     CueWeights,
     _fit_weights,
+    held_out_accuracy,
     object_position,
     position_key,
     task_cues,
@@ -24,6 +25,8 @@ from worker.l2d.data import Demo
 from worker.l2d.evidence import (
     FAMILIAR_NOVELTY,
     NEW_NOVELTY,
+    VALIDATED_VIEWS,
+    chosen_view,
     combine,
     critic_weight,
     fit_evidence,
@@ -171,6 +174,34 @@ def test_cue_weights_that_chance_explains_as_well_are_not_used():
     assert combine(config.replace(cue_significance=1.0), ranked, critic, evidence).std() > 0
 
 
+def test_held_out_accuracy_tells_a_cue_that_carries_to_a_new_person_from_one_that_only_fits_three():
+    """One person per level, as in MH data. A fault count rises with the level in every person; a style
+    number is each person's own (the expert highest, the novice in the middle, the okay person lowest), so it
+    fits all three labelled people's order only in part, and fitted on two of them it misplaces the third. The
+    held-out accuracy says so; with two levels it cannot be measured."""
+    rng = np.random.default_rng(4)
+    rank = np.repeat([0, 1, 2], 12)
+    faults = rank + rng.normal(0, 0.3, rank.size)
+    style = np.array([5.0, 0.0, 3.0])[rank] + rng.normal(0, 0.3, rank.size)
+    carries = held_out_accuracy(np.c_[-faults], rank)
+    misleads = held_out_accuracy(np.c_[style], rank)
+    assert carries > 0.95 and misleads < 0.6
+    assert np.isnan(held_out_accuracy(np.c_[-faults], np.repeat([0, 2], 18)))
+    weights = CueWeights.fit(np.c_[-faults, style], [("good", "okay", "bad")[r] for r in rank])
+    assert weights.held_out == held_out_accuracy(np.c_[-faults, style], rank)
+
+
+def test_the_validated_view_is_the_one_whose_weights_carry_to_a_held_out_level():
+    def weights(held_out):
+        return CueWeights(np.zeros(1), np.ones(1), np.ones(1), 0.01, held_out)
+
+    fitted = {"level": weights(0.9), "shortfall": weights(0.7), "both": weights(0.8), "spread": weights(0.99)}
+    assert chosen_view("validated", fitted) == "level"  # spread is not among the views it chooses from
+    assert chosen_view("validated", {**fitted, "level": weights(np.nan)}) == "both"
+    assert chosen_view("validated", {v: weights(np.nan) for v in fitted}) == VALIDATED_VIEWS[0]
+    assert chosen_view("shortfall", fitted) == "shortfall"
+
+
 def test_a_fit_on_shuffled_labels_rarely_passes_the_check():
     """Over many label sets drawn at random for cues that carry no signal, about 5% pass at 0.05."""
     rng = np.random.default_rng(4)
@@ -290,7 +321,7 @@ def test_for_new_people_the_gated_score_follows_the_cues_not_the_critic():
     assert set(np.argsort(-ungated)[:2]) != {0, 1}
 
 
-@pytest.mark.parametrize("view", ["spread", "shortfall"])
+@pytest.mark.parametrize("view", ["spread", "shortfall", "events"])
 def test_cues_read_against_a_persons_other_demos_tell_skill_from_style(view):
     """Length is style here: the labelled good person is slow and steady, the bad one fast but now and then
     much slower. New people: a fast steady one (good) and a slow unsteady one (bad). The labels switch length's
@@ -316,11 +347,33 @@ def test_cues_read_against_a_persons_other_demos_tell_skill_from_style(view):
     assert not plain[steady].min() > np.delete(plain, steady).max()
 
 
+def test_an_event_a_person_makes_in_every_demo_still_counts_when_read_as_measured():
+    """The labelled bad person sets the object down and lifts it again in every demo, a habit; so does one new
+    person. Read against the person's better demos the habit vanishes (each demo is as good as that person's
+    best), so the shortfall view cannot tell the new habitual relifter from a clean new person; counted as
+    measured (the events view), it can, while length is still read against the person's best."""
+    rng = np.random.default_rng(7)
+
+    def person(prefix, relift, label=None):
+        return [_pick(f"{prefix}_{i}", rng=rng, label=label, relift=relift, speed=rng.uniform(0.8, 1.2))
+                for i in range(10)]
+
+    known = person("clean", False, "good") + person("relifter", True, "bad")
+    new = person("new_clean", False) + person("new_relifter", True)
+    evidence = fit_evidence(known, ("robot0_eef_pos", "object"))
+    config = _config(cue_view="events", critic_gate=False, propagation=0.0)
+    events = combine(config, new, np.zeros(len(new)), evidence)
+    shortfall = combine(config.replace(cue_view="shortfall"), new, np.zeros(len(new)), evidence)
+    clean = slice(0, 10)
+    assert events[clean].min() > np.delete(events, clean).max()
+    assert not shortfall[clean].min() > np.delete(shortfall, clean).max()
+
+
 def test_every_cue_view_the_config_accepts_is_one_scoring_knows():
     from worker.l2d.config import LIMITS
     from worker.l2d.evidence import CUE_VIEWS
 
-    assert set(LIMITS["cue_view"].choices) == set(CUE_VIEWS)
+    assert set(LIMITS["cue_view"].choices) == {*CUE_VIEWS, "validated", "blend"}
 
 
 def test_the_shufflings_fitted_together_are_each_fitted_as_if_alone():

@@ -31,7 +31,7 @@ export const BOOLEAN_FIELDS = [
 
 // Fields with a fixed set of values; the values themselves come from the server's limits (`choices`).
 export const CHOICE_FIELDS = [
-  { name: 'cue_view', label: 'Task cues read as', help: 'shortfall: against the same person\'s better demos; level: as measured; spread: as measured and their spread over the person\'s demos' },
+  { name: 'cue_view', label: 'Task cues read as', help: 'events: counts of regrasps and lifts as measured, the rest against the same person\'s better demos; shortfall: every cue against them; level: as measured; spread: as measured and their spread over the person\'s demos; both: as measured and against the best, weighed together; validated: the view that ranks a held-out labelled level best; blend: level and shortfall averaged' },
   { name: 'device', label: 'Device' },
 ];
 export const METHOD_NAMES = {

@@ -55,7 +55,7 @@ class Limits:
 # field has one (tests/security/test_integer_bounds.py checks that).
 LIMITS: dict[str, Limits] = {
     "derivative_scale": Limits(choices=("global", "per_demo")),
-    "cue_view": Limits(choices=("level", "spread", "shortfall")),
+    "cue_view": Limits(choices=("level", "spread", "shortfall", "both", "events", "validated", "blend")),
     "cue_significance": Limits(exclusive_minimum=0.0, maximum=1.0),
     "segment_length": Limits(2, maximum=10_000),  # a segment bank cuts segments of 2 frames or more
     "num_segments": Limits(1, maximum=10_000_000),
@@ -149,8 +149,9 @@ class L2DConfig:
     scoring: str = "mean_critic"
     # Departure: label-weighted task cues (cues.py: backtracking, regrasps, stops ...) join the critic's score.
     task_cues: bool = True
-    # Departure: cues read against the same person's better demos (evidence.CUE_VIEWS); "level" = as measured.
-    cue_view: str = "shortfall"
+    # Departure: event counts as measured, the other cues against the same person's better demos
+    # (evidence.CUE_VIEWS; "shortfall": every cue against them, the default until 2026-12-23; "level": as measured).
+    cue_view: str = "events"
     # Departure: cue weights count only if shuffled labels fit as well at most this often (cues.py); 1 = always.
     cue_significance: float = 0.05
     # Departure: the critic (with task cues) and label anchors count only for people like the labelled (evidence.py).

@@ -30,6 +30,9 @@ from worker.motion import CONTROL_RATE_HZ, sparc, speed_profile
 
 CUES = ("length", "regrasps", "reach_backtrack", "carry_backtrack", "height_swings", "path_ratio", "long_stops",
         "sparc")
+# The cues that count task events (a grasp after the first; a lift or a lowering of the object): a clean demo
+# makes the same count whatever its style (evidence.events_as_measured).
+EVENT_CUES = ("regrasps", "height_swings")
 EEF_KEY = "robot0_eef_pos"
 OBJECT_KEY = "object"
 MOVED = 0.01  # m: the object has left its start once it is this far from it
@@ -184,6 +187,34 @@ def _fit_weights(z: np.ndarray, ranks: np.ndarray, penalty: float,
     return weights, np.log(2.0) - losses(weights)[0]
 
 
+def held_out_accuracy(cues: np.ndarray, rank: np.ndarray, penalty: float = WEIGHT_PENALTY) -> float:
+    """How well cue weights carry over to a level they were not fitted on: for each labelled level in turn,
+    weights fitted (as CueWeights.fit does) on the other levels' demos score the held-out ones, and each pair of
+    a held-out and a fitted-on demo counts as right when their scores are in their labels' order (ties half).
+    The share right over all folds; nan with fewer than three levels.
+
+    In MH-style data each level is one person, so holding out a level holds out a person and their style:
+    this asks whether what the weights learnt from two people ranks a third, which is what ranking new people
+    needs and what fitting all the labels at once cannot tell."""
+    levels = np.unique(rank)
+    if len(levels) < 3:
+        return float("nan")
+    right = total = 0.0
+    for held in levels:
+        fitted, out = rank != held, rank == held
+        center = np.median(cues[fitted], axis=0)
+        scale = np.subtract(*np.percentile(cues[fitted], [75, 25], axis=0))
+        z = (cues - center) / np.where(scale > 0, scale, 1.0)
+        (weights,), _ = _fit_weights(z[fitted], rank[fitted][None, :], penalty)
+        score = z @ weights
+        held_score, fitted_score = score[out][:, None], score[fitted][None, :]
+        worse = rank[fitted][None, :] > held  # the fitted-on demos the held-out ones should score above
+        right += float(np.sum(np.where(worse, held_score > fitted_score, held_score < fitted_score))
+                       + 0.5 * np.sum(held_score == fitted_score))
+        total += held_score.size * fitted_score.size
+    return right / total
+
+
 # Shufflings fitted in one optimisation at most: bounds the stacked pair gaps (e.g. 1000 labelled demos give
 # about 330k pairs, 21 MB of gaps per shuffling) while keeping the per-run overhead small.
 PERMUTATION_BATCH_BYTES = 64 * 2**20
@@ -199,6 +230,7 @@ class CueWeights:
     scale: np.ndarray
     weights: np.ndarray
     p_value: float = 0.0
+    held_out: float = float("nan")  # held_out_accuracy of the same fit; nan where not measured
 
     @classmethod
     def fit(cls, cues: np.ndarray, labels: Sequence[str], penalty: float = WEIGHT_PENALTY,
@@ -212,14 +244,15 @@ class CueWeights:
         # Each fit is tiny: BLAS threads only wait for each other, 15 times slower here on 2 busy cores.
         with threadpool_limits(limits=1):
             (weights,), (gain,) = _fit_weights(z, rank[None, :], penalty)
+            held_out = held_out_accuracy(cues, rank, penalty)
             if not weights.any():
-                return cls(center, scale, weights, 1.0)
+                return cls(center, scale, weights, 1.0, held_out)
             shuffle = np.random.default_rng(0)  # fixed: the same labels always give the same p-value
             shuffled = np.stack([shuffle.permutation(rank) for _ in range(permutations)])
             batch = max(1, PERMUTATION_BATCH_BYTES // max(1, len(_pairs(rank)[0]) * z.shape[1] * z.itemsize))
             as_good = sum(int(np.sum(_fit_weights(z, shuffled[i:i + batch], penalty, weights)[1] >= gain))
                           for i in range(0, permutations, batch))
-        return cls(center, scale, weights, (1 + as_good) / (1 + permutations))
+        return cls(center, scale, weights, (1 + as_good) / (1 + permutations), held_out)
 
     def usable(self, level: float) -> bool:
         """Whether these weights say anything the labels support at significance `level`."""
@@ -231,8 +264,9 @@ class CueWeights:
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         return {"center": self.center, "scale": self.scale, "weights": self.weights,
-                "p_value": np.array(self.p_value)}
+                "p_value": np.array(self.p_value), "held_out": np.array(self.held_out)}
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> CueWeights:
-        return cls(arrays["center"], arrays["scale"], arrays["weights"], float(arrays.get("p_value", 0.0)))
+        return cls(arrays["center"], arrays["scale"], arrays["weights"], float(arrays.get("p_value", 0.0)),
+                   float(arrays.get("held_out", np.nan)))

@@ -23,13 +23,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 from sklearn.neighbors import NearestNeighbors
 
-from worker.l2d.cues import CueWeights, position_key, task_cues
+from worker.l2d.cues import CUES, EVENT_CUES, CueWeights, position_key, task_cues
 from worker.l2d.data import LABELS, RANK, Demo, known_labels
 from worker.l2d.propagation import propagate, signatures_of, standardised, standardised_columns
 
 if TYPE_CHECKING:
     from worker.l2d.config import L2DConfig
 
+EVENTS = [CUES.index(name) for name in EVENT_CUES]
 NOVELTY_NEIGHBOURS = 3
 # A demo's cues are read against it and this many style neighbours (`cue_view`): under half of one person's
 # demos in a zoo world (20 each), so the neighbourhood stays within one person.
@@ -87,6 +88,17 @@ def cue_shortfall(cues: np.ndarray, signatures: np.ndarray) -> np.ndarray:
     return cues - np.percentile(_style_neighbourhoods(cues, signatures), 80, axis=1)
 
 
+def events_as_measured(cues: np.ndarray, signatures: np.ndarray) -> np.ndarray:
+    """Counts of task events (EVENT_CUES) as measured, every other cue against the person's better demos
+    (cue_shortfall). A clean demo makes one grasp and one lift whatever its pace or path, so an event count's
+    level is the person's faults; time, path, smoothness and stops have a level that style sets, and only
+    their shortfall from the person's best says how often the person errs. Read against the best, an event
+    that a person makes in every demo (a habit: on the zoo, waving the object above its goal) would vanish."""
+    values = cue_shortfall(cues, signatures)
+    values[:, EVENTS] = cues[:, EVENTS]
+    return values
+
+
 # How the task cues enter the score (L2DConfig.cue_view). A person's style sets the level of many cues (a slow
 # person's demos are long, a meandering one's paths roundabout) and is the same in all their demos, while
 # faults come and go from demo to demo at a rate that is the person's skill. So the cues read against the
@@ -95,8 +107,30 @@ CUE_VIEWS = {
     "level": lambda cues, styles: cues,  # the cues as measured
     "spread": lambda cues, styles: np.c_[cues, cue_spread(cues, styles)],  # and their spread beside them
     "shortfall": cue_shortfall,  # against the person's better demos, instead of as measured
+    "both": lambda cues, styles: np.c_[cues, cue_shortfall(cues, styles)],  # as measured and against their best
+    "events": events_as_measured,  # event counts as measured, the rest against the person's better demos
 }
-_PREFIXES = {"level": "cue_", "spread": "spread_", "shortfall": "shortfall_"}  # saved-array names
+_PREFIXES = {"level": "cue_", "spread": "spread_", "shortfall": "shortfall_", "both": "both_",
+             "events": "events_"}  # saved-array names
+# `cue_view="validated"`: of these views, the one whose weights rank a labelled level they were not fitted on
+# best (cues.held_out_accuracy); the first where that cannot be measured (fewer than three levels labelled).
+VALIDATED_VIEWS = ("shortfall", "level", "both")
+# `cue_view="blend"`: these views' weighted scores, each standardised, averaged.
+BLENDED_VIEWS = ("level", "shortfall")
+
+
+def chosen_view(view: str, weights: dict[str, CueWeights]) -> str:
+    """The view `view` names: itself, or for "validated" the VALIDATED_VIEWS entry with the best held-out
+    accuracy among those fitted."""
+    if view != "validated":
+        return view
+    measured = {v: weights[v].held_out for v in VALIDATED_VIEWS if v in weights and np.isfinite(weights[v].held_out)}
+    return max(measured, key=measured.__getitem__) if measured else VALIDATED_VIEWS[0]
+
+
+def scoring_views(view: str, weights: dict[str, CueWeights]) -> tuple[str, ...]:
+    """The views whose weighted cues a score of `cue_view=view` averages."""
+    return BLENDED_VIEWS if view == "blend" else (chosen_view(view, weights),)
 
 
 @dataclass
@@ -141,10 +175,9 @@ def combine(config: L2DConfig, demos: Sequence[Demo], critic: np.ndarray,
     """Final scores of `demos` (ranked together) from their critic scores, as `config`'s scoring fields ask."""
     critic = np.asarray(critic, dtype=float)
     evidence = evidence or LabelledEvidence({}, None, [])
-    weights = evidence.cue_weights.get(config.cue_view) if config.task_cues else None
-    if weights is not None and not weights.usable(config.cue_significance):
-        weights = None  # no weight, or none the labels support beyond chance
-    if weights is None and config.propagation == 0:
+    views = [view for view in scoring_views(config.cue_view, evidence.cue_weights) if config.task_cues
+             and view in evidence.cue_weights and evidence.cue_weights[view].usable(config.cue_significance)]
+    if not views and config.propagation == 0:  # no weight, or none the labels support beyond chance
         return critic
     hand = position_key(config.obs_keys)
     styles = signatures_of(demos, hand)
@@ -153,9 +186,10 @@ def combine(config: L2DConfig, demos: Sequence[Demo], critic: np.ndarray,
     familiar = 1.0  # how surely the ranked demos are labelled people's
     if config.critic_gate and labeled_styles is not None:
         familiar = critic_weight(novelty(styles, labeled_styles))
-    if weights is not None:
-        values = CUE_VIEWS[config.cue_view](np.array([task_cues(d, hand) for d in demos]), styles)
-        combined = familiar * combined + standardised(weights(values))
+    if views:
+        cues = np.array([task_cues(d, hand) for d in demos])
+        scores = [standardised(evidence.cue_weights[view](CUE_VIEWS[view](cues, styles))) for view in views]
+        combined = familiar * combined + standardised(np.mean(scores, axis=0))
     if config.propagation > 0:
         anchors = ((labeled_styles, evidence.labels)
                    if config.anchor_labels and labeled_styles is not None and familiar > 0 else None)
