@@ -187,6 +187,12 @@ def _fit_weights(z: np.ndarray, ranks: np.ndarray, penalty: float,
     return weights, np.log(2.0) - losses(weights)[0]
 
 
+def _robust_scale(cues: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each cue's median and interquartile range (1 where it does not vary): outlying demos move neither."""
+    scale = np.subtract(*np.percentile(cues, [75, 25], axis=0))
+    return np.median(cues, axis=0), np.where(scale > 0, scale, 1.0)
+
+
 def held_out_accuracy(cues: np.ndarray, rank: np.ndarray, penalty: float = WEIGHT_PENALTY) -> float:
     """How well cue weights carry over to a level they were not fitted on: for each labelled level in turn,
     weights fitted (as CueWeights.fit does) on the other levels' demos score the held-out ones, and each pair of
@@ -202,9 +208,8 @@ def held_out_accuracy(cues: np.ndarray, rank: np.ndarray, penalty: float = WEIGH
     right = total = 0.0
     for held in levels:
         fitted, out = rank != held, rank == held
-        center = np.median(cues[fitted], axis=0)
-        scale = np.subtract(*np.percentile(cues[fitted], [75, 25], axis=0))
-        z = (cues - center) / np.where(scale > 0, scale, 1.0)
+        center, scale = _robust_scale(cues[fitted])
+        z = (cues - center) / scale
         (weights,), _ = _fit_weights(z[fitted], rank[fitted][None, :], penalty)
         score = z @ weights
         held_score, fitted_score = score[out][:, None], score[fitted][None, :]
@@ -236,9 +241,7 @@ class CueWeights:
     def fit(cls, cues: np.ndarray, labels: Sequence[str], penalty: float = WEIGHT_PENALTY,
             permutations: int = PERMUTATIONS) -> CueWeights:
         cues = np.asarray(cues, dtype=float)
-        center = np.median(cues, axis=0)
-        scale = np.subtract(*np.percentile(cues, [75, 25], axis=0))
-        scale = np.where(scale > 0, scale, 1.0)
+        center, scale = _robust_scale(cues)
         z = (cues - center) / scale
         rank = np.array([RANK[label] for label in labels])
         # Each fit is tiny: BLAS threads only wait for each other, 15 times slower here on 2 busy cores.
