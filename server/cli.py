@@ -113,6 +113,7 @@ def serve(
     if embedded is not None:
         embedded.start()
         _say("A worker process runs jobs beside the API (--no-worker to run workers on their own).")
+    _freeze_startup_objects()
     try:
         server.run()
     except KeyboardInterrupt:
@@ -122,6 +123,16 @@ def serve(
             embedded.stop()
     if not server.started:  # could not bind: exit as uvicorn.run does
         raise typer.Exit(3)
+
+
+def _freeze_startup_objects() -> None:
+    """Move everything alive at start (the app, its modules, about 250,000 objects) out of the collector's
+    reach: they live as long as the process, and walking them made every full collection a 100-260 ms pause
+    in the middle of some request (bench/api_load.py's p99)."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
 
 
 @app.command("worker")
