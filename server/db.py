@@ -8,6 +8,7 @@ the rows are gone, remove a blob stored for rows that were rolled back, later: e
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Annotated, Any, cast
@@ -23,6 +24,11 @@ _AFTER_ROLLBACK = "discern_after_rollback"
 # Execution option read by the SQLite "begin" hook: BEGIN IMMEDIATE takes the write lock up front, so two
 # writers queue on busy_timeout instead of one failing with "database is locked" when it upgrades a read.
 _SQLITE_BEGIN = "discern_sqlite_begin"
+_HOLDS_WRITER = "discern_holds_writer"  # in a DBAPI connection's info: it holds the process's writer turn
+# Connections kept open: more than the requests served at once (DISCERN_MAX_CONCURRENT_REQUESTS, at most 32), so
+# a busy API reuses them instead of opening and closing one per request beyond the default five.
+POOL_SIZE = 40
+WRITE_WAIT_SECONDS = 30.0  # SQLite's busy_timeout: how long a writer waits for the one before it
 
 
 def rowcount(result: Result[Any]) -> int:
@@ -34,7 +40,15 @@ def rowcount(result: Result[Any]) -> int:
 def make_engine(url: str) -> Engine:
     """An engine with the settings each backend needs to behave the same under the service."""
     if url.startswith("sqlite"):
-        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
+        engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": WRITE_WAIT_SECONDS},
+                               pool_size=POOL_SIZE, max_overflow=0, pool_timeout=WRITE_WAIT_SECONDS)
+        # SQLite has one writer at a time. The writers of this process queue here, each woken the moment the
+        # one before it is done; left to SQLite's busy handler they sleep in steps of up to 100 ms, and under a
+        # burst of label PUTs those sleeps added up to seconds. The turn is taken where SQLite's write lock is
+        # (BEGIN IMMEDIATE, at a session's first statement, not when a request's session opens: an upload holds
+        # its session while the body streams in) and given back when the connection returns to the pool, which
+        # a session's commit or rollback does once SQLite has committed or rolled back.
+        writer = threading.Lock()
 
         @event.listens_for(engine, "connect")
         def _sqlite_connect(dbapi_connection: Any, _record: Any) -> None:
@@ -50,10 +64,23 @@ def make_engine(url: str) -> Engine:
         @event.listens_for(engine, "begin")
         def _sqlite_begin(conn: Connection) -> None:
             mode = conn.get_execution_options().get(_SQLITE_BEGIN, "DEFERRED")
+            # Past the wait, go on: SQLite's busy_timeout then answers as it would without the queue.
+            if mode == "IMMEDIATE" and not conn.info.get(_HOLDS_WRITER) and writer.acquire(
+                    timeout=WRITE_WAIT_SECONDS):
+                conn.info[_HOLDS_WRITER] = True
             conn.exec_driver_sql(f"BEGIN {mode}")
 
+        def _end_turn(record: Any) -> None:
+            if record.info.pop(_HOLDS_WRITER, False):
+                writer.release()
+
+        event.listen(engine.pool, "checkin", lambda _dbapi, record: _end_turn(record))
+        # A connection found broken is closed without a checkin, and its info is cleared with it.
+        event.listen(engine.pool, "invalidate", lambda _dbapi, record, _error: _end_turn(record))
+
         return engine
-    return create_engine(url, pool_pre_ping=True)
+    return create_engine(url, pool_pre_ping=True, pool_size=POOL_SIZE, max_overflow=0,
+                         pool_timeout=WRITE_WAIT_SECONDS)
 
 
 def after_commit(session: Session, action: Callable[[], None]) -> None:

@@ -4,16 +4,18 @@ from __future__ import annotations
 
 import hashlib
 import shutil
+import time
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 from sqlalchemy import func, select
 
-from server.auth.service import ANONYMOUS
+from server.auth.service import ANONYMOUS, create_token
 from server.blobstore import LocalBlobStore
 from server.datasets.service import add_dataset, delete_dataset
 from server.datasets.upload import StagedUpload
 from server.db import Database, after_commit, after_rollback
-from server.models import Dataset, IndexedDemo
+from server.models import Dataset, IndexedDemo, Role, Token
 
 
 class Boom(RuntimeError):
@@ -89,3 +91,31 @@ def test_a_duplicate_upload_stores_nothing_new(database: Database, tmp_path, dem
     assert (again.id, created) == (first.id, False)
     assert blobs.keys() == [first.blob_key]
     assert not staged.path.exists()
+
+
+def _add_token(database: Database, name: str) -> None:
+    with database.transaction() as session:
+        create_token(session, name, Role.labeler)
+
+
+def test_writers_take_turns_and_a_failed_one_lets_the_next_in(database: Database) -> None:
+    """Sixteen threads writing at once all commit (on SQLite they queue for its one writer); a write that
+    fails, and one whose follow-up writes again, leave the way free for the next writer at once."""
+    with ThreadPoolExecutor(16) as pool:
+        list(pool.map(lambda n: [_add_token(database, f"t{n}-{i}") for i in range(10)], range(16)))
+    with database.transaction(write=False) as session:
+        assert session.scalar(select(func.count()).select_from(Token)) == 160
+
+    with pytest.raises(Boom), database.transaction() as session:
+        create_token(session, "rolled back", Role.labeler)
+        raise Boom
+    with database.transaction() as session:
+        create_token(session, "first", Role.labeler)
+        after_commit(session, lambda: _add_token(database, "written by the follow-up"))
+    started = time.monotonic()
+    with ThreadPoolExecutor(1) as pool:  # another thread, as the next request would be
+        pool.submit(_add_token, database, "next").result(timeout=20)
+    assert time.monotonic() - started < 5
+    with database.transaction(write=False) as session:
+        names = set(session.scalars(select(Token.name)))
+    assert {"first", "written by the follow-up", "next"} <= names and "rolled back" not in names

@@ -183,6 +183,44 @@ def _upload_scope(api: Api, declared: int) -> dict[str, Any]:
     }
 
 
+def test_a_stalled_upload_keeps_no_one_else_from_writing(api: Api, demo_file: Path) -> None:
+    """While an upload's body streams in, its request holds a session: other writers (a labeler's PUT) must be
+    answered at once, not after the upload (on SQLite, writers queue for one write lock)."""
+    dataset = api.upload(demo_file)
+    _set(api, upload_idle_timeout_seconds=3)
+    sent: list[dict[str, Any]] = []
+    seen_while_stalled: dict[str, Any] = {}
+    calls = 0
+
+    def put_label() -> None:
+        started = time.monotonic()
+        response = api.client.put(f"/api/v1/datasets/{dataset['id']}/demos/demo_0/label", json={"label": "good"},
+                                  headers=api.labeler)
+        seen_while_stalled.update(status=response.status_code, seconds=time.monotonic() - started)
+
+    async def receive() -> dict[str, Any]:
+        nonlocal calls
+        calls += 1
+        if calls == 1:
+            return {"type": "http.request", "body": b"\x89HDF" * 25, "more_body": True}
+        await anyio.to_thread.run_sync(put_label)
+        await anyio.sleep_forever()
+        raise AssertionError("unreachable")
+
+    async def send(message: dict[str, Any]) -> None:
+        sent.append(message)
+
+    async def call() -> None:
+        with anyio.fail_after(30):
+            await api.app(_upload_scope(api, 1000), receive, send)
+
+    anyio.run(call)
+    assert seen_while_stalled["status"] == 200 and seen_while_stalled["seconds"] < 2, seen_while_stalled
+    assert next(m for m in sent if m["type"] == "http.response.start")["status"] == 408
+    labels = api.client.get(f"/api/v1/datasets/{dataset['id']}/demos", params={"label": "good"}, headers=api.admin)
+    assert [d["name"] for d in labels.json()["items"]] == ["demo_0"]
+
+
 def test_a_stalled_upload_is_cut_off_with_408_and_leaves_nothing(api: Api) -> None:
     _set(api, upload_idle_timeout_seconds=0.5)
     before = api.snapshot()
