@@ -169,6 +169,11 @@ class IndexedDemo(Base):
     dataset: Mapped[Dataset] = relationship(back_populates="demos")
 
 
+# A page sorted longest first keeps ties in name order, which the ascending index read backwards cannot give.
+Index("ix_demos_dataset_id_length_desc_number", IndexedDemo.dataset_id, IndexedDemo.length.desc(),
+      IndexedDemo.number)
+
+
 class FilterKey(Base):
     """A robomimic `mask/<key>` of the uploaded file."""
 

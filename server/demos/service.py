@@ -105,7 +105,8 @@ def list_demos(
     if key == "source":
         order.append((IndexedDemo.source.is_(None)).asc())
     order.append(column.desc() if descending else column.asc())
-    order.append(IndexedDemo.number.desc() if descending and key == "name" else IndexedDemo.number.asc())
+    if key != "name":  # ties in name order (ordering by the number twice made SQLite sort every page again)
+        order.append(IndexedDemo.number.asc())
     items = list(session.execute(query.order_by(*order).offset(offset).limit(limit)).all())
     return items, total
 

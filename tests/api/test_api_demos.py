@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+import sqlalchemy as sa
 
 from tests.api.conftest import Api
 from worker.demofile import DemoFile
@@ -63,6 +64,32 @@ def test_sorting(api: Api, dataset) -> None:
     assert by_source[:2] == ["demo_0", "demo_1"]  # better_operator_1
     assert by_source[-2:] == ["demo_10", "demo_11"]  # worse_operator_2
     assert _names(api, dataset, sort="-source")[:2] == ["demo_10", "demo_11"]
+
+
+@pytest.mark.parametrize("params", [{"sort": "name"}, {"sort": "-name"}, {"sort": "length"}, {"sort": "-length"},
+                                    {"label": "good"}], ids=lambda p: "&".join(f"{k}={v}" for k, v in p.items()))
+def test_demo_pages_read_in_index_order(api: Api, dataset, params) -> None:
+    """A page of 10,000 demos must not sort them all: SQLite's plan for the page's query uses an index and no
+    temporary B-tree (the -length page without its own index sorted every run of equal lengths up to the
+    offset, 13 ms for the last page)."""
+    if not api.database.is_sqlite:
+        pytest.skip("the plan is SQLite's; PostgreSQL picks by table statistics")
+    pages: list[tuple[str, object]] = []
+
+    def keep(conn, cursor, statement, parameters, context, executemany) -> None:  # type: ignore[no-untyped-def]
+        if "FROM demos" in statement and "LIMIT" in statement:
+            pages.append((statement, parameters))
+
+    sa.event.listen(api.database.engine, "before_cursor_execute", keep)
+    try:
+        assert _names(api, dataset, offset=1, **params)
+    finally:
+        sa.event.remove(api.database.engine, "before_cursor_execute", keep)
+    assert len(pages) == 1
+    with api.database.engine.connect() as connection:
+        plan = [row[-1] for row in connection.exec_driver_sql(f"EXPLAIN QUERY PLAN {pages[0][0]}", pages[0][1])]
+    assert any("USING INDEX" in step or "USING COVERING INDEX" in step for step in plan), plan
+    assert not any("TEMP B-TREE" in step for step in plan), plan
 
 
 def test_filters(api: Api, dataset) -> None:
