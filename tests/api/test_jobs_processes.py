@@ -241,6 +241,11 @@ def test_postgresql_redis_workers_survive_a_kill_and_never_share_a_job(tmp_path:
             assert attempts[item["id"]] == 1
             assert len(re.findall(rf"job {item['id']} \(export\) claimed by", logs)) == 1, item["id"]
             assert len(api.app.state.blobs.keys(f"jobs/{item['id']}/")) == 1
+        # The second message of each job may still be on its way when the job is done: wait for its skip.
+        deadline = time.monotonic() + 60
+        while len(re.findall(r"job \d+ skipped: not queued", logs)) < len(burst) and time.monotonic() < deadline:
+            time.sleep(0.2)
+            logs = "".join(w.log for w in workers)
         assert len(re.findall(r"job \d+ skipped: not queued", logs)) >= len(burst)
     finally:
         for worker in workers:
