@@ -128,6 +128,10 @@ def test_a_zoo_file_records_its_people_and_their_faults(tmp_path):
     record = json.loads(sidecar_path(out).read_text())
     assert record["world"] == "zoo 3" and record["zoo_seed"] == 3 and record["task"] == "lift"
     assert record["operators"] == {op.name: op.to_json() for op in draw_world(3)}
+    for name, tally in record["attempts"].items():  # each person's success rate: kept of attempts
+        assert tally == {"kept": 1, "attempts": report.operators[name].attempts,
+                         "failed": report.operators[name].attempts - 1}, name
+    assert set(record["attempts"]) == set(record["operators"])
     with DemoFile(out) as f:
         names = f.demo_names
         masks = f.masks

@@ -25,8 +25,11 @@ from worker.sim.episode import Episode, run_episode, seed_everything
 from worker.sim.operators import OPERATORS, QUALITIES, OperatorStyle
 from worker.sim.tasks import TASKS, Task
 
-# Attempts an operator may use per demo asked for before generation gives up on it.
+# Attempts an operator may use per demo asked for before generation gives up on it: a fixed operator that needs
+# more has a broken script. A zoo operator may be one who rarely succeeds (its faults drawn at the worst level's
+# rates, at Square's precision): Square zoo world 6's first worse operator kept 14 of 20 demos in 90 attempts.
 MAX_ATTEMPTS_PER_DEMO = 4
+ZOO_ATTEMPTS_PER_DEMO = 12
 VALID_FRACTION = 0.1
 
 ProgressCallback = Callable[[str, int, int], None]  # (operator, attempts done, demos kept)
@@ -108,9 +111,10 @@ def _stop_now(pool: ProcessPoolExecutor) -> None:
 
 def collect(task: Task, per_operator: int, seed: int, workers: int, progress: ProgressCallback | None = None,
             operators: Sequence[OperatorStyle] = OPERATORS, start_method: str | None = None,
-            tick: Callable[[], None] | None = None
+            tick: Callable[[], None] | None = None, attempts_per_demo: int = MAX_ATTEMPTS_PER_DEMO,
             ) -> tuple[dict[str, list[Episode]], str, dict[str, OperatorTally]]:
-    """Run attempts until each operator has `per_operator` successes (the first ones in seed order).
+    """Run attempts until each operator has `per_operator` successes (the first ones in seed order), giving up
+    on an operator after `attempts_per_demo` x `per_operator` (+ 10) attempts.
 
     `progress` is called after each attempt, `tick` at least every TICK_SECONDS while attempts run; either may
     raise to stop the generation, which ends the simulator processes at once. `start_method` (e.g. "spawn")
@@ -118,7 +122,7 @@ def collect(task: Task, per_operator: int, seed: int, workers: int, progress: Pr
     tallies = {op.name: OperatorTally() for op in operators}
     results: dict[str, dict[int, Episode | None]] = {op.name: {} for op in operators}
     next_attempt = {op.name: 0 for op in operators}
-    limit = MAX_ATTEMPTS_PER_DEMO * per_operator + 10
+    limit = attempts_per_demo * per_operator + 10
 
     def kept(name: str) -> list[Episode]:
         """Successes in the completed prefix of attempts: the same whatever finished first."""
@@ -218,8 +222,9 @@ def sidecar_path(out: str | os.PathLike) -> Path:
 
 
 def write_sidecar(out: str | os.PathLike, task: str, seed: int, zoo: int | None, operators: Sequence[OperatorStyle],
-                  episodes: Sequence[Episode]) -> Path:
-    """Each operator's parameters and each demo's operator, episode style and fault events, as JSON beside the file.
+                  episodes: Sequence[Episode], tallies: dict[str, OperatorTally] | None = None) -> Path:
+    """Each operator's parameters and each demo's operator, episode style and fault events, as JSON beside the
+    file; with `tallies`, how many attempts each operator took for its demos (its success rate).
 
     Kept out of the HDF5 so the file is exactly what a robomimic user would upload; every figure over generated
     data can be explained from it (which faults the top-ranked demos made, which style a level had).
@@ -227,6 +232,7 @@ def write_sidecar(out: str | os.PathLike, task: str, seed: int, zoo: int | None,
     record = {
         "task": task, "seed": seed, "world": "fixed" if zoo is None else f"zoo {zoo}", "zoo_seed": zoo,
         "operators": {op.name: op.to_json() for op in operators},
+        "attempts": {name: dataclasses.asdict(t) for name, t in (tallies or {}).items()},
         "demos": {f"demo_{i}": {"operator": e.operator, "episode_seed": e.seed, "length": e.length,
                                 "faults": e.faults, "style": e.style} for i, e in enumerate(episodes)},
     }
@@ -260,7 +266,8 @@ def generate(task_name: str, per_operator: int, seed: int, out: str | os.PathLik
         task = dataclasses.replace(task, horizon=int(task.horizon * HORIZON_FACTOR))
     workers = workers or max(1, min(os.cpu_count() or 1, 6))
     started = time.monotonic()
-    kept, model_xml, tallies = collect(task, per_operator, seed, workers, progress, operators, start_method, tick)
+    kept, model_xml, tallies = collect(task, per_operator, seed, workers, progress, operators, start_method, tick,
+                                       MAX_ATTEMPTS_PER_DEMO if zoo is None else ZOO_ATTEMPTS_PER_DEMO)
     rng = np.random.default_rng([seed, 1])
     episodes = interleave(kept, rng)
     path = Path(out)
@@ -272,5 +279,5 @@ def generate(task_name: str, per_operator: int, seed: int, out: str | os.PathLik
             )
         for key, demos in filter_keys([e.operator for e in episodes], rng).items():
             writer.set_mask(key, demos)
-    write_sidecar(path, task_name, seed, zoo, operators, episodes)
+    write_sidecar(path, task_name, seed, zoo, operators, episodes, tallies)
     return GenerationReport(path, task_name, len(episodes), time.monotonic() - started, tallies)
