@@ -51,9 +51,22 @@ def install_redaction() -> None:
 
 
 def uvicorn_server(app: Any, host: str, port: int, **options: Any) -> Any:
-    """The one way the service starts uvicorn (`discern serve`): configured, then its access log redacted."""
+    """The one way the service starts uvicorn in one process (`discern serve`): configured, then its access
+    log redacted."""
     import uvicorn
 
     config = uvicorn.Config(app, host=host, port=port, log_level="info", **options)  # configures logging
     install_redaction()
     return uvicorn.Server(config)
+
+
+def run_api_processes(factory: str, host: str, port: int, processes: int) -> None:
+    """Serve `factory` ("module:function", which builds the app and redacts its log in each process) from
+    `processes` processes that share one listening socket, until SIGINT or SIGTERM. A port that cannot be
+    bound exits with uvicorn's startup failure code (3)."""
+    import uvicorn
+    from uvicorn.supervisors import Multiprocess
+
+    config = uvicorn.Config(factory, factory=True, host=host, port=port, workers=processes, log_level="info")
+    install_redaction()
+    Multiprocess(config, sockets=[config.bind_socket()]).run()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import ipaddress
 import logging
 from collections.abc import AsyncIterator
@@ -91,6 +92,26 @@ def _version() -> str:
         return version("discern")
     except PackageNotFoundError:
         return "0+unknown"
+
+
+def freeze_startup_objects() -> None:
+    """Move everything alive once the app is built (about 250,000 objects: the app, its modules) out of the
+    garbage collector's reach. They live as long as the process, and walking them made every full collection
+    a 100-260 ms pause inside some request (bench/api_load.py's p99). For a serving process only: what a
+    frozen object later leaves in a reference cycle is never collected."""
+    gc.collect()
+    gc.freeze()
+
+
+def app_for_api_process() -> FastAPI:
+    """The app of one of several API processes (`DISCERN_API_PROCESSES` > 1; uvicorn imports this factory in
+    each): built there from the environment, which `discern serve` filled in, its access log redacted."""
+    from server.access_log import install_redaction
+
+    app = create_app(get_settings())
+    install_redaction()
+    freeze_startup_objects()
+    return app
 
 
 def create_app(

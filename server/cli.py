@@ -79,8 +79,8 @@ def serve(
 ) -> None:
     """Run the HTTP service (and one worker). On an empty database it creates an admin token and prints a
     sign-in URL."""
-    from server.access_log import uvicorn_server
-    from server.app import BindRefused, check_bind, create_app
+    from server.access_log import run_api_processes, uvicorn_server
+    from server.app import BindRefused, check_bind, create_app, freeze_startup_objects
     from server.auth.service import ensure_first_admin
     from server.jobs.consumer import EmbeddedWorker
 
@@ -92,7 +92,6 @@ def serve(
     except BindRefused as exc:
         _fail(str(exc))
     database = _open_database(settings)
-    api = create_app(settings, database=database)
     if settings.auth_enabled:
         value = ensure_first_admin(database)
         if value is not None:
@@ -108,31 +107,31 @@ def serve(
         sample = spec_for(settings)
         _say(f"No datasets yet: the page offers to add a sample dataset ({sample.demos} simulated "
              f"{sample.task.capitalize()} demos) with one click, or drop a robomimic file on it.")
-    server = uvicorn_server(api, settings.host, settings.port)  # its access log shows no ?access_token=
+    several = settings.api_processes > 1
+    server = None if several else uvicorn_server(create_app(settings, database=database), settings.host,
+                                                 settings.port)  # its access log shows no ?access_token=
     embedded = EmbeddedWorker() if (settings.serve_worker if worker is None else worker) else None
     if embedded is not None:
         embedded.start()
         _say("A worker process runs jobs beside the API (--no-worker to run workers on their own).")
-    _freeze_startup_objects()
     try:
-        server.run()
+        if server is None:
+            database.dispose()  # each API process opens its own
+            _say(f"{settings.api_processes} API processes answer requests (DISCERN_API_PROCESSES).")
+            # They build their app from the environment: hand them this command's --host and --port too.
+            os.environ.update(DISCERN_HOST=settings.host, DISCERN_PORT=str(settings.port))
+            run_api_processes("server.app:app_for_api_process", settings.host, settings.port,
+                              settings.api_processes)
+        else:
+            freeze_startup_objects()
+            server.run()
     except KeyboardInterrupt:
         pass
     finally:
         if embedded is not None:
             embedded.stop()
-    if not server.started:  # could not bind: exit as uvicorn.run does
+    if server is not None and not server.started:  # could not bind: exit as uvicorn.run does
         raise typer.Exit(3)
-
-
-def _freeze_startup_objects() -> None:
-    """Move everything alive at start (the app, its modules, about 250,000 objects) out of the collector's
-    reach: they live as long as the process, and walking them made every full collection a 100-260 ms pause
-    in the middle of some request (bench/api_load.py's p99)."""
-    import gc
-
-    gc.collect()
-    gc.freeze()
 
 
 @app.command("worker")

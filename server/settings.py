@@ -109,6 +109,11 @@ class Settings(BaseSettings):
     job_max_attempts: int = Field(default=3, ge=1)
     """How many workers may claim one job before a job whose workers keep dying is failed."""
 
+    api_processes: int = Field(default=1, ge=1, le=64)
+    """Processes `discern serve` answers requests in (uvicorn's workers, sharing one socket). One process runs
+    Python on one core at a time: about 4 ms of CPU a request caps it near 250 requests a second, so a busy
+    team, or a machine with cores to spare, gives it more. Each has its own connections and request slots."""
+
     serve_worker: bool = True
     """`discern serve` starts one worker process next to the API (the embedded default). Off where workers
     run on their own (`discern worker`, the compose file)."""

@@ -178,3 +178,40 @@ def test_serve_end_to_end(server: Server, data_dir: Path, demo_file: Path, other
         assert [d["name"] for d in datasets] == ["streamed", "other.hdf5"]
     finally:
         again.stop()
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        found += [int(c) for c in (task / "children").read_text().split()]
+    return found
+
+
+def test_serve_answers_from_several_processes_and_stops_them_all(data_dir: Path, demo_file: Path) -> None:
+    """DISCERN_API_PROCESSES=2: two processes answer on one port (the embedded worker beside them), what one
+    writes the other reads, and SIGINT ends every one of them."""
+    server = Server(data_dir, {"DISCERN_API_PROCESSES": "2", "DISCERN_SERVE_WORKER": "false"})
+    try:
+        server.wait_ready()
+        lines = server.stdout_lines()
+        token = next(line.split("#token=")[1].strip() for line in lines if line.startswith("Sign in: "))
+        assert "2 API processes answer requests" in "".join(server.stderr)
+        client = httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {token}"}, timeout=30)
+        with open(demo_file, "rb") as f:
+            dataset = client.post("/api/v1/datasets", params={"name": "small"}, content=f.read(),
+                                  headers={"Content-Type": "application/x-hdf5"}).json()
+        url = f"/api/v1/datasets/{dataset['id']}/demos"
+        # Fresh connections, so the kernel hands them to either process.
+        for n in range(12):
+            label = ("good", "okay", "bad")[n % 3]
+            with httpx.Client(base_url=server.url, headers=client.headers, timeout=30) as fresh:
+                assert fresh.put(f"{url}/demo_{n}/label", json={"label": label}).status_code == 200
+            with httpx.Client(base_url=server.url, headers=client.headers, timeout=30) as fresh:
+                assert fresh.get(f"{url}/demo_{n}").json()["label"] == label
+        started = set(re.findall(r"Started server process \[(\d+)\]", "".join(server.stderr)))
+        assert len(started) == 2 and {int(p) for p in started} <= set(_children(server.process.pid))
+    finally:
+        server.stop()
+    assert server.process.returncode == 0, "".join(server.stderr)
+    for pid in started:
+        assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text()
