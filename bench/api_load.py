@@ -2,13 +2,14 @@
 uploading, indexing, training and ranking cost as the number of demos grows (issue 20, item 4).
 
     python bench/api_load.py [--demos 1000 10000] [--rate 50 100 200] [--beside-rate 50] [--seconds 20]
-                             [--databases sqlite postgresql] [--train '{}'] [--worker-nice 10]
+                             [--databases sqlite postgresql] [--train '{}'] [--worker-nice 10] [--api-processes 1]
                              [--source bench/data/lift_mh_50x6_seed0.hdf5]
 
 For each size N a dataset is made fast, not simulated: the demos of a generated file (--source) copied round
 and round with a little noise on every obs, state and action, each copy keeping the quality filter keys and
 operator of the demo it copies. Then for each database a fresh `discern serve` with its embedded worker
-(SQLite: the embedded default; PostgreSQL: a fresh schema, dropped after) and:
+(SQLite: the embedded default; PostgreSQL: a fresh schema, dropped after), answering from --api-processes
+processes (DISCERN_API_PROCESSES), and:
 
 - **upload**: the seconds to upload and index the file (curl), and the server's peak RSS;
 - **labels**: 1,000 demos (at most half) labelled one PUT at a time, by a client that waits for each answer;
@@ -259,7 +260,8 @@ def measure(database: str, data_dir: Path, env: dict[str, str], dataset: Path, a
     demos = int(dataset.stem.split("_")[-1])
     # The embedded worker trains the job; the ranking's automatic recording (a job of its own) is left out.
     service = Service(data_dir, {**env, "DISCERN_RECORD_RANKINGS": "false",
-                                 "DISCERN_WORKER_NICE": str(args.worker_nice)}, worker=True)
+                                 "DISCERN_WORKER_NICE": str(args.worker_nice),
+                                 "DISCERN_API_PROCESSES": str(args.api_processes)}, worker=True)
     client = httpx.Client(base_url=service.url, headers={"Authorization": f"Bearer {service.token}"}, timeout=600)
     rng = random.Random(0)
     try:
@@ -337,8 +339,10 @@ def markdown(rows: list[dict], args: argparse.Namespace, source: Path) -> str:
         "",
         (f"`python bench/api_load.py --demos {' '.join(map(str, args.demos))} --rate {' '.join(map(fmt, args.rate))} "
          f"--beside-rate {args.beside_rate:g} --seconds {args.seconds:g} --databases {' '.join(args.databases)}"
-         f"{f' --worker-nice {args.worker_nice}' if args.worker_nice != 10 else ''}`; datasets copied with noise "
-         f"from {source.name}; `discern serve` with its embedded worker at nice {args.worker_nice}. First "
+         f"{f' --worker-nice {args.worker_nice}' if args.worker_nice != 10 else ''}"
+         f"{f' --api-processes {args.api_processes}' if args.api_processes != 1 else ''}`; datasets copied with "
+         f"noise from {source.name}; `discern serve` answering from {args.api_processes} process"
+         f"{'es' if args.api_processes > 1 else ''}, with its embedded worker at nice {args.worker_nice}. First "
          f"{args.labels} demos (at most half) are labelled, one PUT at a time; a train job ({train}) ranks the "
          "rest while the load runs beside it (phase *training*); once it has succeeded the load runs alone "
          "(phase *idle*), ranking pages added. Latency from each request's scheduled time."),
@@ -402,6 +406,7 @@ def main() -> None:
     parser.add_argument("--labels", type=int, default=1000, help="demos labelled one PUT at a time before the load")
     parser.add_argument("--train", type=json.loads, default={}, help="the train job's hyperparameters, as JSON")
     parser.add_argument("--worker-nice", type=int, default=10, help="DISCERN_WORKER_NICE of the embedded worker")
+    parser.add_argument("--api-processes", type=int, default=1, help="DISCERN_API_PROCESSES of the server")
     parser.add_argument("--plot", type=Path, default=HERE.parent / "docs" / "api_scale.png")
     parser.add_argument("--out", type=Path, default=RESULTS / "api_load.md", help="where the tables go")
     parser.add_argument("--max-in-flight", type=int, default=64)

@@ -8,14 +8,16 @@ the rows are gone, remove a blob stored for rows that were rolled back, later: e
 from __future__ import annotations
 
 import logging
-import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Annotated, Any, cast
 
 from fastapi import Depends, Request
-from sqlalchemy import Connection, CursorResult, Engine, Result, create_engine, event
+from sqlalchemy import Connection, CursorResult, Engine, Result, create_engine, event, make_url
 from sqlalchemy.orm import Session, sessionmaker
+
+from server.sqlite_writers import WriterTurn
 
 log = logging.getLogger(__name__)
 
@@ -24,7 +26,7 @@ _AFTER_ROLLBACK = "discern_after_rollback"
 # Execution option read by the SQLite "begin" hook: BEGIN IMMEDIATE takes the write lock up front, so two
 # writers queue on busy_timeout instead of one failing with "database is locked" when it upgrades a read.
 _SQLITE_BEGIN = "discern_sqlite_begin"
-_HOLDS_WRITER = "discern_holds_writer"  # in a DBAPI connection's info: it holds the process's writer turn
+_HOLDS_WRITER = "discern_holds_writer"  # in a DBAPI connection's info: it holds the writer turn
 # Connections kept open: more than the requests served at once (DISCERN_MAX_CONCURRENT_REQUESTS, at most 32), so
 # a busy API reuses them instead of opening and closing one per request beyond the default five.
 POOL_SIZE = 40
@@ -42,13 +44,12 @@ def make_engine(url: str) -> Engine:
     if url.startswith("sqlite"):
         engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": WRITE_WAIT_SECONDS},
                                pool_size=POOL_SIZE, max_overflow=0, pool_timeout=WRITE_WAIT_SECONDS)
-        # SQLite has one writer at a time. The writers of this process queue here, each woken the moment the
-        # one before it is done; left to SQLite's busy handler they sleep in steps of up to 100 ms, and under a
-        # burst of label PUTs those sleeps added up to seconds. The turn is taken where SQLite's write lock is
+        # Writers queue for their turn (server/sqlite_writers.py). It is taken where SQLite's write lock is
         # (BEGIN IMMEDIATE, at a session's first statement, not when a request's session opens: an upload holds
         # its session while the body streams in) and given back when the connection returns to the pool, which
         # a session's commit or rollback does once SQLite has committed or rolled back.
-        writer = threading.Lock()
+        database = make_url(url).database
+        writer = WriterTurn(Path(f"{database}.writers") if database and database != ":memory:" else None)
 
         @event.listens_for(engine, "connect")
         def _sqlite_connect(dbapi_connection: Any, _record: Any) -> None:

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import hashlib
+import multiprocessing
 import shutil
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from pathlib import Path
 
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import func, make_url, select
 
 from server.auth.service import ANONYMOUS, create_token
 from server.blobstore import LocalBlobStore
@@ -119,3 +121,25 @@ def test_writers_take_turns_and_a_failed_one_lets_the_next_in(database: Database
     with database.transaction(write=False) as session:
         names = set(session.scalars(select(Token.name)))
     assert {"first", "written by the follow-up", "next"} <= names and "rolled back" not in names
+
+
+def _write_tokens(url: str, prefix: str, count: int) -> None:  # in a process of its own
+    database = Database(url)
+    try:
+        for i in range(count):
+            _add_token(database, f"{prefix}-{i}")
+    finally:
+        database.dispose()
+
+
+def test_writers_of_several_processes_take_turns(database: Database, database_url: str) -> None:
+    """Several API processes (and the worker) write to one SQLite file: each commits all it writes, the
+    processes queueing on the lock beside the file (server/sqlite_writers.py) as the threads of one do."""
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(2, mp_context=context) as pool:
+        for done in [pool.submit(_write_tokens, database_url, f"p{n}", 40) for n in range(2)]:
+            done.result(timeout=120)
+    with database.transaction(write=False) as session:
+        assert session.scalar(select(func.count()).select_from(Token)) == 80
+    if database.is_sqlite:
+        assert Path(f"{make_url(database_url).database}.writers").is_file()
