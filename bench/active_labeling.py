@@ -2,6 +2,7 @@
 
     python bench/active_labeling.py --file /tmp/lift_zoo0.hdf5 [--budgets 8 16 24] [--random-seeds 2]
                                     [--contrastive-steps 100] [--critic-steps 200] [--out bench/results/...]
+                                    [--scoring '{"cue_significance": 1.0}']
 
 The file is a generated world with quality masks (`discern sim generate --task lift --zoo 0 --per-operator 10
 --out FILE` makes 60 demos from six operators), so a simulated labeler gives each demo its true label. For
@@ -16,14 +17,17 @@ Two ways to choose what to label:
 - **random**: a seeded shuffle, one per `--random-seeds`.
 
 Where the labels so far cover fewer than two quality levels (min_demos_per_level each), L2D cannot be fitted:
-the row then shows the label-free order's own top K, which is what the user would have. The table goes to
-bench/results/active_labeling.md and stdout.
+the row then shows the label-free order's own top K, which is what the user would have. With `--scoring` (L2D
+fields read only when scoring), each fit also ranks under those values, and each cell shows both figures: how
+a scoring choice does with few labels, at no extra fit. The table goes to bench/results/active_labeling.md and
+stdout.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import random
 import time
 from pathlib import Path
@@ -44,9 +48,15 @@ def main() -> None:
     parser.add_argument("--critic-steps", type=int, default=200)
     parser.add_argument("--num-segments", type=int, default=2000)
     parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--scoring", type=json.loads, default=None,
+                        help="L2DConfig scoring fields, as JSON: every fit also ranks under them")
     args = parser.parse_args()
     if args.budgets != sorted(set(args.budgets)) or args.budgets[0] < 1:
         parser.error("--budgets: distinct positive label counts, increasing")
+    from worker.l2d.config import SCORING_FIELDS
+
+    if args.scoring is not None and (not isinstance(args.scoring, dict) or set(args.scoring) - set(SCORING_FIELDS)):
+        parser.error(f"--scoring: a JSON object of scoring fields ({', '.join(SCORING_FIELDS)})")
 
     from server.suggestions.label_next import boundary_margins, spread_over
     from worker.demofile import DemoFile
@@ -64,6 +74,7 @@ def main() -> None:
         truth = labels_from_masks(f.masks)
         keys = [k for k in config.obs_keys if k in f.info(f.demo_names[0]).obs]
     config = config.replace(obs_keys=tuple(keys))
+    other = config.replace(**args.scoring) if args.scoring else None
     demos = [d for d in load_demos(args.file, obs_keys=config.obs_keys) if d.name in truth and all(
         np.isfinite(a).all() for a in (d.actions, *d.obs.values()))]  # as a ranking job drops non-finite demos
     truth = {d.name: truth[d.name] for d in demos}
@@ -76,24 +87,30 @@ def main() -> None:
     label_free += [d.name for d in demos if d.name not in set(label_free)]  # unscored ones last, as the server does
     baseline = composition(label_free[:k], truth)["good"]
 
-    def fit_and_rank(chosen: list[str]) -> tuple[int, dict[str, float], list[float], str]:
-        """Good demos in the top K after fitting on `chosen`, with each demo's mean segment score and the GMM's
-        boundaries (for the next suggestion); the label-free order's top K when no fit is possible."""
+    def fit_and_rank(chosen: list[str]) -> tuple[str, dict[str, float], list[float], str]:
+        """Good demos in the top K after fitting on `chosen` (and, with --scoring, after ranking under it too),
+        with each demo's mean segment score and the GMM's boundaries (for the next suggestion); the label-free
+        order's top K when no fit is possible."""
         labels = {name: truth[name] for name in chosen}
         try:
             check_labels(labels, config.min_demos_per_level)
         except NotEnoughLabels as exc:
-            return baseline, {}, [], f"no fit ({exc}): {LABEL_FREE_ORDER}'s top K"
+            return str(baseline), {}, [], f"no fit ({exc}): {LABEL_FREE_ORDER}'s top K"
         method = make_method("l2d", config)
         method.fit([dataclasses.replace(d, label=labels[d.name]) for d in demos if d.name in labels])
         scored = method.rank(demos)
-        ranking = Ranking.from_scores("l2d", scored.scores, top_k=k)
+        good = str(composition(Ranking.from_scores("l2d", scored.scores, top_k=k).selected, truth)["good"])
+        if other is not None:
+            method.config = other
+            again = Ranking.from_scores("l2d", method.rank(demos).scores, top_k=k)
+            good += f" / {composition(again.selected, truth)['good']}"
+            method.config = config
         means = {t.demo: float(np.mean(t.critic)) for t in scored.timelines if len(t.critic)}
         gmm = getattr(method, "gmm", None)
         edges = [float(e) for e in gmm.boundaries()[1]] if isinstance(gmm, QualityGMM) else []
-        return composition(ranking.selected, truth)["good"], means, edges, "L2D"
+        return good, means, edges, "L2D"
 
-    rows: dict[str, list[tuple[int, str]]] = {}
+    rows: dict[str, list[tuple[str, str]]] = {}
     seconds: dict[str, float] = {}
     started = time.monotonic()
     chosen: list[str] = []
@@ -134,7 +151,9 @@ def main() -> None:
         f"{LABEL_FREE_ORDER}'s top K holds {baseline} of {k}. L2D: ensemble of 1, {args.contrastive_steps} "
         f"contrastive and {args.critic_steps} critic steps, {args.num_segments} segments, CPU. "
         "A row's cell is good demos in the top K after fitting on that many labels; * marks a budget where the "
-        "labels had too few levels to fit, so the label-free order's top K stands."),
+        "labels had too few levels to fit, so the label-free order's top K stands."
+        + (f" With two figures: the defaults' / the same fit ranked under {json.dumps(args.scoring)}."
+           if args.scoring else "")),
         "",
         "| labels chosen | " + " | ".join(str(b) for b in args.budgets) + " | seconds |",
         "| --- | " + " | ".join("---:" for _ in args.budgets) + " | ---: |",
@@ -144,11 +163,14 @@ def main() -> None:
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {seconds[name]:.0f} |")
     random_rows = [r for n, r in rows.items() if n.startswith("random")]
     if len(random_rows) > 1:
-        mean = [np.mean([r[i][0] for r in random_rows]) for i in range(len(args.budgets))]
-        lines.append("| random, mean | " + " | ".join(f"{m:.1f}" for m in mean) + " | |")
+        means = [" / ".join(f"{np.mean(column):.1f}" for column in zip(*[map(float, r[i][0].split(" / "))
+                                                                          for r in random_rows]))
+                 for i in range(len(args.budgets))]
+        lines.append("| random, mean | " + " | ".join(means) + " | |")
     lines += ["", "Command: `python bench/active_labeling.py --file " + str(args.file) + " --budgets "
               + " ".join(map(str, args.budgets)) + f" --random-seeds {args.random_seeds} --contrastive-steps "
-              f"{args.contrastive_steps} --critic-steps {args.critic_steps} --num-segments {args.num_segments}`",
+              f"{args.contrastive_steps} --critic-steps {args.critic_steps} --num-segments {args.num_segments}"
+              + (f" --scoring '{json.dumps(args.scoring)}'" if args.scoring else "") + "`",
               f"({sum(seconds.values()):.0f} s in all on this machine's shared cores)", ""]
     text = "\n".join(lines)
     args.out.parent.mkdir(parents=True, exist_ok=True)

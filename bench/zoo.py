@@ -55,9 +55,9 @@ DEPARTURES_OFF = {
     "l2d - task cues": {"task_cues": False},
     "l2d - style propagation": {"propagation": 0.0},
     "l2d - critic gate": {"critic_gate": False},
-    "l2d - cue chance check": {"cue_significance": 1.0},
     "l2d, cues as measured": {"cue_view": "level"},
-    "l2d, every cue against the best (the default until 2026-12-23)": {"cue_view": "shortfall"},
+    "l2d, every cue against the best, checked (the default until 2026-12-23)": {"cue_view": "shortfall",
+                                                                               "cue_significance": 0.05},
     # the default until 2026-12-16
     "l2d, cues as measured, unchecked, tremor pairs": {"cue_view": "level", "cue_significance": 1.0,
                                                        "tremor_pairs": 0.5},
@@ -67,6 +67,7 @@ DEPARTURES_OFF = {
 
 # Departures under trial, switched on one at a time over the default.
 CANDIDATES = {
+    "l2d + cue chance check (the default until 2026-12-24)": {"cue_significance": 0.05},
     "l2d + encoder fine-tuning": {"train_encoder_with_critic": True},
     "l2d + tremor pairs": {"tremor_pairs": 0.5},
     "l2d + cue spread": {"cue_view": "spread"},
@@ -262,14 +263,35 @@ ADDED_SINCE = {"task_cues": False, "critic_gate": False, "propagation": 0.0, "an
                "cue_view": "level", "cue_significance": 1.0}
 
 
+def _passed_check(config: dict, p_values: dict[str, float], level: float) -> bool:
+    """Whether every view a score under `config` may read (evidence.scoring_views: "validated" picks one of
+    VALIDATED_VIEWS, "blend" averages BLENDED_VIEWS) had its weights pass the check at `level`."""
+    from worker.l2d.evidence import BLENDED_VIEWS, VALIDATED_VIEWS
+
+    view = config.get("cue_view", "level")
+    views = {"validated": VALIDATED_VIEWS, "blend": BLENDED_VIEWS}.get(view, (view,))
+    return all(v in p_values and p_values[v] <= level for v in views)
+
+
 def load_results() -> dict[str, dict]:
     """Saved results by key, the key recomputed with fields added to L2DConfig since: those in ADDED_SINCE at
     their off value, the rest (new departures that came switched off) at their defaults."""
     if not RESULTS.exists():
         return {}
     rows = [json.loads(line) for line in RESULTS.read_text().splitlines() if line.strip()]
-    return {job_key(row["task"], row["world"], row["per_operator"], row["split"], row["method"],
-                    entry_config(row["method"], {**ADDED_SINCE, **row["config"]})): row for row in rows}
+    saved = {}
+    for row in rows:
+        config = entry_config(row["method"], {**ADDED_SINCE, **row["config"]})
+        saved[job_key(row["task"], row["world"], row["per_operator"], row["split"], row["method"], config)] = row
+        # Where the cue weights the row scores with passed the chance check, its ranking is the one the
+        # unchecked cues give (evidence.combine drops only weights above cue_significance), so the row also
+        # stands for that config.
+        checked = config.get("cue_significance", 1.0)
+        if checked < 1.0 and _passed_check(config, row.get("cue_p_values") or {}, checked):
+            unchecked = job_key(row["task"], row["world"], row["per_operator"], row["split"], row["method"],
+                                {**config, "cue_significance": 1.0})
+            saved.setdefault(unchecked, row)
+    return saved
 
 
 def is_label_free(method: str) -> bool:
@@ -349,8 +371,9 @@ def markdown(task: str, worlds: list[int], per_operator: int, splits: list[str],
                   if row["split"] == split for view, p in row.get("cue_p_values", {}).items()}
         if chance:
             views = sorted({view for _, view in chance})
-            lines += ["", "Permutation p-value of the labels' cue weights (`worker/l2d/cues.py`; they count at "
-                          "`cue_significance` 0.05 or below), largest over the worlds measured: "
+            lines += ["", "Permutation p-value of the labels' cue weights (`worker/l2d/cues.py`; with the chance "
+                          "check, `cue_significance` 0.05, they count at 0.05 or below), largest over the worlds "
+                          "measured: "
                           + ", ".join(f"{view} {max(p for (_, v), p in chance.items() if v == view):.2f}"
                                       for view in views) + "."]
         lines.append("")

@@ -151,8 +151,9 @@ def test_the_labels_weigh_the_cues_and_switch_off_one_that_contradicts_them():
 
 def test_cue_weights_that_chance_explains_as_well_are_not_used():
     """Cues that follow the labels (backtracking sets them) pass the permutation check; the same cues under
-    labels that have nothing to do with them get some weight by chance, and the check keeps them out of the
-    score: a ranked demo's cues then do not move its score at all."""
+    labels that have nothing to do with them get some weight by chance, and the check, where asked for
+    (cue_significance 0.05; the default, 1, counts every weight), keeps them out of the score: a ranked demo's
+    cues then do not move its score at all."""
     rng = np.random.default_rng(3)
     levels = ["good", "okay", "bad"] * 6
     faults = {"good": 0.0, "okay": 0.4, "bad": 0.8}
@@ -168,7 +169,8 @@ def test_cue_weights_that_chance_explains_as_well_are_not_used():
     evidence = fit_evidence(known, ("robot0_eef_pos",))
     evidence.cue_weights["level"] = chance
     ranked = [_pick("clean", rng=rng), _pick("faulty", backtrack=0.8, rng=rng)]
-    config = L2DConfig(obs_keys=("robot0_eef_pos",), cue_view="level", propagation=0.0, critic_gate=False)
+    config = L2DConfig(obs_keys=("robot0_eef_pos",), cue_view="level", propagation=0.0, critic_gate=False,
+                       cue_significance=0.05)
     critic = np.array([0.0, 0.0])
     np.testing.assert_array_equal(combine(config, ranked, critic, evidence), critic)
     assert combine(config.replace(cue_significance=1.0), ranked, critic, evidence).std() > 0

@@ -13,7 +13,7 @@ export const NUMBER_FIELDS = [
   { name: 'learning_rate', label: 'Critic learning rate' },
   { name: 'tremor_pairs', label: 'Tremor pairs', help: 'per labelled pair in a critic batch, a segment ranked above its copy with a hand tremor added; 0 turns them off' },
   { name: 'ensemble_size', label: 'Ensemble size', help: 'models trained from different seeds, their scores averaged for a steadier ranking; they train side by side on the CPU cores' },
-  { name: 'cue_significance', label: 'Cue significance', help: 'task cues count only if labels shuffled at random fit them as well at most this often; 1 turns the check off' },
+  { name: 'cue_significance', label: 'Cue significance', help: 'task cues count only if labels shuffled at random fit them as well at most this often; 1, the default, always counts them' },
   { name: 'propagation', label: 'Style propagation', help: 'how far scores spread between ranked demos that move alike (most likely one person\'s); below 1, 0 scores each demo alone' },
   { name: 'neighbours', label: 'Style neighbours', help: 'the demos closest in style that each demo\'s score spreads to' },
   { name: 'min_demos_per_level', label: 'Minimum demos per level', help: 'fewer labels in a level refuse the job' },

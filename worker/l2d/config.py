@@ -152,8 +152,9 @@ class L2DConfig:
     # Departure: event counts as measured, the other cues against the same person's better demos
     # (evidence.CUE_VIEWS; "shortfall": every cue against them, the default until 2026-12-23; "level": as measured).
     cue_view: str = "events"
-    # Departure: cue weights count only if shuffled labels fit as well at most this often (cues.py); 1 = always.
-    cue_significance: float = 0.05
+    # Cue weights count only if shuffled labels fit as well at most this often (cues.py); 1 = always, the default
+    # since 2026-12-24 (0.05 until then): on the zoo the check never helped and once dropped the right cues.
+    cue_significance: float = 1.0
     # Departure: the critic (with task cues) and label anchors count only for people like the labelled (evidence.py).
     critic_gate: bool = True
     # Departure: scores spread over style neighbours (propagation.py; 0 = each alone), labelled demos as anchors.
