@@ -14,7 +14,7 @@ import socket
 import threading
 import time
 import types
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -183,27 +183,18 @@ def _upload_scope(api: Api, declared: int) -> dict[str, Any]:
     }
 
 
-def test_a_stalled_upload_keeps_no_one_else_from_writing(api: Api, demo_file: Path) -> None:
-    """While an upload's body streams in, its request holds a session: other writers (a labeler's PUT) must be
-    answered at once, not after the upload (on SQLite, writers queue for one write lock)."""
-    dataset = api.upload(demo_file)
-    _set(api, upload_idle_timeout_seconds=3)
+def _stalled_upload(api: Api, while_stalled: Callable[[], Awaitable[None]], timeout: float) -> list[dict[str, Any]]:
+    """Send an upload's first 100 bytes and then nothing, running `while_stalled` once it stalls, until the
+    server cuts it off; the messages the app sent back."""
     sent: list[dict[str, Any]] = []
-    seen_while_stalled: dict[str, Any] = {}
     calls = 0
-
-    def put_label() -> None:
-        started = time.monotonic()
-        response = api.client.put(f"/api/v1/datasets/{dataset['id']}/demos/demo_0/label", json={"label": "good"},
-                                  headers=api.labeler)
-        seen_while_stalled.update(status=response.status_code, seconds=time.monotonic() - started)
 
     async def receive() -> dict[str, Any]:
         nonlocal calls
         calls += 1
         if calls == 1:
             return {"type": "http.request", "body": b"\x89HDF" * 25, "more_body": True}
-        await anyio.to_thread.run_sync(put_label)
+        await while_stalled()
         await anyio.sleep_forever()
         raise AssertionError("unreachable")
 
@@ -211,10 +202,30 @@ def test_a_stalled_upload_keeps_no_one_else_from_writing(api: Api, demo_file: Pa
         sent.append(message)
 
     async def call() -> None:
-        with anyio.fail_after(30):
+        with anyio.fail_after(timeout):
             await api.app(_upload_scope(api, 1000), receive, send)
 
     anyio.run(call)
+    return sent
+
+
+def test_a_stalled_upload_keeps_no_one_else_from_writing(api: Api, demo_file: Path) -> None:
+    """While an upload's body streams in, its request holds a session: other writers (a labeler's PUT) must be
+    answered at once, not after the upload (on SQLite, writers queue for one write lock)."""
+    dataset = api.upload(demo_file)
+    _set(api, upload_idle_timeout_seconds=3)
+    seen_while_stalled: dict[str, Any] = {}
+
+    def put_label() -> None:
+        started = time.monotonic()
+        response = api.client.put(f"/api/v1/datasets/{dataset['id']}/demos/demo_0/label", json={"label": "good"},
+                                  headers=api.labeler)
+        seen_while_stalled.update(status=response.status_code, seconds=time.monotonic() - started)
+
+    async def label_meanwhile() -> None:
+        await anyio.to_thread.run_sync(put_label)
+
+    sent = _stalled_upload(api, label_meanwhile, timeout=30)
     assert seen_while_stalled["status"] == 200 and seen_while_stalled["seconds"] < 2, seen_while_stalled
     assert next(m for m in sent if m["type"] == "http.response.start")["status"] == 408
     labels = api.client.get(f"/api/v1/datasets/{dataset['id']}/demos", params={"label": "good"}, headers=api.admin)
@@ -224,34 +235,19 @@ def test_a_stalled_upload_keeps_no_one_else_from_writing(api: Api, demo_file: Pa
 def test_a_stalled_upload_is_cut_off_with_408_and_leaves_nothing(api: Api) -> None:
     _set(api, upload_idle_timeout_seconds=0.5)
     before = api.snapshot()
-    sent: list[dict[str, Any]] = []
     seen_while_stalled: dict[str, Any] = {}
-    calls = 0
 
-    async def receive() -> dict[str, Any]:
-        nonlocal calls
-        calls += 1
-        if calls == 1:
-            return {"type": "http.request", "body": b"\x89HDF" * 25, "more_body": True}
-        # Stalled. Meanwhile another process starting would sweep the staging folder: the live upload's file is
-        # older than the timeout there, but locked, so it stays.
+    async def sweep_meanwhile() -> None:
+        # Another process starting would sweep the staging folder: the live upload's file is older than the
+        # timeout there, but locked, so it stays.
         (part,) = api.settings.upload_dir.glob("upload-*.part")
         for path in (part, part.with_suffix(".lock")):
             os.utime(path, (time.time() - HOUR, time.time() - HOUR))
         seen_while_stalled["swept"] = remove_stale_uploads(api.settings.upload_dir, 0.5)
         seen_while_stalled["still_there"] = part.exists() and part.with_suffix(".lock").exists()
-        await anyio.sleep_forever()
-        raise AssertionError("unreachable")
-
-    async def send(message: dict[str, Any]) -> None:
-        sent.append(message)
-
-    async def call() -> None:
-        with anyio.fail_after(10):
-            await api.app(_upload_scope(api, 1000), receive, send)
 
     started = time.monotonic()
-    anyio.run(call)
+    sent = _stalled_upload(api, sweep_meanwhile, timeout=10)
     elapsed = time.monotonic() - started
     assert 0.5 <= elapsed < 5, elapsed
     start = next(m for m in sent if m["type"] == "http.response.start")
