@@ -163,6 +163,11 @@ def test_train_rank_timelines_score_and_export(jobs: Jobs, demo_file: Path, othe
         == [5, 4, 3, 2, 1]
     by_name = jobs.get(f"/jobs/{job['id']}/ranking", params={"sort": "name"}).json()["items"]
     assert [i["demo"] for i in by_name] == [f"demo_{n}" for n in (3, 5, 7, 9, 11)]
+    # A page past the first, sorted by a ranking column and by a demo's own: the page's ranks, then their rows.
+    page = jobs.get(f"/jobs/{job['id']}/ranking", params={"sort": "-name", "offset": 1, "limit": 2}).json()
+    assert [i["demo"] for i in page["items"]] == ["demo_9", "demo_7"] and page["total"] == 5
+    page = jobs.get(f"/jobs/{job['id']}/ranking", params={"sort": "score", "offset": 1, "limit": 3}).json()
+    assert [i["rank"] for i in page["items"]] == [4, 3, 2]
     assert jobs.get(f"/jobs/{job['id']}/ranking", params={"sort": "label"}).status_code == 422
 
     # Per-segment scores of every ranked demo: the timeline issue 6 builds recordings from.
