@@ -87,7 +87,9 @@ def main() -> None:
     label_free += [d.name for d in demos if d.name not in set(label_free)]  # unscored ones last, as the server does
     baseline = composition(label_free[:k], truth)["good"]
 
-    def fit_and_rank(chosen: list[str]) -> tuple[str, dict[str, float], list[float], str]:
+    figures = 2 if other is not None else 1  # good demos in the top K: under the defaults, then --scoring
+
+    def fit_and_rank(chosen: list[str]) -> tuple[tuple[int, ...], dict[str, float], list[float], str]:
         """Good demos in the top K after fitting on `chosen` (and, with --scoring, after ranking under it too),
         with each demo's mean segment score and the GMM's boundaries (for the next suggestion); the label-free
         order's top K when no fit is possible."""
@@ -95,22 +97,22 @@ def main() -> None:
         try:
             check_labels(labels, config.min_demos_per_level)
         except NotEnoughLabels as exc:
-            return str(baseline), {}, [], f"no fit ({exc}): {LABEL_FREE_ORDER}'s top K"
+            return (baseline,) * figures, {}, [], f"no fit ({exc}): {LABEL_FREE_ORDER}'s top K"
         method = make_method("l2d", config)
         method.fit([dataclasses.replace(d, label=labels[d.name]) for d in demos if d.name in labels])
         scored = method.rank(demos)
-        good = str(composition(Ranking.from_scores("l2d", scored.scores, top_k=k).selected, truth)["good"])
+        good = (composition(Ranking.from_scores("l2d", scored.scores, top_k=k).selected, truth)["good"],)
         if other is not None:
             method.config = other
             again = Ranking.from_scores("l2d", method.rank(demos).scores, top_k=k)
-            good += f" / {composition(again.selected, truth)['good']}"
+            good += (composition(again.selected, truth)["good"],)
             method.config = config
         means = {t.demo: float(np.mean(t.critic)) for t in scored.timelines if len(t.critic)}
         gmm = getattr(method, "gmm", None)
         edges = [float(e) for e in gmm.boundaries()[1]] if isinstance(gmm, QualityGMM) else []
         return good, means, edges, "L2D"
 
-    rows: dict[str, list[tuple[str, str]]] = {}
+    rows: dict[str, list[tuple[tuple[int, ...], str]]] = {}
     seconds: dict[str, float] = {}
     started = time.monotonic()
     chosen: list[str] = []
@@ -129,7 +131,7 @@ def main() -> None:
             chosen += pick[:budget - len(chosen)]
         good, means, edges, how = fit_and_rank(chosen)
         results.append((good, how))
-        print(f"suggested, {budget} labels: {good} of {k} good in the top K ({how})", flush=True)
+        print(f"suggested, {budget} labels: {_figures(good)} of {k} good in the top K ({how})", flush=True)
     rows["suggested"] = results
     seconds["suggested"] = time.monotonic() - started
     for seed in range(args.random_seeds):
@@ -140,7 +142,8 @@ def main() -> None:
         for budget in args.budgets:
             good, _, _, how = fit_and_rank(shuffled[:budget])
             results.append((good, how))
-            print(f"random (seed {seed}), {budget} labels: {good} of {k} good in the top K ({how})", flush=True)
+            print(f"random (seed {seed}), {budget} labels: {_figures(good)} of {k} good in the top K ({how})",
+                  flush=True)
         rows[f"random, seed {seed}"] = results
         seconds[f"random, seed {seed}"] = time.monotonic() - started
 
@@ -159,12 +162,11 @@ def main() -> None:
         "| --- | " + " | ".join("---:" for _ in args.budgets) + " | ---: |",
     ]
     for name, results in rows.items():
-        cells = [f"{good}{'' if how == 'L2D' else '*'}" for good, how in results]
+        cells = [f"{_figures(good)}{'' if how == 'L2D' else '*'}" for good, how in results]
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {seconds[name]:.0f} |")
     random_rows = [r for n, r in rows.items() if n.startswith("random")]
     if len(random_rows) > 1:
-        means = [" / ".join(f"{np.mean(column):.1f}" for column in zip(*[map(float, r[i][0].split(" / "))
-                                                                          for r in random_rows]))
+        means = [_figures(np.mean([r[i][0] for r in random_rows], axis=0), "{:.1f}")
                  for i in range(len(args.budgets))]
         lines.append("| random, mean | " + " | ".join(means) + " | |")
     lines += ["", "Command: `python bench/active_labeling.py --file " + str(args.file) + " --budgets "
@@ -176,6 +178,11 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text)
     print(text)
+
+
+def _figures(values, form: str = "{}") -> str:  # type: ignore[no-untyped-def]
+    """A cell's figures: the defaults' alone, or theirs / --scoring's."""
+    return " / ".join(form.format(v) for v in values)
 
 
 if __name__ == "__main__":

@@ -264,13 +264,11 @@ ADDED_SINCE = {"task_cues": False, "critic_gate": False, "propagation": 0.0, "an
 
 
 def _passed_check(config: dict, p_values: dict[str, float], level: float) -> bool:
-    """Whether every view a score under `config` may read (evidence.scoring_views: "validated" picks one of
-    VALIDATED_VIEWS, "blend" averages BLENDED_VIEWS) had its weights pass the check at `level`."""
-    from worker.l2d.evidence import BLENDED_VIEWS, VALIDATED_VIEWS
+    """Whether every view a score under `config` may read (evidence.candidate_views) had its weights pass the
+    check at `level`."""
+    from worker.l2d.evidence import candidate_views
 
-    view = config.get("cue_view", "level")
-    views = {"validated": VALIDATED_VIEWS, "blend": BLENDED_VIEWS}.get(view, (view,))
-    return all(v in p_values and p_values[v] <= level for v in views)
+    return all(v in p_values and p_values[v] <= level for v in candidate_views(config.get("cue_view", "level")))
 
 
 def load_results() -> dict[str, dict]:

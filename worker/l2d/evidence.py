@@ -128,6 +128,12 @@ def chosen_view(view: str, weights: dict[str, CueWeights]) -> str:
     return max(measured, key=measured.__getitem__) if measured else VALIDATED_VIEWS[0]
 
 
+def candidate_views(view: str) -> tuple[str, ...]:
+    """Every view a score of `cue_view=view` may read, whatever the weights: "validated" picks one of
+    VALIDATED_VIEWS, "blend" averages BLENDED_VIEWS."""
+    return {"validated": VALIDATED_VIEWS, "blend": BLENDED_VIEWS}.get(view, (view,))
+
+
 def scoring_views(view: str, weights: dict[str, CueWeights]) -> tuple[str, ...]:
     """The views whose weighted cues a score of `cue_view=view` averages."""
     return BLENDED_VIEWS if view == "blend" else (chosen_view(view, weights),)
