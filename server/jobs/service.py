@@ -139,7 +139,7 @@ def ranking(session: Session, job_id: int, *, offset: int, limit: int, sort: str
     """One page of the job's ranking. The page's ranks are found first, from the ranking's own rows (by rank
     in index order), and only those are joined to their demos: with the join inside the OFFSET, the database
     joined every row it skipped (4.2 ms for a page at offset 8,000 of a 9,000-demo ranking on SQLite, 0.2 ms
-    this way)."""
+    this way, timed once)."""
     job = ranking_job(session, job_id)
     total = session.scalar(select(func.count()).select_from(RankedDemo).where(RankedDemo.job_id == job_id)) or 0
     descending = sort.startswith("-")
