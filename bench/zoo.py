@@ -135,7 +135,7 @@ def run_one(path: str, split: str, method_name: str, variants: dict[str, dict],
     from worker.demofile import DemoFile
     from worker.l2d.config import L2DConfig
     from worker.l2d.data import Ranking, labels_from_masks, load_demos
-    from worker.l2d.evidence import fit_evidence
+    from worker.l2d.evidence import CUE_VIEWS, fit_evidence
     from worker.l2d.metrics import composition, roc_auc_good_vs_rest
     from worker.methods import make_method
 
@@ -159,7 +159,8 @@ def run_one(path: str, split: str, method_name: str, variants: dict[str, dict],
     novelty = _novelty(known, unknown, config)
     # the labels' evidence (cue weights under every view, with their chance check) once per fit, not per row
     evidence = fit_evidence(known, config.obs_keys) if method_name == "l2d" else None
-    chance = {view: w.p_value for view, w in evidence.cue_weights.items()} if evidence else None
+    chance = ({view: weights.p_value for view in CUE_VIEWS if (weights := evidence.weights(view, checked=True))}
+              if evidence else None)
     results = {}
     for key, variant in configs.items():
         if saved_critic:

@@ -26,8 +26,11 @@ from worker.l2d.evidence import (
     FAMILIAR_NOVELTY,
     NEW_NOVELTY,
     VALIDATED_VIEWS,
+    DemoCues,
+    LabelledEvidence,
     chosen_view,
     combine,
+    combine_cues,
     critic_weight,
     fit_evidence,
     novelty,
@@ -167,7 +170,7 @@ def test_cue_weights_that_chance_explains_as_well_are_not_used():
     assert chance.weights.any() and not chance.usable(0.05) and chance.usable(1.0)
 
     evidence = fit_evidence(known, ("robot0_eef_pos",))
-    evidence.cue_weights["level"] = chance
+    evidence.fitted["level"] = chance
     ranked = [_pick("clean", rng=rng), _pick("faulty", backtrack=0.8, rng=rng)]
     config = L2DConfig(obs_keys=("robot0_eef_pos",), cue_view="level", propagation=0.0, critic_gate=False,
                        cue_significance=0.05)
@@ -290,6 +293,57 @@ def test_new_demos_of_the_labelled_people_rank_by_their_label_and_a_saved_model_
     assert [s.score for s in model.score(new)] == [s.mean_critic for s in model.score(new)]
 
 
+def test_a_fit_runs_the_chance_check_only_when_a_score_asks_for_it_and_a_saved_model_can_still_run_it(tmp_path):
+    """The check costs about a second a view at 150 labels and the default (cue_significance 1) reads no
+    p-value, so a fit does not run it; a model saved after such a fit still scores under the check, running it on
+    the labelled demos' saved cues, and gets what the check on those demos gives."""
+    rng = np.random.default_rng(8)
+    known = (_person("clean", 6, rng, "good") + _person("backer", 6, rng, "okay", backtrack=0.3)
+             + _person("worse", 6, rng, "bad", backtrack=0.8))
+    new = _person("new_clean", 4, rng) + _person("new_backer", 4, rng, backtrack=0.6)
+    model = L2D(_config(cue_view="level")).fit(known)
+    default_scores = [s.score for s in model.score(new)]
+    assert model.evidence.fitted and not any(w.checked for w in model.evidence.fitted.values())  # no shuffling
+    model.save(tmp_path / "model")
+    loaded = L2D.load(tmp_path / "model")
+    np.testing.assert_allclose([s.score for s in loaded.score(new)], default_scores)
+    loaded.config = loaded.config.replace(cue_significance=0.05)
+    loaded.score(new)
+    checked = loaded.evidence.fitted["level"]
+    cues = np.array([task_cues(d, "robot0_eef_pos") for d in known])
+    assert checked.p_value == CueWeights.fit(cues, [d.label for d in known]).p_value
+    assert checked.usable(0.05)  # backtracking follows these labels: the check keeps it
+
+
+def test_a_model_saved_before_the_cues_were_kept_scores_with_the_weights_it_saved():
+    """Format-3 models saved before the labelled cues were kept hold every view's weights, checked; they are
+    used as saved, not refitted from cues the model does not have."""
+    weights = CueWeights(np.zeros(len(CUES)), np.ones(len(CUES)), np.eye(len(CUES))[0], 0.03, 0.8)
+    arrays = {f"cue_{k}": v for k, v in weights.to_arrays().items()}
+    arrays.update(labeled_styles=np.zeros((3, SIGNATURE_SIZE)), labeled_ranks=np.array([0, 1, 2]))
+    evidence = LabelledEvidence.from_arrays(arrays)
+    assert evidence.weights("level", checked=True) is evidence.fitted["level"]
+    assert evidence.weights("level").p_value == 0.03 and evidence.labels == ["good", "okay", "bad"]
+    assert evidence.weights("shortfall") is None  # that model had no such view
+    unchecked = {k: v for k, v in arrays.items() if k != "cue_p_value"}  # saved before the check existed
+    assert LabelledEvidence.from_arrays(unchecked).weights("level", checked=True).usable(0.05)
+
+
+def test_a_ranking_scores_the_same_from_the_demos_cues_as_from_the_demos():
+    """What scoring reads of the ranked demos is their cues and styles (DemoCues): kept as arrays, a ranking
+    can be scored again without the demos, as bench/zoo.py does."""
+    rng = np.random.default_rng(9)
+    known = _person("good", 5, rng, "good", speed=0.7) + _person("bad", 5, rng, "bad", backtrack=0.5)
+    new = _person("a", 5, rng, speed=1.2) + _person("b", 5, rng, backtrack=0.4, speed=0.9)
+    evidence = fit_evidence(known, ("robot0_eef_pos", "object"))
+    critic = rng.normal(size=len(new))
+    ranked = DemoCues.of(new, ("robot0_eef_pos", "object"))
+    for view in ("events", "validated", "blend"):
+        config = _config(cue_view=view)
+        np.testing.assert_array_equal(combine_cues(config, ranked, critic, evidence),
+                                      combine(config, new, critic, evidence))
+
+
 def test_novelty_tells_labelled_people_from_new_ones_and_gates_the_critic():
     """Ranked demos of the labelled people sit among them (novelty near 1, the critic counts); demos of new
     people sit apart (the critic, which knows only the labelled people's style, counts for nothing)."""
@@ -340,7 +394,7 @@ def test_cues_read_against_a_persons_other_demos_tell_skill_from_style(view):
     known = person("steady", [0.6] * 10, "good") + person("unsteady", [2.0, 0.8] * 5, "bad")
     new = person("new_steady", [1.5] * 10) + person("new_unsteady", [0.5, 0.25] * 5)
     evidence = fit_evidence(known, ("robot0_eef_pos", "object"))
-    assert dict(zip(CUES, evidence.cue_weights["level"].weights))["length"] == 0.0
+    assert dict(zip(CUES, evidence.weights("level").weights))["length"] == 0.0
     config = _config(cue_view=view)
     spread = combine(config, new, np.zeros(len(new)), evidence)
     plain = combine(config.replace(cue_view="level"), new, np.zeros(len(new)), evidence)

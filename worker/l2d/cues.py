@@ -11,9 +11,9 @@ action), and each is oriented so that higher is better.
 (Bradley-Terry) loss on the labelled demos. A cue that disagrees with the labels gets weight 0, so a cue may
 inform a ranking but never overrule the labels. Nor may chance: with few labelled demos some cue follows any
 labels a little, shuffled ones too, and weighted cues are standardised before they join the score, so a weak
-accidental weight would rank new people on its own. Each fit therefore carries a permutation p-value, how often
-the same fit on shuffled labels explains them as well, and scoring uses the weights only below a level
-(L2DConfig.cue_significance).
+accidental weight would rank new people on its own. A fit can therefore carry a permutation p-value, how often
+the same fit on shuffled labels explains them as well, and scoring then uses the weights only below a level
+(L2DConfig.cue_significance; off at its default of 1, where the check is not run at all).
 """
 
 from __future__ import annotations
@@ -228,18 +228,20 @@ PERMUTATION_BATCH_BYTES = 64 * 2**20
 @dataclass
 class CueWeights:
     """Non-negative weights of robustly standardised cues, fitted so labelled better demos score higher, and
-    the share of label shufflings under which the same fit explains the labels as well (`p_value`; 0 for
-    weights saved before it was measured, which were used unchecked)."""
+    the share of label shufflings under which the same fit explains the labels as well (`p_value`: None where
+    the check was not run, 0 for weights saved before it existed, which were used unchecked)."""
 
     center: np.ndarray
     scale: np.ndarray
     weights: np.ndarray
-    p_value: float = 0.0
+    p_value: float | None = None
     held_out: float = float("nan")  # held_out_accuracy of the same fit; nan where not measured
 
     @classmethod
     def fit(cls, cues: np.ndarray, labels: Sequence[str], penalty: float = WEIGHT_PENALTY,
             permutations: int = PERMUTATIONS) -> CueWeights:
+        """The weights, their held-out accuracy and, with `permutations` > 0, their chance check (the check
+        costs about a second at 150 labels, the rest a few milliseconds)."""
         cues = np.asarray(cues, dtype=float)
         center, scale = _robust_scale(cues)
         z = (cues - center) / scale
@@ -250,6 +252,8 @@ class CueWeights:
             held_out = held_out_accuracy(cues, rank, penalty)
             if not weights.any():
                 return cls(center, scale, weights, 1.0, held_out)
+            if permutations <= 0:
+                return cls(center, scale, weights, None, held_out)
             shuffle = np.random.default_rng(0)  # fixed: the same labels always give the same p-value
             shuffled = np.stack([shuffle.permutation(rank) for _ in range(permutations)])
             batch = max(1, PERMUTATION_BATCH_BYTES // max(1, len(_pairs(rank)[0]) * z.shape[1] * z.itemsize))
@@ -257,19 +261,33 @@ class CueWeights:
                           for i in range(0, permutations, batch))
         return cls(center, scale, weights, (1 + as_good) / (1 + permutations), held_out)
 
+    @property
+    def checked(self) -> bool:
+        """Whether the chance check was run (or the weights predate it and count as passed)."""
+        return self.p_value is not None
+
     def usable(self, level: float) -> bool:
-        """Whether these weights say anything the labels support at significance `level`."""
-        return bool(self.weights.any()) and self.p_value <= level
+        """Whether these weights say anything the labels support at significance `level`; at level 1 every
+        weight counts, checked or not."""
+        if not self.weights.any():
+            return False
+        if level >= 1.0:
+            return True
+        if self.p_value is None:
+            raise ValueError("these cue weights were fitted without the chance check: fit them with permutations")
+        return self.p_value <= level
 
     def __call__(self, cues: np.ndarray) -> np.ndarray:
         """The weighted cue score of each row of `cues`."""
         return ((np.asarray(cues, dtype=float) - self.center) / self.scale) @ self.weights
 
     def to_arrays(self) -> dict[str, np.ndarray]:
+        p_value = np.nan if self.p_value is None else self.p_value  # nan: not checked
         return {"center": self.center, "scale": self.scale, "weights": self.weights,
-                "p_value": np.array(self.p_value), "held_out": np.array(self.held_out)}
+                "p_value": np.array(p_value), "held_out": np.array(self.held_out)}
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> CueWeights:
-        return cls(arrays["center"], arrays["scale"], arrays["weights"], float(arrays.get("p_value", 0.0)),
+        p_value = float(arrays.get("p_value", 0.0))  # absent: saved before the check, used unchecked
+        return cls(arrays["center"], arrays["scale"], arrays["weights"], None if np.isnan(p_value) else p_value,
                    float(arrays.get("held_out", np.nan)))

@@ -16,14 +16,14 @@ Three steps, each a departure from the paper switched by a scoring field of L2DC
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 from sklearn.neighbors import NearestNeighbors
 
-from worker.l2d.cues import CUES, EVENT_CUES, CueWeights, position_key, task_cues
+from worker.l2d.cues import CUES, EVENT_CUES, PERMUTATIONS, CueWeights, position_key, task_cues
 from worker.l2d.data import LABELS, RANK, Demo, known_labels
 from worker.l2d.propagation import propagate, signatures_of, standardised, standardised_columns
 
@@ -119,42 +119,76 @@ VALIDATED_VIEWS = ("shortfall", "level", "both")
 BLENDED_VIEWS = ("level", "shortfall")
 
 
-def chosen_view(view: str, weights: dict[str, CueWeights]) -> str:
-    """The view `view` names: itself, or for "validated" the VALIDATED_VIEWS entry with the best held-out
-    accuracy among those fitted."""
-    if view != "validated":
-        return view
-    measured = {v: weights[v].held_out for v in VALIDATED_VIEWS if v in weights and np.isfinite(weights[v].held_out)}
-    return max(measured, key=measured.__getitem__) if measured else VALIDATED_VIEWS[0]
-
-
 def candidate_views(view: str) -> tuple[str, ...]:
     """Every view a score of `cue_view=view` may read, whatever the weights: "validated" picks one of
     VALIDATED_VIEWS, "blend" averages BLENDED_VIEWS."""
     return {"validated": VALIDATED_VIEWS, "blend": BLENDED_VIEWS}.get(view, (view,))
 
 
-def scoring_views(view: str, weights: dict[str, CueWeights]) -> tuple[str, ...]:
-    """The views whose weighted cues a score of `cue_view=view` averages."""
-    return BLENDED_VIEWS if view == "blend" else (chosen_view(view, weights),)
+def chosen_view(view: str, weights: Mapping[str, CueWeights]) -> str:
+    """The view `view` names: itself, or for "validated" the VALIDATED_VIEWS entry with the best held-out
+    accuracy among those in `weights`."""
+    if view != "validated":
+        return view
+    measured = {v: weights[v].held_out for v in VALIDATED_VIEWS if v in weights and np.isfinite(weights[v].held_out)}
+    return max(measured, key=measured.__getitem__) if measured else VALIDATED_VIEWS[0]
+
+
+@dataclass
+class DemoCues:
+    """What scoring reads of a set of demos besides their critic scores: each demo's task cues (cues.py) and
+    style signature (style.py). Plain arrays, so a ranking can be scored again from them without the demos."""
+
+    cues: np.ndarray  # (demos, len(CUES))
+    styles: np.ndarray  # (demos, SIGNATURE_SIZE)
+
+    @classmethod
+    def of(cls, demos: Sequence[Demo], obs_keys: Sequence[str]) -> DemoCues:
+        hand = position_key(obs_keys)
+        cues = np.array([task_cues(d, hand) for d in demos]).reshape(len(demos), len(CUES))
+        return cls(cues, signatures_of(demos, hand))
 
 
 @dataclass
 class LabelledEvidence:
-    """What scoring needs from the labelled demos: the labels' cue weights for each view of the cues
-    (CUE_VIEWS), the labelled demos' style signatures and their labels. Models saved before a part existed load
-    without it, and scoring does without."""
+    """What scoring needs from the labelled demos: their cues and styles and their labels, and the labels' cue
+    weights under each view of the cues (CUE_VIEWS), fitted when a score first asks for them. The chance check
+    (a second a view at 150 labels) runs only where `cue_significance` asks for it, so a fit does not pay for
+    it by default, and a saved model can still be scored under any scoring fields. Models saved before the
+    cues were kept hold the weights as fitted then (all views, checked) and no cues; before the styles, neither."""
 
-    cue_weights: dict[str, CueWeights]
-    styles: np.ndarray | None
+    labelled: DemoCues | None
     labels: list[str]
+    fitted: dict[str, CueWeights] = field(default_factory=dict)
+
+    @property
+    def styles(self) -> np.ndarray | None:
+        return None if self.labelled is None else self.labelled.styles
+
+    def weights(self, view: str, checked: bool = False) -> CueWeights | None:
+        """The labels' weights of `view`'s cues, with their chance check run if `checked`; None where a model
+        saved before the cues were kept lacks that view."""
+        known = self.fitted.get(view)
+        if known is not None and (known.checked or not checked):
+            return known
+        if self.labelled is None or not len(self.labelled.cues):  # an old model: its weights as saved
+            return known
+        form = CUE_VIEWS[view](self.labelled.cues, self.labelled.styles)
+        self.fitted[view] = CueWeights.fit(form, self.labels, permutations=PERMUTATIONS if checked else 0)
+        return self.fitted[view]
+
+    def views_for(self, view: str, checked: bool) -> dict[str, CueWeights]:
+        """The weights of every view a score of `cue_view=view` may read (candidate_views) that there are."""
+        found = {v: self.weights(v, checked) for v in candidate_views(view)}
+        return {v: w for v, w in found.items() if w is not None}
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         arrays = {}
-        for view, weights in self.cue_weights.items():
+        for view, weights in self.fitted.items():
             arrays.update({_PREFIXES[view] + k: v for k, v in weights.to_arrays().items()})
-        if self.styles is not None:
-            arrays["labeled_styles"] = self.styles
+        if self.labelled is not None:
+            arrays["labeled_cues"] = self.labelled.cues
+            arrays["labeled_styles"] = self.labelled.styles
             arrays["labeled_ranks"] = np.array([RANK[label] for label in self.labels])
         return arrays
 
@@ -164,37 +198,54 @@ class LabelledEvidence:
                                                  if k.startswith(prefix)})
                    for view, prefix in _PREFIXES.items() if prefix + "weights" in arrays}
         styles = arrays.get("labeled_styles")
-        labels = [LABELS[int(rank)] for rank in arrays["labeled_ranks"]] if styles is not None else []
-        return cls(weights, styles, labels)
+        if styles is None:
+            return cls(None, [], weights)
+        cues = arrays.get("labeled_cues", np.zeros((0, len(CUES))))  # none: saved before they were kept
+        labels = [LABELS[int(rank)] for rank in arrays["labeled_ranks"]]
+        return cls(DemoCues(cues, styles), labels, weights)
 
 
 def fit_evidence(labeled: Sequence[Demo], obs_keys: Sequence[str]) -> LabelledEvidence:
-    """The labels' cue weights under every view (so `cue_view` may change after a fit), styles and labels."""
-    hand, labels = position_key(obs_keys), known_labels(labeled)
-    cues, styles = np.array([task_cues(d, hand) for d in labeled]), signatures_of(labeled, hand)
-    return LabelledEvidence({view: CueWeights.fit(form(cues, styles), labels) for view, form in CUE_VIEWS.items()},
-                            styles, labels)
+    """The labelled demos' cues, styles and labels; cue weights are fitted when first asked for."""
+    return LabelledEvidence(DemoCues.of(labeled, obs_keys), known_labels(labeled))
+
+
+def scoring_weights(config: L2DConfig, evidence: LabelledEvidence) -> list[tuple[str, CueWeights]]:
+    """The cue weights a score under `config` averages: none without task cues, or where the labels support
+    none beyond chance (`cue_significance`)."""
+    if not config.task_cues:
+        return []
+    checked = config.cue_significance < 1.0
+    candidates = evidence.views_for(config.cue_view, checked)
+    views = BLENDED_VIEWS if config.cue_view == "blend" else (chosen_view(config.cue_view, candidates),)
+    return [(view, candidates[view]) for view in views
+            if view in candidates and candidates[view].usable(config.cue_significance)]
 
 
 def combine(config: L2DConfig, demos: Sequence[Demo], critic: np.ndarray,
             evidence: LabelledEvidence | None) -> np.ndarray:
     """Final scores of `demos` (ranked together) from their critic scores, as `config`'s scoring fields ask."""
+    evidence = evidence or LabelledEvidence(None, [])
+    if not scoring_weights(config, evidence) and config.propagation == 0:
+        return np.asarray(critic, dtype=float)
+    return combine_cues(config, DemoCues.of(demos, config.obs_keys), critic, evidence)
+
+
+def combine_cues(config: L2DConfig, ranked: DemoCues, critic: np.ndarray,
+                 evidence: LabelledEvidence | None) -> np.ndarray:
+    """`combine` from the ranked demos' cues and styles instead of the demos."""
     critic = np.asarray(critic, dtype=float)
-    evidence = evidence or LabelledEvidence({}, None, [])
-    views = [view for view in scoring_views(config.cue_view, evidence.cue_weights) if config.task_cues
-             and view in evidence.cue_weights and evidence.cue_weights[view].usable(config.cue_significance)]
-    if not views and config.propagation == 0:  # no weight, or none the labels support beyond chance
+    evidence = evidence or LabelledEvidence(None, [])
+    weighted = scoring_weights(config, evidence)
+    if not weighted and config.propagation == 0:  # no weight, or none the labels support beyond chance
         return critic
-    hand = position_key(config.obs_keys)
-    styles = signatures_of(demos, hand)
-    labeled_styles = evidence.styles
+    styles, labeled_styles = ranked.styles, evidence.styles
     combined = standardised(critic)
     familiar = 1.0  # how surely the ranked demos are labelled people's
     if config.critic_gate and labeled_styles is not None:
         familiar = critic_weight(novelty(styles, labeled_styles))
-    if views:
-        cues = np.array([task_cues(d, hand) for d in demos])
-        scores = [standardised(evidence.cue_weights[view](CUE_VIEWS[view](cues, styles))) for view in views]
+    if weighted:
+        scores = [standardised(weights(CUE_VIEWS[view](ranked.cues, styles))) for view, weights in weighted]
         combined = familiar * combined + standardised(np.mean(scores, axis=0))
     if config.propagation > 0:
         anchors = ((labeled_styles, evidence.labels)

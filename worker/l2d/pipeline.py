@@ -151,8 +151,8 @@ class L2D:
             ranks = rank_features(lines, self.reference_scores)
             self.demo_gmm = QualityGMM.fit(
                 {label: ranks[[d.label == label for d in labeled]] for label in self.labels_seen}, cfg.seed)
-        # 5. the departures on demo scores: the labels' weights of the task cues, the labelled demos' styles
-        # (kept whatever the config says: both are cheap, and SCORING_FIELDS may be changed after a fit)
+        # 5. for the departures on demo scores: the labelled demos' task cues and styles, kept whatever the config
+        # says (cheap, and SCORING_FIELDS may be changed after a fit); the cue weights are fitted when a score asks
         self.evidence = fit_evidence(labeled, cfg.obs_keys)
         report(total, "fitted the GMM")
         return self
