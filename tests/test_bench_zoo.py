@@ -1,14 +1,20 @@
 """`bench/zoo.py`'s bookkeeping: a saved result is found again after L2DConfig gains a field (so a rerun does
-not pay for it twice), and the table says which row is the best rival and where L2D beat it."""
+not pay for it twice), the table says which row is the best rival and where L2D beat it, and a world's cue
+table ranks it again under other scoring fields once its file is gone."""
 
 from __future__ import annotations
 
 import json
+import sys
 
+import numpy as np
 import pytest
 
 from bench import zoo
+from worker.demofile import DemoFile
 from worker.l2d.config import L2DConfig
+from worker.l2d.data import labels_from_masks, load_demos
+from worker.l2d.evidence import combine, fit_evidence
 
 
 def _row(entry: str, method: str, config: dict, world: int, good: int, k: int = 20) -> dict:
@@ -54,3 +60,50 @@ def test_the_table_names_the_best_rival_and_counts_l2d_wins():
     assert "length (best rival)" in lines  # 62.5 % against sparc's 60 %
     assert "| 62.5% | 50% |" in lines["length (best rival)"]
     assert "| 1 of 2 |" in lines["l2d"] and lines["l2d"].endswith("| 16 9 |")
+
+
+def test_a_world_is_ranked_again_under_other_scoring_fields_from_its_cue_table_as_from_its_demos(lift_file, tmp_path):
+    """What scoring reads of a world's demos (their cues and styles) is kept in a small table; from it and a
+    fit's saved critic scores a ranking under other scoring fields is the one the demos themselves give."""
+    table = tmp_path / "world.npz"
+    zoo.write_cue_table(lift_file, table)
+    config = L2DConfig(ensemble_size=1)
+    with DemoFile(lift_file) as f:
+        truth = labels_from_masks(f.masks)
+    known = load_demos(lift_file, filter_key="unseen_known", obs_keys=config.obs_keys, labels=truth)
+    unknown = load_demos(lift_file, filter_key="unseen_unknown", obs_keys=config.obs_keys)
+    rng = np.random.default_rng(0)
+    critic = {d.name: float(rng.normal()) for d in unknown}
+    variants = {"default": config.to_json(), "other": config.replace(cue_view="level", propagation=0.5).to_json(),
+                "relifts": config.replace(ignored_cues=["height_swings"]).to_json()}
+    results = zoo.rescore_one(str(table), "unseen", variants, {"scores": critic, "fit_seconds": 1.0})
+    evidence = fit_evidence(known, config.obs_keys)
+    for key, variant in variants.items():
+        expected = combine(L2DConfig.from_json(variant), unknown, np.array([critic[d.name] for d in unknown]),
+                           evidence)
+        assert results[key]["scores"] == {d.name: round(float(v), 6) for d, v in zip(unknown, expected)}
+        assert results[key]["k"] == sum(truth[d.name] == "good" for d in unknown)
+
+
+def test_rows_that_only_rescore_a_saved_fit_need_no_world_file(lift_file, tmp_path, results_file, monkeypatch):
+    """The world's file is gone (as between sessions), its cue table and a fit's critic-alone row are kept: a
+    scoring-only row is computed from them, and nothing is generated."""
+    tables = tmp_path / "zoo_cues"
+    monkeypatch.setattr(zoo, "CUE_TABLES", tables)
+    monkeypatch.setattr(zoo, "DATA", tmp_path / "no_worlds")
+    monkeypatch.setattr(zoo, "ensure_world", lambda *a, **k: pytest.fail("a world was asked for"))
+    monkeypatch.setattr(zoo, "HERE", tmp_path)  # the tables' markdown goes here
+    (tmp_path / "results").mkdir()
+    zoo.write_cue_table(lift_file, zoo.cue_table_path("lift", 0, 20))
+    config = zoo.entry_config("l2d", {"ensemble_size": 1, "ensemble_processes": 1, "cpu_threads": 1})
+    alone = zoo.critic_only(config)
+    with DemoFile(lift_file) as f:
+        unknown = list(f.masks["unseen_unknown"])
+    row = {**_row(zoo.CRITIC_ALONE, "l2d", alone, 0, 3), "scores": {n: float(i) for i, n in enumerate(unknown)}}
+    results_file.write_text(json.dumps(row) + "\n")
+    monkeypatch.setattr(sys, "argv", ["zoo.py", "--task", "lift", "--worlds", "1", "--splits", "unseen",
+                                      "--entries", "l2d", "--jobs", "1"])
+    zoo.main()
+    rows = [json.loads(line) for line in results_file.read_text().splitlines()]
+    assert [r["entry"] for r in rows] == [zoo.CRITIC_ALONE, "l2d"]
+    assert sorted(rows[1]["scores"]) == sorted(unknown) and rows[1]["fit_seconds"] == 1.0

@@ -13,6 +13,7 @@ import pytest
 from worker.l2d.config import L2DConfig
 from worker.l2d.cues import (
     CUES,
+    FIRST_CUES,
     WEIGHT_PENALTY,
     CueWeights,
     _fit_weights,
@@ -86,6 +87,25 @@ def test_each_fault_lowers_its_own_cue():
     assert _cue(_pick("l", relift=True), "height_swings") == _cue(clean, "height_swings") - 2
     assert _cue(_pick("s", stop=30), "long_stops") < _cue(_pick("s", stop=5), "long_stops") == 0
     assert _cue(_pick("s", stop=30), "length") < _cue(clean, "length")
+
+
+def _wandering_carry(demo: Demo, amplitude: float, frames: int = 60) -> Demo:
+    """`demo` with the lifted object then carried on for `frames` frames, rising and sinking by `amplitude`."""
+    hand, obj = demo.obs["robot0_eef_pos"], demo.obs["object"]
+    wander = amplitude * np.sin(np.linspace(0, 6 * np.pi, frames))[:, None] * [0, 0, 1]
+    hand_tail, obj_tail = hand[-1] + wander, np.c_[obj[-1, :3] + wander, np.zeros((frames, 7))]
+    actions = np.r_[demo.actions, np.tile(demo.actions[-1], (frames, 1))]
+    return Demo(demo.name, {"robot0_eef_pos": np.r_[hand, hand_tail], "object": np.r_[obj, obj_tail]}, actions)
+
+
+def test_relifts_count_the_object_leaving_its_surface_not_a_carried_objects_wander():
+    """A trembling hand carrying the object high rises and sinks by a few cm: `height_swings` counts that as
+    lifts and lowerings, `relifts` does not; setting the object down and lifting it again counts in both."""
+    clean = _pick("clean")
+    wandering = _wandering_carry(clean, 0.02)
+    assert _cue(wandering, "height_swings") < _cue(clean, "height_swings") - 4
+    assert _cue(wandering, "relifts") == _cue(clean, "relifts") == -1  # the one lift
+    assert _cue(_pick("l", relift=True), "relifts") == _cue(clean, "relifts") - 2
 
 
 def _hand_first(demo: Demo) -> Demo:
@@ -169,11 +189,10 @@ def test_cue_weights_that_chance_explains_as_well_are_not_used():
     chance = CueWeights.fit(noise, levels)
     assert chance.weights.any() and not chance.usable(0.05) and chance.usable(1.0)
 
-    evidence = fit_evidence(known, ("robot0_eef_pos",))
-    evidence.fitted["level"] = chance
+    evidence = LabelledEvidence(None, [], {"level": chance})  # weights as a saved model holds them
     ranked = [_pick("clean", rng=rng), _pick("faulty", backtrack=0.8, rng=rng)]
     config = L2DConfig(obs_keys=("robot0_eef_pos",), cue_view="level", propagation=0.0, critic_gate=False,
-                       cue_significance=0.05)
+                       cue_significance=0.05, ignored_cues=())
     critic = np.array([0.0, 0.0])
     np.testing.assert_array_equal(combine(config, ranked, critic, evidence), critic)
     assert combine(config.replace(cue_significance=1.0), ranked, critic, evidence).std() > 0
@@ -303,26 +322,34 @@ def test_a_fit_runs_the_chance_check_only_when_a_score_asks_for_it_and_a_saved_m
     new = _person("new_clean", 4, rng) + _person("new_backer", 4, rng, backtrack=0.6)
     model = L2D(_config(cue_view="level")).fit(known)
     default_scores = [s.score for s in model.score(new)]
-    assert model.evidence.fitted and not any(w.checked for w in model.evidence.fitted.values())  # no shuffling
+    assert model.evidence.fits and not any(w.checked for w in model.evidence.fits.values())  # no shuffling run
     model.save(tmp_path / "model")
     loaded = L2D.load(tmp_path / "model")
     np.testing.assert_allclose([s.score for s in loaded.score(new)], default_scores)
     loaded.config = loaded.config.replace(cue_significance=0.05)
     loaded.score(new)
-    checked = loaded.evidence.fitted["level"]
+    checked = loaded.evidence.weights("level", checked=True, ignored=loaded.config.ignored_cues)
     cues = np.array([task_cues(d, "robot0_eef_pos") for d in known])
+    cues = np.delete(cues, [CUES.index(name) for name in loaded.config.ignored_cues], axis=1)
     assert checked.p_value == CueWeights.fit(cues, [d.label for d in known]).p_value
     assert checked.usable(0.05)  # backtracking follows these labels: the check keeps it
 
 
 def test_a_model_saved_before_the_cues_were_kept_scores_with_the_weights_it_saved():
-    """Format-3 models saved before the labelled cues were kept hold every view's weights, checked; they are
-    used as saved, not refitted from cues the model does not have."""
-    weights = CueWeights(np.zeros(len(CUES)), np.ones(len(CUES)), np.eye(len(CUES))[0], 0.03, 0.8)
+    """Format-3 models saved before the labelled cues were kept hold every view's weights, checked, of the
+    cues there were then; they are used as saved, not refitted from cues the model does not have, and leaving
+    out a cue they weighed is refused (it would need a refit)."""
+    width = len(FIRST_CUES)
+    weights = CueWeights(np.zeros(width), np.ones(width), np.eye(width)[0], 0.03, 0.8)
     arrays = {f"cue_{k}": v for k, v in weights.to_arrays().items()}
     arrays.update(labeled_styles=np.zeros((3, SIGNATURE_SIZE)), labeled_ranks=np.array([0, 1, 2]))
     evidence = LabelledEvidence.from_arrays(arrays)
-    assert evidence.weights("level", checked=True) is evidence.fitted["level"]
+    assert evidence.weights("level", checked=True, ignored=["relifts"]) is evidence.saved["level"]
+    with pytest.raises(ValueError, match="train it again"):
+        evidence.weights("level", ignored=["length"])
+    ranked = DemoCues(np.ones((4, len(CUES))), np.zeros((4, SIGNATURE_SIZE)))
+    config = _config(cue_view="level", critic_gate=False, propagation=0.0, ignored_cues=["relifts"])
+    assert combine_cues(config, ranked, np.arange(4.0), evidence).shape == (4,)  # reads the cues it knew
     assert evidence.weights("level").p_value == 0.03 and evidence.labels == ["good", "okay", "bad"]
     assert evidence.weights("shortfall") is None  # that model had no such view
     unchecked = {k: v for k, v in arrays.items() if k != "cue_p_value"}  # saved before the check existed

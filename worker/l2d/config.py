@@ -20,14 +20,14 @@ import typing
 from dataclasses import dataclass
 from typing import Any
 
-from worker.l2d.data import DEFAULT_OBS_KEYS
+from worker.l2d.data import CUE_NAMES, DEFAULT_OBS_KEYS
 
 # The encoder's arithmetic (encoder.py); here, so reading a config never imports torch.
 PRECISIONS = ("float32", "bfloat16")
 
 # Fields read only when scoring: a fitted model may score under other values of them (config.replace).
-SCORING_FIELDS = ("task_cues", "cue_view", "cue_significance", "critic_gate", "propagation", "neighbours",
-                  "anchor_labels")
+SCORING_FIELDS = ("task_cues", "cue_view", "cue_significance", "ignored_cues", "critic_gate", "propagation",
+                  "neighbours", "anchor_labels")
 
 
 class ConfigError(ValueError):
@@ -57,6 +57,7 @@ LIMITS: dict[str, Limits] = {
     "derivative_scale": Limits(choices=("global", "per_demo")),
     "cue_view": Limits(choices=("level", "spread", "shortfall", "both", "events", "validated", "blend")),
     "cue_significance": Limits(exclusive_minimum=0.0, maximum=1.0),
+    "ignored_cues": Limits(choices=CUE_NAMES),
     "segment_length": Limits(2, maximum=10_000),  # a segment bank cuts segments of 2 frames or more
     "num_segments": Limits(1, maximum=10_000_000),
     "initial_segment_length": Limits(1, maximum=10_000),
@@ -155,6 +156,10 @@ class L2DConfig:
     # Cue weights count only if shuffled labels fit as well at most this often (cues.py); 1 = always, the default
     # since 2026-12-24 (0.05 until then): on the zoo the check never helped and once dropped the right cues.
     cue_significance: float = 1.0
+    # Task cues (cues.CUES) the score leaves out, whatever the labels say: "relifts", which counts lifts and
+    # lowerings near the surface the object rests on, is under trial against "height_swings", which counts them
+    # at any height and so also a trembling hand's wander over the goal (bench/zoo.py's rows).
+    ignored_cues: tuple[str, ...] = ("relifts",)
     # Departure: the critic (with task cues) and label anchors count only for people like the labelled (evidence.py).
     critic_gate: bool = True
     # Departure: scores spread over style neighbours (propagation.py; 0 = each alone), labelled demos as anchors.
@@ -277,9 +282,15 @@ def check_field(name: str, value: Any) -> Any:
     if typing.get_origin(hint) is tuple:
         if not isinstance(value, list | tuple):
             raise ConfigError(name, f"{name}: expected {_describe(hint)}, got {value!r}")
-        if args[-1] is Ellipsis:  # obs_keys
+        if args[-1] is Ellipsis:  # obs_keys, ignored_cues
             if not all(isinstance(v, str) for v in value):
                 raise ConfigError(name, f"{name}: expected {_describe(hint)}, got {value!r}")
+            if limits.choices is not None:  # any of the choices, each once, none at all too
+                strays = [v for v in value if v not in limits.choices]
+                if strays or len(set(value)) != len(value):
+                    raise ConfigError(name, f"{name}: each at most once, of {', '.join(map(repr, limits.choices))}; "
+                                            f"got {value!r}")
+                return tuple(value)
             if not value:
                 raise ConfigError(name, f"{name}: must name at least one observation key, got {value!r}")
             return tuple(value)
@@ -319,7 +330,8 @@ def limits_json() -> dict[str, dict[str, Any]]:
         nullable = type(None) in args
         base = next((a for a in args if a is not type(None)), hint) if nullable else hint
         if typing.get_origin(base) is tuple:
-            entry: dict[str, Any] = ({"type": "array", "items": "string", "min_items": 1} if args[-1] is Ellipsis
+            strings = {"type": "array", "items": "string", "min_items": 0 if LIMITS.get(name, Limits()).choices else 1}
+            entry: dict[str, Any] = (strings if args[-1] is Ellipsis
                                      else {"type": "array", "items": "number", "min_items": 2, "max_items": 2,
                                            "ordered": True})
         else:

@@ -25,18 +25,24 @@ import numpy as np
 from scipy.optimize import minimize
 from threadpoolctl import threadpool_limits
 
-from worker.l2d.data import RANK, Demo
+from worker.l2d.data import CUE_NAMES, RANK, Demo
 from worker.motion import CONTROL_RATE_HZ, sparc, speed_profile
 
-CUES = ("length", "regrasps", "reach_backtrack", "carry_backtrack", "height_swings", "path_ratio", "long_stops",
-        "sparc")
+CUES = CUE_NAMES  # in this order; new cues only ever join at the end
 # The cues that count task events (a grasp after the first; a lift or a lowering of the object): a clean demo
 # makes the same count whatever its style (evidence.events_as_measured).
-EVENT_CUES = ("regrasps", "height_swings")
+EVENT_CUES = ("regrasps", "height_swings", "relifts")
+# The cues of models saved before `relifts` existed, in their order (CUES only ever grows at its end).
+FIRST_CUES = CUES[:8]
 EEF_KEY = "robot0_eef_pos"
 OBJECT_KEY = "object"
 MOVED = 0.01  # m: the object has left its start once it is this far from it
 SWING = 0.01  # m: an object height swing smaller than this is noise, not a lift or a lowering
+# m: `relifts` counts swings of the object's height only this far above where it rested when first grasped, so
+# it counts the object leaving its surface and coming back to it, not how a carried object wanders: on Square
+# zoo world 7 a trembling expert's nut rose and sank by 1-3 cm all the way over the peg (bands of 2-10 cm
+# gave the same counts there).
+RELIFT_BAND = 0.05
 STOP_SPEED = 0.01  # m/s: slower than this the hand has stopped
 LONG_STOP = 12  # frames (0.6 s at 20 Hz): a stop this long is a pause in the task, not a settle
 WEIGHT_PENALTY = 1.0  # L2 on the cue weights (per cue), against fitting the labelled people's accidents
@@ -59,6 +65,16 @@ def _legs(values: np.ndarray, threshold: float) -> int:
         elif direction <= 0 and value - low > threshold:
             count, direction, high = count + 1, 1, value
     return count
+
+
+def _relifts(height: np.ndarray, closed: np.ndarray) -> int:
+    """Rises and falls (larger than SWING) of the object's height within RELIFT_BAND of its height at the first
+    grasp, from that grasp on: a clean pick lifts once (and a place sets down once), whatever happens higher up."""
+    start = 0 if closed[0] else _first_grasp(closed)
+    if start >= len(height) - 1:
+        return 0
+    above = np.clip(height[start:] - height[start], 0.0, RELIFT_BAND)
+    return _legs(above, SWING)
 
 
 def _stop_frames(speed: np.ndarray) -> int:
@@ -143,6 +159,7 @@ def task_cues(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTROL_RATE
             reach_backtrack=-float(np.sum(np.maximum(np.diff(reach), 0))) / max(reach[0], 1e-3),
             carry_backtrack=-float(np.sum(np.maximum(np.diff(carry), 0))) / max(carry[0], 1e-3),
             height_swings=-float(_legs(obj[:, 2], SWING)),
+            relifts=-float(_relifts(obj[:, 2], closed)),
             path_ratio=-path / max(direct, 1e-3),
         )
     values = np.array([cues[name] for name in CUES], dtype=float)

@@ -20,6 +20,9 @@ RANK = {label: i for i, label in enumerate(LABELS)}  # 0 is best
 # The quality filter keys and the label each stands for: the one table the CLI, the API and the UI read files by.
 MASK_LABELS = {"better": "good", "okay": "okay", "worse": "bad", "good": "good", "bad": "bad"}
 DEFAULT_OBS_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
+# The task cues' names (cues.py computes them), here so that a config can be checked without loading scipy.
+CUE_NAMES = ("length", "regrasps", "reach_backtrack", "carry_backtrack", "height_swings", "path_ratio", "long_stops",
+             "sparc", "relifts")
 
 
 @dataclass

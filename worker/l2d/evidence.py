@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from sklearn.neighbors import NearestNeighbors
 
-from worker.l2d.cues import CUES, EVENT_CUES, PERMUTATIONS, CueWeights, position_key, task_cues
+from worker.l2d.cues import CUES, EVENT_CUES, FIRST_CUES, PERMUTATIONS, CueWeights, position_key, task_cues
 from worker.l2d.data import LABELS, RANK, Demo, known_labels
 from worker.l2d.propagation import propagate, signatures_of, standardised, standardised_columns
 
@@ -95,7 +95,8 @@ def events_as_measured(cues: np.ndarray, signatures: np.ndarray) -> np.ndarray:
     their shortfall from the person's best says how often the person errs. Read against the best, an event
     that a person makes in every demo (a habit: on the zoo, waving the object above its goal) would vanish."""
     values = cue_shortfall(cues, signatures)
-    values[:, EVENTS] = cues[:, EVENTS]
+    events = [i for i in EVENTS if i < cues.shape[1]]  # a model saved before a cue existed has fewer
+    values[:, events] = cues[:, events]
     return values
 
 
@@ -151,40 +152,63 @@ class DemoCues:
 
 @dataclass
 class LabelledEvidence:
-    """What scoring needs from the labelled demos: their cues and styles and their labels, and the labels' cue
-    weights under each view of the cues (CUE_VIEWS), fitted when a score first asks for them. The chance check
-    (a second a view at 150 labels) runs only where `cue_significance` asks for it, so a fit does not pay for
-    it by default, and a saved model can still be scored under any scoring fields. Models saved before the
-    cues were kept hold the weights as fitted then (all views, checked) and no cues; before the styles, neither."""
+    """What scoring needs from the labelled demos: their cues and styles and their labels, from which the labels'
+    cue weights under each view of the cues (CUE_VIEWS) are fitted when a score first asks for them (`fits`, a
+    cache). The chance check (a second a view at 150 labels) runs only where `cue_significance` asks for it, so a
+    fit does not pay for it by default, and a saved model can be scored under any scoring fields.
+
+    Models saved before the cues were kept hold the weights fitted then (`saved`: every view, checked) and no
+    cues, so they score with those weights as they are; before the styles, with neither."""
 
     labelled: DemoCues | None
     labels: list[str]
-    fitted: dict[str, CueWeights] = field(default_factory=dict)
+    saved: dict[str, CueWeights] = field(default_factory=dict)
+    fits: dict[tuple[str, bool, tuple[str, ...]], CueWeights] = field(default_factory=dict)
 
     @property
     def styles(self) -> np.ndarray | None:
         return None if self.labelled is None else self.labelled.styles
 
-    def weights(self, view: str, checked: bool = False) -> CueWeights | None:
-        """The labels' weights of `view`'s cues, with their chance check run if `checked`; None where a model
-        saved before the cues were kept lacks that view."""
-        known = self.fitted.get(view)
-        if known is not None and (known.checked or not checked):
-            return known
-        if self.labelled is None or not len(self.labelled.cues):  # an old model: its weights as saved
-            return known
-        form = CUE_VIEWS[view](self.labelled.cues, self.labelled.styles)
-        self.fitted[view] = CueWeights.fit(form, self.labels, permutations=PERMUTATIONS if checked else 0)
-        return self.fitted[view]
+    @property
+    def cue_count(self) -> int:
+        """How many of CUES (from the first) the labelled cues or saved weights have: a model saved before a cue
+        was added has not measured it."""
+        if self.labelled is not None and len(self.labelled.cues):
+            return self.labelled.cues.shape[1]
+        return len(self.saved["level"].center) if "level" in self.saved else len(FIRST_CUES)
 
-    def views_for(self, view: str, checked: bool) -> dict[str, CueWeights]:
+    def view_of(self, view: str, cues: np.ndarray, styles: np.ndarray, ignored: Sequence[str] = ()) -> np.ndarray:
+        """Demos' cues as `view` reads them (CUE_VIEWS) and the weights weigh them: of the cues the labelled
+        demos have, every column the `ignored` cues give left out (dropped, not zeroed: the weights' penalty
+        is per cue, so a zeroed cue would still change the others' weights)."""
+        count = self.cue_count
+        form = CUE_VIEWS[view](np.asarray(cues[:, :count], dtype=float), styles)
+        dropped = {CUES.index(name) for name in ignored}
+        return form[:, [j for j in range(form.shape[1]) if j % count not in dropped]]
+
+    def weights(self, view: str, checked: bool = False, ignored: Sequence[str] = ()) -> CueWeights | None:
+        """The labels' weights of `view`'s cues, the `ignored` cues left out, with their chance check run if
+        `checked`; None where a model saved before the cues were kept lacks that view."""
+        if self.labelled is None or not len(self.labelled.cues):  # an old model: its weights as saved
+            if any(CUES.index(name) < self.cue_count for name in ignored):
+                raise ValueError(f"this model was saved before Discern kept the labelled demos' cues, so it cannot "
+                                 f"leave out {', '.join(ignored)}: train it again")
+            return self.saved.get(view)
+        key = (view, checked, tuple(sorted(ignored)))
+        found = self.fits.get(key) or (None if checked else self.fits.get((view, True, key[2])))
+        if found is None:
+            form = self.view_of(view, self.labelled.cues, self.labelled.styles, ignored)
+            found = self.fits[key] = CueWeights.fit(form, self.labels, permutations=PERMUTATIONS if checked else 0)
+        return found
+
+    def views_for(self, view: str, checked: bool, ignored: Sequence[str] = ()) -> dict[str, CueWeights]:
         """The weights of every view a score of `cue_view=view` may read (candidate_views) that there are."""
-        found = {v: self.weights(v, checked) for v in candidate_views(view)}
+        found = {v: self.weights(v, checked, ignored) for v in candidate_views(view)}
         return {v: w for v, w in found.items() if w is not None}
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         arrays = {}
-        for view, weights in self.fitted.items():
+        for view, weights in self.saved.items():
             arrays.update({_PREFIXES[view] + k: v for k, v in weights.to_arrays().items()})
         if self.labelled is not None:
             arrays["labeled_cues"] = self.labelled.cues
@@ -216,7 +240,7 @@ def scoring_weights(config: L2DConfig, evidence: LabelledEvidence) -> list[tuple
     if not config.task_cues:
         return []
     checked = config.cue_significance < 1.0
-    candidates = evidence.views_for(config.cue_view, checked)
+    candidates = evidence.views_for(config.cue_view, checked, config.ignored_cues)
     views = BLENDED_VIEWS if config.cue_view == "blend" else (chosen_view(config.cue_view, candidates),)
     return [(view, candidates[view]) for view in views
             if view in candidates and candidates[view].usable(config.cue_significance)]
@@ -245,7 +269,8 @@ def combine_cues(config: L2DConfig, ranked: DemoCues, critic: np.ndarray,
     if config.critic_gate and labeled_styles is not None:
         familiar = critic_weight(novelty(styles, labeled_styles))
     if weighted:
-        scores = [standardised(weights(CUE_VIEWS[view](ranked.cues, styles))) for view, weights in weighted]
+        scores = [standardised(weights(evidence.view_of(view, ranked.cues, styles, config.ignored_cues)))
+                  for view, weights in weighted]
         combined = familiar * combined + standardised(np.mean(scores, axis=0))
     if config.propagation > 0:
         anchors = ((labeled_styles, evidence.labels)
