@@ -2,6 +2,7 @@
 
     python bench/zoo.py --task lift [--worlds 8] [--per-operator 20] [--splits unseen familiar]
                         [--entries sparc l2d ...] [--ensemble-size 1] [--jobs 2] [--report-only]
+                        [--run-worlds 0 3] [--rescore-saved]
 
 A zoo world (worker/sim/zoo.py) is six operators drawn at random with style independent of quality, so a method
 that ranks many worlds well has learnt quality rather than one population's style. For each world and split,
@@ -10,6 +11,11 @@ of good demos there, so a perfect ranking scores K of K. Entries: the label-free
 propagation over style neighbours, to show what pooling alone buys), the other baselines, Discern's L2D with
 every departure from the paper switched off one at a time, L2D as published, and a ceiling that reads the
 ground truth (fewest true faults first). Entries that differ only in L2D's scoring fields share one fit.
+
+A world's cue table (bench/results/zoo_cues/, in git: what scoring reads of its demos, their truth and splits)
+is written the first time a row rescores a fit's saved critic scores; from then on such rows need neither a fit
+nor the world's file, so a change to how the cues are read is judged on every world with a table in seconds
+(`--rescore-saved` scores the saved rows again under the code as it is).
 
 Worlds are generated once into bench/data/zoo/ (TASK_zooW_pP.hdf5 and its .operators.json; the seconds each
 took go to bench/results/zoo_generation.json); every result is appended to bench/results/zoo_results.jsonl (in
@@ -24,6 +30,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import multiprocessing
 import time
 from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -68,6 +75,7 @@ DEPARTURES_OFF = {
 # Departures under trial, switched on one at a time over the default.
 CANDIDATES = {
     "l2d + cue chance check (the default until 2026-12-24)": {"cue_significance": 0.05},
+    "l2d, lifts counted near the surface (relifts for height swings)": {"ignored_cues": ["height_swings"]},
     "l2d + encoder fine-tuning": {"train_encoder_with_critic": True},
     "l2d + tremor pairs": {"tremor_pairs": 0.5},
     "l2d + cue spread": {"cue_view": "spread"},
@@ -126,46 +134,39 @@ def job_key(task: str, world: int, per_operator: int, split: str, method: str, c
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def run_one(path: str, split: str, method_name: str, variants: dict[str, dict],
-            saved_critic: dict | None = None) -> dict[str, dict]:
+def run_one(path: str, split: str, method_name: str, variants: dict[str, dict]) -> dict[str, dict]:
     """Fit on `<split>_known` once, rank `<split>_unknown` under each variant config (they differ only in
-    SCORING_FIELDS); the measures of each ranking, by variant key. With `saved_critic` (an L2D row of the same
-    fit scored with every scoring departure off), nothing is fitted: the variants start from its critic scores,
-    which is what the fit would give again (seeded, deterministic on CPU)."""
+    SCORING_FIELDS); the measures of each ranking, by variant key."""
     from worker.demofile import DemoFile
     from worker.l2d.config import L2DConfig
-    from worker.l2d.data import Ranking, labels_from_masks, load_demos
-    from worker.l2d.evidence import CUE_VIEWS, fit_evidence
-    from worker.l2d.metrics import composition, roc_auc_good_vs_rest
+    from worker.l2d.cues import position_key
+    from worker.l2d.data import labels_from_masks, load_demos
+    from worker.l2d.evidence import fit_evidence, novelty
+    from worker.l2d.propagation import signatures_of
     from worker.methods import make_method
 
     configs = {key: L2DConfig.from_json(config_json) for key, config_json in variants.items()}
     config = next(iter(configs.values()))
     with DemoFile(path) as f:
         truth = labels_from_masks(f.masks)
-        operator_of = {d: key for key, demos in f.masks.items()
-                       if "_operator_" in key and not key.endswith(("_train", "_valid")) for d in demos}
+        operator_of = _operators(f.masks)
     known = load_demos(path, filter_key=f"{split}_known", obs_keys=config.obs_keys, labels=truth)
     unknown = load_demos(path, filter_key=f"{split}_unknown", obs_keys=config.obs_keys)
     started = time.monotonic()
     pooled = method_name.endswith(POOLED)
-    method = None if method_name == TRUE_FAULTS or saved_critic else make_method(method_name.removesuffix(POOLED),
-                                                                                  config)
+    method = None if method_name == TRUE_FAULTS else make_method(method_name.removesuffix(POOLED), config)
     if method is not None:
         method.fit(known)
-    fit_seconds = saved_critic["fit_seconds"] if saved_critic else time.monotonic() - started
-    k = sum(truth[d.name] == "good" for d in unknown)
-    purity = _style_purity(unknown, operator_of, config)
-    novelty = _novelty(known, unknown, config)
+    fit_seconds = time.monotonic() - started
+    hand = position_key(config.obs_keys)
+    styles = signatures_of(unknown, hand)
+    world = {"purity": _style_purity(styles, [operator_of.get(d.name, "?") for d in unknown], config.neighbours),
+             "novelty": round(novelty(styles, signatures_of(known, hand)), 4)}
     # the labels' evidence (cue weights under every view, with their chance check) once per fit, not per row
     evidence = fit_evidence(known, config.obs_keys) if method_name == "l2d" else None
-    chance = ({view: weights.p_value for view in CUE_VIEWS if (weights := evidence.weights(view, checked=True))}
-              if evidence else None)
     results = {}
     for key, variant in configs.items():
-        if saved_critic:
-            scores = _rescored(saved_critic["scores"], unknown, variant, evidence)
-        elif method is None:
+        if method is None:
             scores = _fewest_faults(path, unknown)
         else:
             if hasattr(method, "config"):
@@ -173,26 +174,122 @@ def run_one(path: str, split: str, method_name: str, variants: dict[str, dict],
             scores = method.score(unknown)
         if pooled:
             scores = _pooled(scores, unknown, L2DConfig())
-        ranking = Ranking.from_scores(method_name, scores, top_k=k)
-        chosen: dict[str, int] = defaultdict(int)
-        for demo in ranking.selected:
-            chosen[operator_of.get(demo, "?")] += 1
-        results[key] = {"k": k, "top_k": composition(ranking.selected, truth),
-                        "roc_auc": roc_auc_good_vs_rest(scores, truth), "fit_seconds": round(fit_seconds, 1),
-                        "chosen_by_operator": dict(sorted(chosen.items())), "style_purity": purity,
-                        "novelty": novelty, **({"cue_p_values": chance} if chance else {}),
-                        "scores": {s.demo: round(s.score, 6) for s in scores}}
+        results[key] = _measures(method_name, scores, truth, operator_of, fit_seconds, world,
+                                 _chance(evidence, variant))
     return results
 
 
-def _rescored(critic: dict[str, float], unknown: list, config, evidence) -> list:
-    """L2D's scores of `unknown` under `config`'s scoring fields, from saved critic scores (worker/l2d/evidence.py
-    does what L2D.score does after the critic)."""
+def rescore_one(table_path: str, split: str, variants: dict[str, dict], saved_critic: dict) -> dict[str, dict]:
+    """The measures of `<split>_unknown` ranked under each variant config from `saved_critic` (an L2D row of
+    the same fit scored with every scoring departure off), by variant key: nothing is fitted, since the fit
+    would give those critic scores again (seeded, deterministic on CPU), and what scoring reads of the demos
+    comes from the world's cue table (write_cue_table), so the world's file is not needed."""
+    from worker.l2d.config import L2DConfig
     from worker.l2d.data import DemoScore
-    from worker.l2d.evidence import combine
+    from worker.l2d.evidence import DemoCues, LabelledEvidence, combine_cues, novelty
 
-    final = combine(config, unknown, np.array([critic[d.name] for d in unknown]), evidence)
-    return [DemoScore(d.name, float(v)) for d, v in zip(unknown, final)]
+    configs = {key: L2DConfig.from_json(config_json) for key, config_json in variants.items()}
+    table = read_cue_table(Path(table_path))
+    known, unknown = table[f"{split}_known"], table[f"{split}_unknown"]
+    names = [str(n) for n in table["names"]]
+    truth = dict(zip(names, map(str, table["truth"])))
+    operator_of = dict(zip(names, map(str, table["operators"])))
+    labelled = LabelledEvidence(DemoCues(table["cues"][known], table["styles"][known]),
+                                [truth[names[i]] for i in known])
+    ranked = DemoCues(table["cues"][unknown], table["styles"][unknown])
+    ranked_names = [names[i] for i in unknown]
+    critic = np.array([saved_critic["scores"][n] for n in ranked_names])
+    config = next(iter(configs.values()))
+    world = {"purity": _style_purity(ranked.styles, [operator_of[n] for n in ranked_names], config.neighbours),
+             "novelty": round(novelty(ranked.styles, table["styles"][known]), 4)}
+    results = {}
+    for key, variant in configs.items():
+        final = combine_cues(variant, ranked, critic, labelled)
+        scores = [DemoScore(n, float(v)) for n, v in zip(ranked_names, final)]
+        results[key] = _measures("l2d", scores, truth, operator_of, saved_critic["fit_seconds"], world,
+                                 _chance(labelled, variant))
+    return results
+
+
+def _operators(masks: dict) -> dict[str, str]:
+    """Each demo's operator, from the file's per-operator filter keys."""
+    return {d: key for key, demos in masks.items()
+            if "_operator_" in key and not key.endswith(("_train", "_valid")) for d in demos}
+
+
+def _chance(evidence, config) -> dict[str, float] | None:
+    """The p-value of the labels' cue weights under each view, the config's ignored cues left out."""
+    from worker.l2d.evidence import CUE_VIEWS
+
+    if evidence is None:
+        return None
+    return {view: weights.p_value for view in CUE_VIEWS
+            if (weights := evidence.weights(view, checked=True, ignored=config.ignored_cues))}
+
+
+def _measures(method_name: str, scores: list, truth: dict[str, str], operator_of: dict[str, str],
+              fit_seconds: float, world: dict, chance: dict | None) -> dict:
+    """One row's figures: good demos among the top K (K = the good demos ranked), by operator, ROC-AUC."""
+    from worker.l2d.data import Ranking
+    from worker.l2d.metrics import composition, roc_auc_good_vs_rest
+
+    k = sum(truth[s.demo] == "good" for s in scores)
+    ranking = Ranking.from_scores(method_name, scores, top_k=k)
+    chosen: dict[str, int] = defaultdict(int)
+    for demo in ranking.selected:
+        chosen[operator_of.get(demo, "?")] += 1
+    return {"k": k, "top_k": composition(ranking.selected, truth), "roc_auc": roc_auc_good_vs_rest(scores, truth),
+            "fit_seconds": round(fit_seconds, 1), "chosen_by_operator": dict(sorted(chosen.items())),
+            "style_purity": world["purity"], "novelty": world["novelty"],
+            **({"cue_p_values": chance} if chance else {}), "scores": {s.demo: round(s.score, 6) for s in scores}}
+
+
+# What scoring reads of each world's demos, kept in git (tens of KB a world against the world's 19 MB), so rows
+# that differ only in scoring fields can be judged on every world that has one, its file long gone.
+CUE_TABLES = HERE / "results" / "zoo_cues"
+
+
+def cue_table_path(task: str, world: int, per_operator: int) -> Path:
+    return CUE_TABLES / f"{task}_zoo{world}_p{per_operator}.npz"
+
+
+def write_cue_table(world_file: Path, out: Path) -> None:
+    """Every demo's task cues and style signature (evidence.DemoCues, read with the default obs keys), its true
+    level and operator, and each split's known and unknown demos (indices, in the file's filter-key order)."""
+    from worker.demofile import DemoFile
+    from worker.l2d.config import L2DConfig
+    from worker.l2d.cues import CUES
+    from worker.l2d.data import labels_from_masks, load_demos
+    from worker.l2d.evidence import DemoCues
+
+    obs_keys = L2DConfig().obs_keys
+    with DemoFile(world_file) as f:
+        truth, masks = labels_from_masks(f.masks), f.masks
+    demos = load_demos(world_file, obs_keys=obs_keys)
+    names = [d.name for d in demos]
+    where = {name: i for i, name in enumerate(names)}
+    table = DemoCues.of(demos, obs_keys)
+    operator_of = _operators(masks)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out, names=np.array(names), cue_names=np.array(CUES), obs_keys=np.array(obs_keys),
+                        cues=table.cues, styles=table.styles, truth=np.array([truth[n] for n in names]),
+                        operators=np.array([operator_of.get(n, "?") for n in names]),
+                        **{f"{split}_{part}": np.array([where[n] for n in masks[f"{split}_{part}"]], dtype=int)
+                           for split in SPLITS for part in ("known", "unknown")})
+
+
+def read_cue_table(path: Path) -> dict[str, np.ndarray]:
+    """A cue table, refused if it was made with other cues or obs keys than scoring reads now."""
+    from worker.l2d.config import L2DConfig
+    from worker.l2d.cues import CUES
+
+    with np.load(path) as arrays:
+        table = {key: arrays[key] for key in arrays.files}
+    if [str(c) for c in table["cue_names"]] != list(CUES) or [str(k) for k in table["obs_keys"]] != list(
+            L2DConfig().obs_keys):
+        raise SystemExit(f"{path} was made with other task cues or obs keys than these: delete it and run again "
+                         "with the world's file in bench/data/zoo/ to make it anew")
+    return table
 
 
 # The row whose config is critic_only's: what every L2D fit also stores.
@@ -201,19 +298,8 @@ CRITIC_ALONE = "l2d - task cues - style propagation"
 
 def critic_only(config: dict) -> dict:
     """The config of the same fit with every scoring departure off: its scores are the critic's own."""
-    return {**config, "task_cues": False, "cue_view": ADDED_SINCE["cue_view"],
-            "cue_significance": ADDED_SINCE["cue_significance"], "critic_gate": False, "propagation": 0.0,
+    return {**config, "task_cues": False, **CUE_READING_OFF, "critic_gate": False, "propagation": 0.0,
             "anchor_labels": False}
-
-
-def _novelty(known: list, unknown: list, config) -> float:
-    """How new the ranked people are to the labelled ones (worker/l2d/evidence.py), which gates the critic."""
-    from worker.l2d.cues import position_key
-    from worker.l2d.evidence import novelty
-    from worker.l2d.propagation import signatures_of
-
-    hand = position_key(config.obs_keys)
-    return round(novelty(signatures_of(unknown, hand), signatures_of(known, hand)), 4)
 
 
 def _fewest_faults(path: str, demos: list) -> list:
@@ -226,14 +312,13 @@ def _fewest_faults(path: str, demos: list) -> list:
     return [DemoScore(d.name, -float(len(record[d.name]["faults"]))) for d in demos]
 
 
-def _style_purity(demos: list, operator_of: dict[str, str], config) -> float:
+def _style_purity(styles: np.ndarray, owners: list[str], neighbours: int) -> float:
     """Share of the style-graph edges among the ranked demos (worker/l2d/propagation.py) that join two demos of
     the same operator: how well style signatures tell people apart in this world."""
-    from worker.l2d.cues import position_key
-    from worker.l2d.propagation import neighbour_graph, signatures_of
+    from worker.l2d.propagation import neighbour_graph
 
-    graph = neighbour_graph(signatures_of(demos, position_key(config.obs_keys)), config.neighbours).tocoo()
-    same = [operator_of.get(demos[i].name) == operator_of.get(demos[j].name) for i, j in zip(graph.row, graph.col)]
+    graph = neighbour_graph(styles, neighbours).tocoo()
+    same = [owners[i] == owners[j] for i, j in zip(graph.row, graph.col)]
     return round(float(np.mean(same)), 4) if same else 0.0
 
 
@@ -261,7 +346,11 @@ def fit_key(method: str, config: dict) -> str:
 # L2DConfig fields added since results were first saved, with the value that gives what L2D did before each
 # existed (off, or the old behaviour): a saved run made before a field existed is what that value gives.
 ADDED_SINCE = {"task_cues": False, "critic_gate": False, "propagation": 0.0, "anchor_labels": False,
-               "cue_view": "level", "cue_significance": 1.0}
+               "cue_view": "level", "cue_significance": 1.0, "ignored_cues": ["relifts"]}
+
+
+# How the task cues are read, at the values a row without task cues is keyed on (they change nothing there).
+CUE_READING_OFF = {name: ADDED_SINCE[name] for name in ("cue_view", "cue_significance", "ignored_cues")}
 
 
 def _passed_check(config: dict, p_values: dict[str, float], level: float) -> bool:
@@ -306,7 +395,7 @@ def entry_config(method: str, overrides: dict) -> dict:
         return {}
     config = L2DConfig.from_json(overrides).to_json()
     if not config["task_cues"]:  # how the cues are read and checked changes nothing then
-        config.update(cue_view=ADDED_SINCE["cue_view"], cue_significance=ADDED_SINCE["cue_significance"])
+        config.update(CUE_READING_OFF)
     return config
 
 
@@ -360,12 +449,12 @@ def markdown(task: str, worlds: list[int], per_operator: int, splits: list[str],
             lines += ["", (f"Style neighbours (the graph of `worker/l2d/propagation.py` over the ranked demos) "
                            f"that join two demos of one operator: {np.mean(purity):.1%} (lowest world "
                            f"{min(purity):.1%}).")]
-        novelty = sorted({(row["world"], row["novelty"]) for by_world in table.values() for row in by_world.values()
-                          if "novelty" in row and row["split"] == split})
+        novelty = {row["world"]: row["novelty"] for by_world in table.values() for row in by_world.values()
+                   if "novelty" in row and row["split"] == split}  # one a world (rows computed apart differ by 1e-4)
         if novelty:
             lines += ["", "Novelty of the ranked people (`worker/l2d/evidence.py`; the critic counts fully below "
                           "1.05, not at all above 1.25), per world: "
-                          + ", ".join(f"{value:.2f}" for _, value in novelty) + "."]
+                          + ", ".join(f"{novelty[w]:.2f}" for w in sorted(novelty)) + "."]
         chance = {(row["world"], view): p for by_world in table.values() for row in by_world.values()
                   if row["split"] == split for view, p in row.get("cue_p_values", {}).items()}
         if chance:
@@ -392,6 +481,9 @@ def main() -> None:
     parser.add_argument("--config", default="{}", help="L2DConfig overrides for every learned row, as JSON")
     parser.add_argument("--jobs", type=int, default=2, help="fits run side by side, one thread each")
     parser.add_argument("--report-only", action="store_true", help="write the tables from saved results only")
+    parser.add_argument("--rescore-saved", action="store_true",
+                        help="score saved L2D rows again from their fit's critic scores and the world's cue table "
+                             "(rows saved before a change to the cues or their reading are then today's)")
     parser.add_argument("--run-worlds", type=int, nargs="+", default=None,
                         help="compute only these worlds (the tables still cover 0 .. N-1 where results exist)")
     args = parser.parse_args()
@@ -421,7 +513,6 @@ def main() -> None:
     configs = {name: entry_config(every[name][0], {**base, **every[name][1]}) for name in chosen}
     if not args.report_only:
         running = [w for w in worlds if args.run_worlds is None or w in args.run_worlds]
-        paths = {w: ensure_world(args.task, w, args.per_operator, args.jobs, log) for w in running}
         done = load_results()
         # (world, split, method, fit) -> key -> (entry, config)
         groups: dict[tuple, dict[str, tuple[str, dict]]] = defaultdict(dict)
@@ -430,7 +521,11 @@ def main() -> None:
                 for name in chosen:
                     method = every[name][0]
                     key = job_key(args.task, w, args.per_operator, split, method, configs[name])
-                    if key not in done:
+                    alone = critic_only(configs[name]) if method == "l2d" else None
+                    again = (args.rescore_saved and alone is not None and configs[name] != alone
+                             and job_key(args.task, w, args.per_operator, split, method, alone) in done
+                             and cue_table_path(args.task, w, args.per_operator).exists())
+                    if key not in done or again:
                         groups[(w, split, method, fit_key(method, configs[name]))][key] = (name, configs[name])
         for (w, split, method, _), members in groups.items():
             if method == "l2d":  # every L2D fit also keeps its critic's own scores, so later rows rescore them
@@ -438,19 +533,37 @@ def main() -> None:
                 key = job_key(args.task, w, args.per_operator, split, method, alone)
                 if key not in done:
                     members.setdefault(key, (CRITIC_ALONE, alone))
-        log(f"{sum(map(len, groups.values()))} runs to do in {len(groups)} fits")
-        started = time.monotonic()
+
         def saved_critic(w: int, split: str, method: str, members: dict) -> dict | None:
             if method != "l2d":
                 return None
             config = next(iter(members.values()))[1]
             return done.get(job_key(args.task, w, args.per_operator, split, method, critic_only(config)))
 
-        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-            futures = {pool.submit(run_one, str(paths[w]), split, method,
-                                   {key: config for key, (_, config) in members.items()},
-                                   saved_critic(w, split, method, members)): (w, split, method, members)
-                       for (w, split, method, _), members in groups.items()}
+        # a world's file is needed to fit, or to make its cue table; rescoring saved critic scores needs the table
+        critics = {group: saved_critic(group[0], group[1], group[2], members) for group, members in groups.items()}
+        if args.rescore_saved:  # scoring again, not fitting what was never fitted
+            groups = {group: members for group, members in groups.items() if critics[group] is not None}
+            critics = {group: critics[group] for group in groups}
+        tables = {w: cue_table_path(args.task, w, args.per_operator) for w in running}
+        rescoring = {w for (w, *_), critic in critics.items() if critic is not None}
+        needed = {w for (w, *_), critic in critics.items() if critic is None} | {
+            w for w in rescoring if not tables[w].exists()}
+        log(f"{sum(map(len, groups.values()))} runs to do in {len(groups)} fits "
+            f"({sum(critic is not None for critic in critics.values())} of them from saved critic scores)")
+        paths = {w: ensure_world(args.task, w, args.per_operator, args.jobs, log) for w in sorted(needed)}
+        for w in rescoring:
+            if not tables[w].exists():
+                write_cue_table(paths[w], tables[w])
+        started = time.monotonic()
+        # forkserver: a forked child of a process whose OpenMP pool has started (scikit-learn's neighbours do)
+        # can hang in it
+        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("forkserver")) as pool:
+            futures = {(pool.submit(rescore_one, str(tables[w]), split, variants, critic) if critic is not None
+                        else pool.submit(run_one, str(paths[w]), split, method, variants)): (w, split, method, members)
+                       for (w, split, method, fit), members in groups.items()
+                       for variants, critic in [({key: config for key, (_, config) in members.items()},
+                                                 critics[(w, split, method, fit)])]}
             for number, future in enumerate(as_completed(futures), 1):
                 w, split, method, members = futures[future]
                 for key, result in future.result().items():
