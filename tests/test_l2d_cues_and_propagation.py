@@ -7,6 +7,8 @@ person's unlabelled demos take on that person's label, and a saved model scores 
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -33,11 +35,12 @@ from worker.l2d.evidence import (
     combine,
     combine_cues,
     critic_weight,
+    events_as_measured,
     fit_evidence,
     novelty,
 )
 from worker.l2d.pipeline import L2D
-from worker.l2d.propagation import neighbour_graph, propagate, signatures_of
+from worker.l2d.propagation import neighbour_graph, propagate, signatures_of, standardised
 from worker.l2d.style import SIGNATURE_SIZE
 
 CUBE = np.array([0.0, 0.0, 0.82])
@@ -354,6 +357,34 @@ def test_a_model_saved_before_the_cues_were_kept_scores_with_the_weights_it_save
     assert evidence.weights("shortfall") is None  # that model had no such view
     unchecked = {k: v for k, v in arrays.items() if k != "cue_p_value"}  # saved before the check existed
     assert LabelledEvidence.from_arrays(unchecked).weights("level", checked=True).usable(0.05)
+
+
+def test_a_model_saved_by_the_version_before_relifts_loads_and_scores_with_its_weights(tmp_path):
+    """What the version before kept: every view's weights of the eight cues it had, checked, the labelled
+    styles and ranks, and a config without `ignored_cues`. It loads, leaves out nothing it had, and scores
+    with those weights."""
+    rng = np.random.default_rng(10)
+    known = _person("good", 4, rng, "good", speed=0.7) + _person("bad", 4, rng, "bad", backtrack=0.5)
+    new = _person("a", 4, rng, speed=1.1) + _person("b", 4, rng, backtrack=0.4)
+    model = L2D(_config(propagation=0.0, critic_gate=False)).fit(known)  # the cues alone move the scores
+    model.save(tmp_path)
+    arrays = dict(np.load(tmp_path / "arrays.npz"))
+    old = arrays.pop("labeled_cues")[:, : len(FIRST_CUES)]
+    weights = CueWeights.fit(events_as_measured(old, arrays["labeled_styles"]), [d.label for d in known])
+    arrays.update({f"events_{k}": v for k, v in weights.to_arrays().items()})
+    np.savez(tmp_path / "arrays.npz", **arrays)
+    meta = json.loads((tmp_path / "model.json").read_text())
+    del meta["config"]["ignored_cues"]
+    (tmp_path / "model.json").write_text(json.dumps(meta))
+
+    loaded = L2D.load(tmp_path)
+    assert loaded.config.ignored_cues == ("relifts",) and loaded.evidence.cue_count == len(FIRST_CUES)
+    scores = loaded.score(new)
+    ranked = DemoCues.of(new, loaded.config.obs_keys)
+    critic = np.array([s.mean_critic for s in scores])
+    expected = combine_cues(loaded.config, ranked, critic, LabelledEvidence(None, [], {"events": weights}))
+    np.testing.assert_allclose([s.score for s in scores], expected)
+    assert not np.allclose(expected, standardised(critic))  # the saved weights did move them
 
 
 def test_a_ranking_scores_the_same_from_the_demos_cues_as_from_the_demos():
