@@ -33,6 +33,8 @@ def test_the_default_config_and_its_json_round_trip_are_valid():
     ({"tremor_scale": (2.0, 1.0)}, "tremor_scale", "tremor_scale: must be two numbers, low and high, with 0 < low"),
     ({"style_speed": [1.0]}, "style_speed", "style_speed: expected a list of two numbers"),
     ({"obs_keys": ()}, "obs_keys", "obs_keys: must name at least one observation key"),
+    ({"ignored_cues": ["speed"]}, "ignored_cues", "ignored_cues: each at most once, of 'length', "),
+    ({"ignored_cues": ["sparc", "sparc"]}, "ignored_cues", "ignored_cues: each at most once"),
     ({"segment_length": 1}, "segment_length", "segment_length: must be at least 2"),  # SegmentBank's own rule
 ])
 def test_a_bad_value_is_a_config_error_naming_the_field_and_the_rule(changes, field, message):
@@ -74,6 +76,8 @@ def test_every_bound_is_data_others_read():
     assert served["cpu_threads"] == {"type": "integer", "nullable": True, "minimum": 1, "maximum": 1024}
     assert served["device"] == {"type": "string", "choices": ["auto", "cpu", "cuda"]}
     assert served["tremor_scale"]["exclusive_minimum"] == 0.0 and served["tremor_scale"]["ordered"]
+    assert served["ignored_cues"]["min_items"] == 0 and "relifts" in served["ignored_cues"]["choices"]
+    assert served["obs_keys"]["min_items"] == 1
     json.dumps(served)  # JSON as it is
     for name, default in L2DConfig().to_json().items():  # the defaults keep the limits
         check_field(name, default)
