@@ -23,7 +23,7 @@ import numpy as np
 
 from worker.demofile import DemoFile
 from worker.l2d.config import L2DConfig
-from worker.l2d.data import Ranking, labels_from_masks, load_demos
+from worker.l2d.data import Ranking, labels_from_masks, load_demos, operators_from_masks
 from worker.l2d.metrics import composition, roc_auc_good_vs_rest
 from worker.methods import METHODS, make_method
 
@@ -35,8 +35,7 @@ def evaluate(path: str, method_name: str, split: str, config: L2DConfig, top_k: 
     train_key, rank_key = (f"{split}_unknown", f"{split}_known") if swap else (f"{split}_known", f"{split}_unknown")
     with DemoFile(path) as f:
         truth = labels_from_masks(f.masks)
-        operator = {d: key for key, demos in f.masks.items()
-                    if "_operator_" in key and not key.endswith(("_train", "_valid")) for d in demos}
+        operator = operators_from_masks(f.masks)
     known = load_demos(path, filter_key=train_key, obs_keys=config.obs_keys, labels=truth)
     unknown = load_demos(path, filter_key=rank_key, obs_keys=config.obs_keys,
                          labels=truth if method_name == "oracle" else None)

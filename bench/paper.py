@@ -31,7 +31,7 @@ import numpy as np
 
 from worker.demofile import DemoFile
 from worker.l2d.config import L2DConfig
-from worker.l2d.data import LABELS, Demo, Ranking, labels_from_masks, load_demos
+from worker.l2d.data import LABELS, Demo, Ranking, is_operator_key, labels_from_masks, load_demos
 from worker.l2d.metrics import composition, roc_auc_good_vs_rest, wasserstein_distances
 from worker.l2d.pipeline import L2D
 from worker.methods import METHODS, make_method
@@ -110,8 +110,7 @@ def paper_splits(masks: dict[str, list[str]]) -> dict[str, list[str]]:
     for the familiar split half of every operator's demos, drawn with a fixed seed."""
     if all(name in masks for name in SPLITS):
         return {name: masks[name] for name in SPLITS}
-    operators = {key: demos for key, demos in masks.items()
-                 if "_operator_" in key and not key.endswith(("_train", "_valid"))}
+    operators = {key: demos for key, demos in masks.items() if is_operator_key(key)}
     if not operators:
         raise SystemExit("the file has neither the paper's split filter keys nor robomimic's *_operator_N keys")
     rng = np.random.default_rng(0)

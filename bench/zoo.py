@@ -143,7 +143,7 @@ def run_one(path: str, split: str, method_name: str, variants: dict[str, dict]) 
     from worker.demofile import DemoFile
     from worker.l2d.config import L2DConfig
     from worker.l2d.cues import position_key
-    from worker.l2d.data import labels_from_masks, load_demos
+    from worker.l2d.data import labels_from_masks, load_demos, operators_from_masks
     from worker.l2d.evidence import fit_evidence, novelty
     from worker.l2d.propagation import signatures_of
     from worker.methods import make_method
@@ -152,7 +152,7 @@ def run_one(path: str, split: str, method_name: str, variants: dict[str, dict]) 
     config = next(iter(configs.values()))
     with DemoFile(path) as f:
         truth = labels_from_masks(f.masks)
-        operator_of = _operators(f.masks)
+        operator_of = operators_from_masks(f.masks)
     known = load_demos(path, filter_key=f"{split}_known", obs_keys=config.obs_keys, labels=truth)
     unknown = load_demos(path, filter_key=f"{split}_unknown", obs_keys=config.obs_keys)
     started = time.monotonic()
@@ -214,12 +214,6 @@ def rescore_one(table_path: str, split: str, variants: dict[str, dict], saved_cr
     return results
 
 
-def _operators(masks: dict) -> dict[str, str]:
-    """Each demo's operator, from the file's per-operator filter keys."""
-    return {d: key for key, demos in masks.items()
-            if "_operator_" in key and not key.endswith(("_train", "_valid")) for d in demos}
-
-
 def _chance(evidence, config) -> dict[str, float] | None:
     """The p-value of the labels' cue weights under each view, the config's ignored cues left out."""
     from worker.l2d.evidence import CUE_VIEWS
@@ -262,7 +256,7 @@ def write_cue_table(world_file: Path, out: Path) -> None:
     from worker.demofile import DemoFile
     from worker.l2d.config import L2DConfig
     from worker.l2d.cues import CUES
-    from worker.l2d.data import labels_from_masks, load_demos
+    from worker.l2d.data import labels_from_masks, load_demos, operators_from_masks
     from worker.l2d.evidence import DemoCues
 
     obs_keys = L2DConfig().obs_keys
@@ -272,7 +266,7 @@ def write_cue_table(world_file: Path, out: Path) -> None:
     names = [d.name for d in demos]
     where = {name: i for i, name in enumerate(names)}
     table = DemoCues.of(demos, obs_keys)
-    operator_of = _operators(masks)
+    operator_of = operators_from_masks(masks)
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(out, names=np.array(names), cue_names=np.array(CUES), obs_keys=np.array(obs_keys),
                         cues=table.cues, styles=table.styles, truth=np.array([truth[n] for n in names]),

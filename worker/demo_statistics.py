@@ -83,9 +83,10 @@ def separability(stats: Sequence[Mapping[str, float]], operators: Sequence[str])
 def file_statistics(path) -> tuple[list[dict[str, float]], list[str]]:
     """Statistics of every demo of a robomimic file, with each demo's operator from its `*_operator_N` masks."""
     from worker.demofile import DemoFile
+    from worker.l2d.data import operators_from_masks
 
     with DemoFile(path) as f:
-        operator_of = {demo: key for key, demos in f.masks.items() if _is_operator_key(key) for demo in demos}
+        operator_of = operators_from_masks(f.masks)
         stats, operators = [], []
         for demo in f.demo_names:
             if demo not in operator_of:
@@ -93,8 +94,3 @@ def file_statistics(path) -> tuple[list[dict[str, float]], list[str]]:
             stats.append(demo_statistics(f.actions(demo), f.obs(demo, "robot0_eef_pos")))
             operators.append(operator_of[demo])
     return stats, operators
-
-
-def _is_operator_key(key: str) -> bool:
-    head, _, tail = key.partition("_operator_")
-    return head in ("better", "okay", "worse") and tail.isdigit()

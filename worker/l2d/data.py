@@ -116,6 +116,18 @@ def labels_from_masks(masks: Mapping[str, Sequence[str]]) -> dict[str, str]:
     return labels
 
 
+def operators_from_masks(masks: Mapping[str, Sequence[str]]) -> dict[str, str]:
+    """Each demo's operator, from robomimic MH's per-operator filter keys (`better_operator_1`, ...; not their
+    `_train`/`_valid` halves)."""
+    return {demo: key for key, demos in masks.items() if is_operator_key(key) for demo in demos}
+
+
+def is_operator_key(key: str) -> bool:
+    """Whether `key` names one operator's demos: a quality level, `_operator_`, a number."""
+    head, _, tail = key.partition("_operator_")
+    return head in ("better", "okay", "worse") and tail.isdigit()
+
+
 def load_demos(
     path: str | os.PathLike,
     *,
