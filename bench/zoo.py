@@ -279,6 +279,7 @@ def read_cue_table(path: Path) -> dict[str, np.ndarray]:
     """A cue table, refused if it was made with other cues or obs keys than scoring reads now."""
     from worker.l2d.config import L2DConfig
     from worker.l2d.cues import CUES
+    from worker.l2d.style import current_signatures
 
     with np.load(path) as arrays:
         table = {key: arrays[key] for key in arrays.files}
@@ -286,6 +287,7 @@ def read_cue_table(path: Path) -> dict[str, np.ndarray]:
             L2DConfig().obs_keys):
         raise SystemExit(f"{path} was made with other task cues or obs keys than these: delete it and run again "
                          "with the world's file in bench/data/zoo/ to make it anew")
+    table["styles"] = current_signatures(table["styles"])  # a table made before numbers left the signature
     return table
 
 

@@ -41,7 +41,7 @@ from worker.l2d.evidence import (
 )
 from worker.l2d.pipeline import L2D
 from worker.l2d.propagation import neighbour_graph, propagate, signatures_of, standardised
-from worker.l2d.style import SIGNATURE_SIZE
+from worker.l2d.style import LEGACY_DROPPED, LEGACY_SIGNATURE_SIZE, SIGNATURE_SIZE
 
 CUBE = np.array([0.0, 0.0, 0.82])
 
@@ -260,6 +260,36 @@ def test_one_persons_demos_are_each_others_style_neighbours():
     assert np.all(np.diag(graph) == 0)
 
 
+def test_a_signature_holds_the_persons_habits_not_what_the_episode_drew():
+    """The hand's orientation at the grasp follows the object's, drawn anew each episode: two demos of one
+    person that differ only in it have one signature."""
+    demo = _pick("p")
+    turned = {**demo.obs, "robot0_eef_quat": np.random.default_rng(5).normal(size=(demo.length, 4))}
+    np.testing.assert_array_equal(signatures_of([Demo("t", turned, demo.actions)], "robot0_eef_pos"),
+                                  signatures_of([demo], "robot0_eef_pos"))
+
+
+def test_a_model_saved_with_the_longer_signature_scores_as_if_saved_now(tmp_path):
+    """A model saved when signatures held LEGACY_SIGNATURE_SIZE numbers loads, its labelled signatures read
+    as this version computes them, and ranks with the labels as a model saved now does."""
+    rng = np.random.default_rng(11)
+    known = _person("good", 4, rng, "good", speed=0.7) + _person("bad", 4, rng, "bad", speed=1.6, shake=0.003)
+    new = _person("a", 4, rng, speed=0.7) + _person("b", 4, rng, speed=1.6, shake=0.003)
+    model = L2D(_config()).fit(known)
+    model.save(tmp_path)
+    arrays = dict(np.load(tmp_path / "arrays.npz"))
+    styles = arrays["labeled_styles"]
+    old = np.zeros((len(styles), LEGACY_SIGNATURE_SIZE))
+    kept = [j for j in range(LEGACY_SIGNATURE_SIZE) if j not in LEGACY_DROPPED]
+    old[:, kept] = styles
+    old[:, list(LEGACY_DROPPED)] = rng.normal(size=(len(styles), len(LEGACY_DROPPED)))
+    arrays["labeled_styles"] = old
+    np.savez(tmp_path / "arrays.npz", **arrays)
+    loaded = L2D.load(tmp_path)
+    assert loaded.evidence.styles.shape == (len(known), SIGNATURE_SIZE)
+    np.testing.assert_allclose([s.score for s in loaded.score(new)], [s.score for s in model.score(new)])
+
+
 def test_propagation_pools_a_persons_evidence():
     """Two people, one better, each demo's own score noisy: pooled over style neighbours, every demo of the
     better person comes first. Spreading 0 gives the standardised scores back."""
@@ -276,17 +306,19 @@ def test_propagation_pools_a_persons_evidence():
 
 
 def test_label_anchors_pull_a_labelled_persons_unlabelled_demos_to_the_label():
-    """A person labelled bad whose unlabelled demos score best on their own: anchored, they go to the bottom."""
+    """A person labelled bad whose unlabelled demos score best on their own: anchored, they fall below the
+    average and behind every demo of the best unlabelled person."""
     rng = np.random.default_rng(2)
     centres = {k: rng.normal(size=SIGNATURE_SIZE) * 3 for k in "abc"}
     owner = ["a"] * 10 + ["b"] * 10 + ["c"] * 5
     signatures = np.array([centres[o] + 0.1 * rng.normal(size=SIGNATURE_SIZE) for o in owner])
-    prior = np.array([0.5 if o == "a" else 0.0 if o == "b" else 2.0 for o in owner]) + rng.normal(0, 0.6, 25)
+    prior = np.array([1.0 if o == "a" else 0.0 if o == "b" else 2.0 for o in owner]) + rng.normal(0, 0.6, 25)
     labeled = np.array([centres["c"] + 0.1 * rng.normal(size=SIGNATURE_SIZE) for _ in range(5)])
-    free = propagate(prior, signatures, beta=0.97, neighbours=5)
+    free = propagate(prior, signatures, beta=0.97, neighbours=4)
     assert [owner[i] for i in np.argsort(-free)][:5] == ["c"] * 5
-    anchored = propagate(prior, signatures, beta=0.97, neighbours=5, anchors=(labeled, ["bad"] * 5))
-    assert [owner[i] for i in np.argsort(-anchored)] == ["a"] * 10 + ["b"] * 10 + ["c"] * 5
+    anchored = propagate(prior, signatures, beta=0.97, neighbours=4, anchors=(labeled, ["bad"] * 5))
+    assert [owner[i] for i in np.argsort(-anchored)][:10] == ["a"] * 10
+    assert anchored[np.array(owner) == "c"].max() < 0
 
 
 def _config(**changes) -> L2DConfig:

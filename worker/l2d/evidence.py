@@ -26,6 +26,7 @@ from sklearn.neighbors import NearestNeighbors
 from worker.l2d.cues import CUES, EVENT_CUES, FIRST_CUES, PERMUTATIONS, CueWeights, position_key, task_cues
 from worker.l2d.data import LABELS, RANK, Demo, known_labels
 from worker.l2d.propagation import propagate, signatures_of, standardised, standardised_columns
+from worker.l2d.style import current_signatures
 
 if TYPE_CHECKING:
     from worker.l2d.config import L2DConfig
@@ -36,8 +37,9 @@ NOVELTY_NEIGHBOURS = 3
 # demos in a zoo world (20 each), so the neighbourhood stays within one person.
 SPREAD_NEIGHBOURS = 8
 # The critic's weight falls from 1 at this novelty to 0 at the next: between the zoo's familiar split (ranked
-# demos of labelled people) and its unseen one (bench/zoo.py prints both splits' novelty).
-FAMILIAR_NOVELTY, NEW_NOVELTY = 1.05, 1.25
+# demos of labelled people, 0.92-1.05) and its unseen one (1.67-2.51), with room on both sides (bench/zoo.py
+# prints both splits' novelty; on random signatures of one set of people it scattered up to 1.07).
+FAMILIAR_NOVELTY, NEW_NOVELTY = 1.1, 1.4
 
 
 def novelty(signatures: np.ndarray, labeled_signatures: np.ndarray) -> float:
@@ -224,6 +226,7 @@ class LabelledEvidence:
         styles = arrays.get("labeled_styles")
         if styles is None:
             return cls(None, [], weights)
+        styles = current_signatures(styles)  # saved with numbers signatures no longer hold
         cues = arrays.get("labeled_cues", np.zeros((0, len(CUES))))  # none: saved before they were kept
         labels = [LABELS[int(rank)] for rank in arrays["labeled_ranks"]]
         return cls(DemoCues(cues, styles), labels, weights)

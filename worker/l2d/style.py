@@ -6,6 +6,14 @@ close are most likely the same person's (on zoo worlds, 99% of a ranked demo's f
 which `propagation.py` uses to pool the evidence of a person's demos.
 
 Every number is made scale-free later (standardised over the demos compared), so units do not matter here.
+
+Only habits belong here. Numbers that the episode sets rather than the person scatter one person's demos as
+widely as anyone's, and each such number pulls a demo's nearest neighbours towards other people. The signature
+once held seven: the hand's orientation at the grasp (four numbers; it follows the object's orientation, drawn
+anew in every episode), where on the object the hand closed across the table's plane (two; scattered within
+how closely the hand aims), and the highest the hand was before the grasp (usually where the robot started).
+Left out, the share of style-graph edges that join one person's demos rose from 93% to 97-98% on the zoo's
+unseen split (bench/zoo.py prints it), and L2D's ranking gained on every split of both tasks but one.
 """
 
 from __future__ import annotations
@@ -18,7 +26,11 @@ from worker.motion import CONTROL_RATE_HZ, speed_profile
 
 MOVING_SPEED = 0.02  # m/s: the hand is on its way
 HIGH_FREQUENCY_HZ = 3.0  # above this, the speed's power is shake, not strokes
-SIGNATURE_SIZE = 21
+SIGNATURE_SIZE = 14
+# Signatures saved before the episode-set numbers were left out had 21 numbers; these are the columns that
+# are no longer kept (the others are computed as they were), so a saved model's signatures still compare.
+LEGACY_SIGNATURE_SIZE = 21
+LEGACY_DROPPED = (9, 10, 11, 12, 13, 15, 16)
 
 
 def _autocorrelation(values: np.ndarray) -> float:
@@ -42,7 +54,6 @@ def style_signature(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTRO
     frequencies = np.fft.rfftfreq(len(speed), 1.0 / rate_hz)
     closed = actions[:, -1] > 0
     close = int(np.argmax(closed)) if closed.any() else length - 1
-    quat = np.asarray(demo.obs.get("robot0_eef_quat", np.zeros((length, 4))), dtype=float).reshape(length, -1)
     values = [
         np.median(speed[moving]) if moving.any() else 0.0,
         np.percentile(speed, 90),
@@ -53,7 +64,6 @@ def style_signature(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTRO
         np.percentile(magnitude, 90),
         np.mean(magnitude > 0.95 * max(float(magnitude.max()), 1e-9)),
         spectrum[frequencies > HIGH_FREQUENCY_HZ].sum() / max(float(spectrum.sum()), 1e-12),
-        *(quat[close, :4] if quat.shape[1] >= 4 else np.zeros(4)),
     ]
     obj = object_position(demo, hand_key)
     if obj is not None:
@@ -65,9 +75,8 @@ def style_signature(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTRO
         lateral = approach - np.outer(approach @ direction, direction)
         wiggle = np.linalg.norm(np.diff(lateral, n=2, axis=0), axis=1) if len(lateral) > 2 else np.zeros(1)
         values += [
-            np.max(eef[: max(close, 1), 2]) - obj[0, 2],  # hover height over the object
             np.max(obj[:, 2]) - obj[0, 2],  # carry height
-            *(eef[close] - obj[close]),  # where the hand closes, against the object
+            eef[close, 2] - obj[close, 2],  # how high on the object the hand closes
             np.max(np.linalg.norm(lateral[:, :2], axis=1)),  # how far the approach strays from the line
             np.log(np.mean(wiggle) + 1e-9),
             lifted - close,  # how long the hand holds before the object moves
@@ -75,3 +84,11 @@ def style_signature(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTRO
     values += [0.0] * (SIGNATURE_SIZE - len(values))
     signature = np.array(values, dtype=float)
     return np.where(np.isfinite(signature), signature, 0.0)
+
+
+def current_signatures(signatures: np.ndarray) -> np.ndarray:
+    """Signatures as this version computes them, from ones saved by any version (LEGACY_DROPPED)."""
+    signatures = np.asarray(signatures, dtype=float)
+    if signatures.ndim == 2 and signatures.shape[1] == LEGACY_SIGNATURE_SIZE:
+        return np.delete(signatures, LEGACY_DROPPED, axis=1)
+    return signatures
