@@ -176,7 +176,7 @@ def run_one(path: str, split: str, method_name: str, variants: dict[str, dict]) 
                 method.config = variant
             scores = method.score(unknown)
         if pooled:
-            scores = _pooled(scores, unknown, L2DConfig())
+            scores = _pooled(scores, dict(zip([d.name for d in unknown], styles)), L2DConfig())
         results[key] = _measures(method_name, scores, truth, operator_of, fit_seconds, world,
                                  _chance(evidence, variant))
     return results
@@ -321,18 +321,37 @@ def _style_purity(styles: np.ndarray, owners: list[str], neighbours: int) -> flo
     return round(float(np.mean(same)), 4) if same else 0.0
 
 
-def _pooled(scores: list, demos: list, config) -> list:
-    """A label-free method's scores spread over style neighbours as L2D spreads its own (no labels involved)."""
+def _pooled(scores: list, styles: dict[str, np.ndarray], config) -> list:
+    """A label-free method's scores spread over style neighbours as L2D spreads its own (no labels involved);
+    `styles`: each ranked demo's style signature, by name."""
     import dataclasses
 
-    from worker.l2d.cues import position_key
-    from worker.l2d.propagation import propagate, signatures_of
+    from worker.l2d.propagation import propagate
 
-    by_name = {d.name: d for d in demos}
-    spread = propagate(np.array([s.score for s in scores]),
-                       signatures_of([by_name[s.demo] for s in scores], position_key(config.obs_keys)),
+    spread = propagate(np.array([s.score for s in scores]), np.array([styles[s.demo] for s in scores]),
                        beta=config.propagation, neighbours=config.neighbours)
     return [dataclasses.replace(s, score=float(v)) for s, v in zip(scores, spread)]
+
+
+def pool_saved(table_path: str, split: str, plain: dict) -> dict:
+    """The measures of a `+propagation` row from its plain row's saved scores and the styles in the world's cue
+    table: a change to the style signatures reaches these rows without the world's file."""
+    from worker.l2d.config import L2DConfig
+    from worker.l2d.data import DemoScore
+    from worker.l2d.evidence import novelty
+
+    table = read_cue_table(Path(table_path))
+    names = [str(n) for n in table["names"]]
+    known, unknown = table[f"{split}_known"], table[f"{split}_unknown"]
+    truth = dict(zip(names, map(str, table["truth"])))
+    operator_of = dict(zip(names, map(str, table["operators"])))
+    styles = {names[i]: table["styles"][i] for i in unknown}
+    ranked = [names[i] for i in unknown]
+    config = L2DConfig()
+    world = {"purity": _style_purity(table["styles"][unknown], [operator_of[n] for n in ranked], config.neighbours),
+             "novelty": round(novelty(table["styles"][unknown], table["styles"][known]), 4)}
+    scores = _pooled([DemoScore(n, float(plain["scores"][n])) for n in ranked], styles, config)
+    return _measures("pooled", scores, truth, operator_of, 0.0, world, None)
 
 
 def fit_key(method: str, config: dict) -> str:
@@ -405,6 +424,8 @@ def precision(row: dict) -> float:
 def markdown(task: str, worlds: list[int], per_operator: int, splits: list[str], rows: dict[str, dict],
              budget: str) -> str:
     """The tables: one per split, entries as rows."""
+    from worker.l2d.evidence import FAMILIAR_NOVELTY, NEW_NOVELTY
+
     title = (f"# Operator zoo, {task}: {len(worlds)} worlds (zoo seeds {worlds[0]}-{worlds[-1]}), "
              f"{per_operator} demos per operator")
     lines = [title, "",
@@ -442,17 +463,19 @@ def markdown(task: str, worlds: list[int], per_operator: int, splits: list[str],
             mark = " (best rival)" if name == best_rival else ""
             lines.append(f"| {name}{mark} | {np.mean(shares):.1%} | {min(shares):.0%} | {np.mean(aucs):.3f} | "
                          f"{wins} | {fit:.0f} | {per_world} |")
-        purity = [row["style_purity"] for by_world in table.values() for row in by_world.values()
+        # the world's measures as the default row computed them: rows saved under an older signature differ
+        measured = {"l2d": table["l2d"]} if "l2d" in table else table
+        purity = [row["style_purity"] for by_world in measured.values() for row in by_world.values()
                   if "style_purity" in row and row["split"] == split]
         if purity:
             lines += ["", (f"Style neighbours (the graph of `worker/l2d/propagation.py` over the ranked demos) "
                            f"that join two demos of one operator: {np.mean(purity):.1%} (lowest world "
                            f"{min(purity):.1%}).")]
-        novelty = {row["world"]: row["novelty"] for by_world in table.values() for row in by_world.values()
+        novelty = {row["world"]: row["novelty"] for by_world in measured.values() for row in by_world.values()
                    if "novelty" in row and row["split"] == split}  # one a world (rows computed apart differ by 1e-4)
         if novelty:
             lines += ["", "Novelty of the ranked people (`worker/l2d/evidence.py`; the critic counts fully below "
-                          "1.05, not at all above 1.25), per world: "
+                          f"{FAMILIAR_NOVELTY}, not at all above {NEW_NOVELTY}), per world: "
                           + ", ".join(f"{novelty[w]:.2f}" for w in sorted(novelty)) + "."]
         chance = {(row["world"], view): p for by_world in table.values() for row in by_world.values()
                   if row["split"] == split for view, p in row.get("cue_p_values", {}).items()}
@@ -573,6 +596,22 @@ def main() -> None:
                         out.write(json.dumps(row) + "\n")
                     log(f"[{number}/{len(groups)} {time.monotonic() - started:.0f} s] world {w} {split} {name}: "
                         f"{result['top_k']['good']} of {result['k']} good, ROC-AUC {result['roc_auc']:.3f}")
+        if args.rescore_saved:  # the label-free rows pooled over style neighbours, from their plain rows
+            for w in running:
+                for split in args.splits:
+                    for name in chosen:
+                        method = every[name][0]
+                        plain = done.get(job_key(args.task, w, args.per_operator, split, method.removesuffix(POOLED),
+                                                 {}))
+                        if not method.endswith(POOLED) or plain is None or not tables[w].exists():
+                            continue
+                        result = pool_saved(str(tables[w]), split, plain)
+                        row = {"key": job_key(args.task, w, args.per_operator, split, method, configs[name]),
+                               "task": args.task, "world": w, "per_operator": args.per_operator, "split": split,
+                               "entry": name, "method": method, "config": configs[name], **result}
+                        with RESULTS.open("a") as out:
+                            out.write(json.dumps(row) + "\n")
+                        log(f"world {w} {split} {name}: {result['top_k']['good']} of {result['k']} good (rescored)")
     saved = load_results()
     rows: dict[str, dict] = {}
     for name in chosen:

@@ -107,3 +107,17 @@ def test_rows_that_only_rescore_a_saved_fit_need_no_world_file(lift_file, tmp_pa
     rows = [json.loads(line) for line in results_file.read_text().splitlines()]
     assert [r["entry"] for r in rows] == [zoo.CRITIC_ALONE, "l2d"]
     assert sorted(rows[1]["scores"]) == sorted(unknown) and rows[1]["fit_seconds"] == 1.0
+
+
+def test_a_label_free_row_pooled_over_style_neighbours_is_rescored_from_its_plain_row(lift_file, tmp_path):
+    """A `+propagation` row computed from the world's file equals one computed from its plain row's saved
+    scores and the world's cue table, so a change to the style signatures reaches it with the file gone."""
+    table = tmp_path / "world.npz"
+    zoo.write_cue_table(lift_file, table)
+    plain = zoo.run_one(str(lift_file), "unseen", "sparc", {"x": {}})["x"]
+    pooled = zoo.run_one(str(lift_file), "unseen", "sparc" + zoo.POOLED, {"x": {}})["x"]
+    again = zoo.pool_saved(str(table), "unseen", plain)
+    assert again["top_k"] == pooled["top_k"] and again["style_purity"] == pooled["style_purity"]
+    np.testing.assert_allclose([again["scores"][n] for n in pooled["scores"]], list(pooled["scores"].values()),
+                               atol=2e-6)
+    assert again["scores"] != plain["scores"]
