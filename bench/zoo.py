@@ -75,7 +75,8 @@ DEPARTURES_OFF = {
 # Departures under trial, switched on one at a time over the default.
 CANDIDATES = {
     "l2d + cue chance check (the default until 2026-12-24)": {"cue_significance": 0.05},
-    "l2d, lifts counted near the surface (relifts for height swings)": {"ignored_cues": ["height_swings"]},
+    "l2d, lifts counted at any height (height swings for relifts, the default until 2026-12-24)": {
+        "ignored_cues": ["relifts"]},
     "l2d + encoder fine-tuning": {"train_encoder_with_critic": True},
     "l2d + tremor pairs": {"tremor_pairs": 0.5},
     "l2d + cue spread": {"cue_view": "spread"},

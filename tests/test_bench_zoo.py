@@ -75,7 +75,7 @@ def test_a_world_is_ranked_again_under_other_scoring_fields_from_its_cue_table_a
     rng = np.random.default_rng(0)
     critic = {d.name: float(rng.normal()) for d in unknown}
     variants = {"default": config.to_json(), "other": config.replace(cue_view="level", propagation=0.5).to_json(),
-                "relifts": config.replace(ignored_cues=["height_swings"]).to_json()}
+                "height swings": config.replace(ignored_cues=["relifts"]).to_json()}
     results = zoo.rescore_one(str(table), "unseen", variants, {"scores": critic, "fit_seconds": 1.0})
     evidence = fit_evidence(known, config.obs_keys)
     for key, variant in variants.items():

@@ -156,10 +156,12 @@ class L2DConfig:
     # Cue weights count only if shuffled labels fit as well at most this often (cues.py); 1 = always, the default
     # since 2026-12-24 (0.05 until then): on the zoo the check never helped and once dropped the right cues.
     cue_significance: float = 1.0
-    # Task cues (cues.CUES) the score leaves out, whatever the labels say: "relifts", which counts lifts and
-    # lowerings near the surface the object rests on, is under trial against "height_swings", which counts them
-    # at any height and so also a trembling hand's wander over the goal (bench/zoo.py's rows).
-    ignored_cues: tuple[str, ...] = ("relifts",)
+    # Task cues (cues.CUES) the score leaves out, whatever the labels say: "height_swings", which counts lifts and
+    # lowerings at any height and so also a trembling hand's slow wander while it carries the object; "relifts"
+    # counts them near the surface the object rests on. The default since 2026-12-24 (("relifts",) until then):
+    # on the zoo's unseen Square split 85.6% of the top K good, worst world 40%, against 83.8% and 0%, and the
+    # same on every other split (bench/zoo.py).
+    ignored_cues: tuple[str, ...] = ("height_swings",)
     # Departure: the critic (with task cues) and label anchors count only for people like the labelled (evidence.py).
     critic_gate: bool = True
     # Departure: scores spread over style neighbours (propagation.py; 0 = each alone), labelled demos as anchors.
