@@ -76,7 +76,8 @@ DEPARTURES_OFF = {
 CANDIDATES = {
     "l2d + cue chance check (the default until 2026-12-24)": {"cue_significance": 0.05},
     "l2d, lifts counted at any height (height swings for relifts, the default until 2026-12-24)": {
-        "ignored_cues": ["relifts"]},
+        "ignored_cues": ["relifts", "stalls"]},
+    "l2d + mid-task stalls": {"ignored_cues": ["height_swings"]},
     "l2d + encoder fine-tuning": {"train_encoder_with_critic": True},
     "l2d + tremor pairs": {"tremor_pairs": 0.5},
     "l2d + cue spread": {"cue_view": "spread"},
@@ -187,7 +188,8 @@ def rescore_one(table_path: str, split: str, variants: dict[str, dict], saved_cr
     """The measures of `<split>_unknown` ranked under each variant config from `saved_critic` (an L2D row of
     the same fit scored with every scoring departure off), by variant key: nothing is fitted, since the fit
     would give those critic scores again (seeded, deterministic on CPU), and what scoring reads of the demos
-    comes from the world's cue table (write_cue_table), so the world's file is not needed."""
+    comes from the world's cue table (write_cue_table), so the world's file is not needed. Variants that read
+    a cue the table has not measured (added since, with no tracks kept to compute it from) are left out."""
     from worker.l2d.config import L2DConfig
     from worker.l2d.data import DemoScore
     from worker.l2d.evidence import DemoCues, LabelledEvidence, combine_cues, novelty
@@ -208,6 +210,8 @@ def rescore_one(table_path: str, split: str, variants: dict[str, dict], saved_cr
              "novelty": round(novelty(ranked.styles, table["styles"][known]), 4)}
     results = {}
     for key, variant in configs.items():
+        if variant.task_cues and set(map(str, table["missing_cues"])) - set(variant.ignored_cues):
+            continue  # it reads a cue the table has not measured
         final = combine_cues(variant, ranked, critic, labelled)
         scores = [DemoScore(n, float(v)) for n, v in zip(ranked_names, final)]
         results[key] = _measures("l2d", scores, truth, operator_of, saved_critic["fit_seconds"], world,
@@ -251,9 +255,52 @@ def cue_table_path(task: str, world: int, per_operator: int) -> Path:
     return CUE_TABLES / f"{task}_zoo{world}_p{per_operator}.npz"
 
 
+# A demo's track, per frame: the hand's position, the object's (cues.object_position) and the arm's translation
+# and gripper commands, all that the task cues and the style signature read. A table that keeps its demos'
+# tracks computes their cues and signatures anew under the code as it is, so a new or changed cue is judged on
+# the world with its file gone. Rounded to TRACK_RESOLUTION (positions to a micrometre, commands to 1e-5), a
+# test file's cues came back within 4e-5 and its signatures within 3e-4 (they read second differences of
+# positions), at about 21 bytes a frame compressed: 1.3 MB for a Square world.
+TRACK_COLUMNS = ("eef_x", "eef_y", "eef_z", "object_x", "object_y", "object_z", "arm_x", "arm_y", "arm_z",
+                 "gripper")
+TRACK_RESOLUTION = np.array([1e-6] * 6 + [1e-5] * 4)
+
+
+def demo_tracks(demos: list) -> tuple[np.ndarray, np.ndarray]:
+    """(frames of every demo, TRACK_COLUMNS) as integers of TRACK_RESOLUTION, each demo's frames differenced
+    from its first (small numbers compress), and each demo's length."""
+    from worker.l2d.cues import EEF_KEY, object_position
+
+    blocks = []
+    for demo in demos:
+        eef = np.asarray(demo.obs[EEF_KEY], dtype=float).reshape(demo.length, -1)[:, :3]
+        obj = object_position(demo)
+        if obj is None:
+            raise ValueError(f"{demo.name}: a zoo demo's track needs its object's position, and it has none")
+        actions = np.asarray(demo.actions, dtype=float).reshape(demo.length, -1)
+        block = np.column_stack([eef, obj, actions[:, :3], actions[:, -1]])
+        steps = np.rint(block / TRACK_RESOLUTION).astype(np.int64)
+        blocks.append(np.vstack([steps[:1], np.diff(steps, axis=0)]))
+    return np.vstack(blocks).astype(np.int32), np.array([d.length for d in demos])
+
+
+def demos_from_tracks(names, tracks: np.ndarray, lengths: np.ndarray) -> list:
+    """The demos a table's tracks describe, as the cues and signatures read them."""
+    from worker.l2d.cues import EEF_KEY, OBJECT_KEY
+    from worker.l2d.data import Demo
+
+    demos, start = [], 0
+    for name, length in zip(names, lengths):
+        block = np.cumsum(tracks[start:start + length].astype(np.int64), axis=0) * TRACK_RESOLUTION
+        demos.append(Demo(str(name), {EEF_KEY: block[:, 0:3], OBJECT_KEY: block[:, 3:6]}, block[:, 6:10]))
+        start += length
+    return demos
+
+
 def write_cue_table(world_file: Path, out: Path) -> None:
     """Every demo's task cues and style signature (evidence.DemoCues, read with the default obs keys), its true
-    level and operator, and each split's known and unknown demos (indices, in the file's filter-key order)."""
+    level and operator, each split's known and unknown demos (indices, in the file's filter-key order), and the
+    demos' tracks (demo_tracks)."""
     from worker.demofile import DemoFile
     from worker.l2d.config import L2DConfig
     from worker.l2d.cues import CUES
@@ -267,27 +314,46 @@ def write_cue_table(world_file: Path, out: Path) -> None:
     names = [d.name for d in demos]
     where = {name: i for i, name in enumerate(names)}
     table = DemoCues.of(demos, obs_keys)
+    tracks, lengths = demo_tracks(demos)
     operator_of = operators_from_masks(masks)
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(out, names=np.array(names), cue_names=np.array(CUES), obs_keys=np.array(obs_keys),
                         cues=table.cues, styles=table.styles, truth=np.array([truth[n] for n in names]),
                         operators=np.array([operator_of.get(n, "?") for n in names]),
+                        tracks=tracks, track_lengths=lengths,
                         **{f"{split}_{part}": np.array([where[n] for n in masks[f"{split}_{part}"]], dtype=int)
                            for split in SPLITS for part in ("known", "unknown")})
 
 
+def has_tracks(path: Path) -> bool:
+    with np.load(path) as arrays:
+        return "tracks" in arrays.files
+
+
 def read_cue_table(path: Path) -> dict[str, np.ndarray]:
-    """A cue table, refused if it was made with other cues or obs keys than scoring reads now."""
+    """A cue table; where it keeps its demos' tracks, their cues and signatures as the code computes them now,
+    else as they were saved, refused if those were made with other cues than scoring reads now."""
     from worker.l2d.config import L2DConfig
     from worker.l2d.cues import CUES
+    from worker.l2d.evidence import DemoCues
     from worker.l2d.style import current_signatures
 
     with np.load(path) as arrays:
         table = {key: arrays[key] for key in arrays.files}
-    if [str(c) for c in table["cue_names"]] != list(CUES) or [str(k) for k in table["obs_keys"]] != list(
-            L2DConfig().obs_keys):
-        raise SystemExit(f"{path} was made with other task cues or obs keys than these: delete it and run again "
-                         "with the world's file in bench/data/zoo/ to make it anew")
+    obs_keys = L2DConfig().obs_keys
+    if [str(k) for k in table["obs_keys"]] != list(obs_keys):
+        raise SystemExit(f"{path} was made with other obs keys than these: delete it and run again with the "
+                         "world's file in bench/data/zoo/ to make it anew")
+    if "tracks" in table:
+        again = DemoCues.of(demos_from_tracks(table["names"], table["tracks"], table["track_lengths"]), obs_keys)
+        table.update(cues=again.cues, styles=again.styles, cue_names=np.array(CUES))
+    names = [str(c) for c in table["cue_names"]]
+    if names != list(CUES[:len(names)]):
+        raise SystemExit(f"{path} was made with other task cues than these and keeps no tracks: delete it and run "
+                         "again with the world's file in bench/data/zoo/ to make it anew")
+    # cues added since a table without tracks was made: unknown, so rows that read them are not scored here
+    table["missing_cues"] = np.array(CUES[len(names):])
+    table["cues"] = np.column_stack([table["cues"], np.full((len(table["cues"]), len(CUES) - len(names)), np.nan)])
     table["styles"] = current_signatures(table["styles"])  # a table made before numbers left the signature
     return table
 
@@ -368,6 +434,11 @@ ADDED_SINCE = {"task_cues": False, "critic_gate": False, "propagation": 0.0, "an
                "cue_view": "level", "cue_significance": 1.0, "ignored_cues": ["relifts"]}
 
 
+# The task cues of rows saved before each row named the cues it was scored with (`cues`).
+CUES_BEFORE_STALLS = ("length", "regrasps", "reach_backtrack", "carry_backtrack", "height_swings", "path_ratio",
+                      "long_stops", "sparc", "relifts")
+
+
 # How the task cues are read, at the values a row without task cues is keyed on (they change nothing there).
 CUE_READING_OFF = {name: ADDED_SINCE[name] for name in ("cue_view", "cue_significance", "ignored_cues")}
 
@@ -383,12 +454,9 @@ def _passed_check(config: dict, p_values: dict[str, float], level: float) -> boo
 def load_results() -> dict[str, dict]:
     """Saved results by key, the key recomputed with fields added to L2DConfig since: those in ADDED_SINCE at
     their off value, the rest (new departures that came switched off) at their defaults."""
-    if not RESULTS.exists():
-        return {}
-    rows = [json.loads(line) for line in RESULTS.read_text().splitlines() if line.strip()]
     saved = {}
-    for row in rows:
-        config = entry_config(row["method"], {**ADDED_SINCE, **row["config"]})
+    for row in _saved_rows():
+        config = _row_config(row)
         saved[job_key(row["task"], row["world"], row["per_operator"], row["split"], row["method"], config)] = row
         # Where the cue weights the row scores with passed the chance check, its ranking is the one the
         # unchecked cues give (evidence.combine drops only weights above cue_significance), so the row also
@@ -399,6 +467,32 @@ def load_results() -> dict[str, dict]:
                                 {**config, "cue_significance": 1.0})
             saved.setdefault(unchecked, row)
     return saved
+
+
+def _saved_rows() -> list[dict]:
+    return [json.loads(line) for line in RESULTS.read_text().splitlines() if line.strip()] if RESULTS.exists() else []
+
+
+def _row_config(row: dict) -> dict:
+    """The config a saved row is keyed on now (load_results)."""
+    from worker.l2d.data import CUE_NAMES
+
+    config = entry_config(row["method"], {**ADDED_SINCE, **row["config"]})
+    if config.get("task_cues"):  # a cue added since the row was scored was not read: as if left out
+        unread = [c for c in CUE_NAMES if c not in row.get("cues", CUES_BEFORE_STALLS)]
+        config = entry_config(row["method"], {**config, "ignored_cues": [*config["ignored_cues"], *unread]})
+    return config
+
+
+def compact_results() -> None:
+    """Keep only the last saved row of each key, in their order: load_results reads no other, and rows scored
+    again under new code (`--rescore-saved`) would otherwise pile up in git."""
+    rows = _saved_rows()
+    last = {job_key(r["task"], r["world"], r["per_operator"], r["split"], r["method"], _row_config(r)): i
+            for i, r in enumerate(rows)}
+    kept = sorted(last.values())
+    if len(kept) < len(rows):
+        RESULTS.write_text("".join(json.dumps(rows[i]) + "\n" for i in kept))
 
 
 def is_label_free(method: str) -> bool:
@@ -492,6 +586,7 @@ def markdown(task: str, worlds: list[int], per_operator: int, splits: list[str],
 
 
 def main() -> None:
+    from worker.l2d.data import CUE_NAMES
     from worker.methods import METHODS
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -578,6 +673,11 @@ def main() -> None:
         for w in rescoring:
             if not tables[w].exists():
                 write_cue_table(paths[w], tables[w])
+        for w in running:  # a world on disk whose table keeps no tracks yet gets them
+            if world_path(args.task, w, args.per_operator).exists() and tables[w].exists() and not has_tracks(
+                    tables[w]):
+                write_cue_table(world_path(args.task, w, args.per_operator), tables[w])
+                log(f"world {w}: its cue table now keeps its demos' tracks")
         started = time.monotonic()
         # forkserver: a forked child of a process whose OpenMP pool has started (scikit-learn's neighbours do)
         # can hang in it
@@ -592,7 +692,8 @@ def main() -> None:
                 for key, result in future.result().items():
                     name, config = members[key]
                     row = {"key": key, "task": args.task, "world": w, "per_operator": args.per_operator,
-                           "split": split, "entry": name, "method": method, "config": config, **result}
+                           "split": split, "entry": name, "method": method, "config": config, "cues": list(CUE_NAMES),
+                           **result}
                     with RESULTS.open("a") as out:
                         out.write(json.dumps(row) + "\n")
                     log(f"[{number}/{len(groups)} {time.monotonic() - started:.0f} s] world {w} {split} {name}: "
@@ -613,6 +714,7 @@ def main() -> None:
                         with RESULTS.open("a") as out:
                             out.write(json.dumps(row) + "\n")
                         log(f"world {w} {split} {name}: {result['top_k']['good']} of {result['k']} good (rescored)")
+    compact_results()
     saved = load_results()
     rows: dict[str, dict] = {}
     for name in chosen:

@@ -43,6 +43,27 @@ def test_a_result_saved_before_a_new_config_field_keeps_its_key(results_file):
     assert switched_on not in saved
 
 
+def test_a_row_scored_before_a_cue_existed_stands_for_that_cue_left_out_and_the_last_of_a_key_is_kept(
+        results_file):
+    """A row scored before `stalls` existed never read it: it counts for configs that leave it out and not for
+    one that reads it. Rows of one key scored again keep only the last, which is all that is read."""
+    reading = L2DConfig(ignored_cues=["height_swings"]).to_json()
+    old = _row("l2d", "l2d", reading, 0, 15)
+    results_file.write_text(json.dumps(old) + "\n")
+    saved = zoo.load_results()
+    left_out = L2DConfig(ignored_cues=["height_swings", "stalls"]).to_json()
+    assert zoo.job_key("lift", 0, 20, "unseen", "l2d", left_out) in saved
+    assert zoo.job_key("lift", 0, 20, "unseen", "l2d", reading) not in saved
+
+    again = {**_row("l2d", "l2d", left_out, 0, 17), "cues": list(zoo.CUES_BEFORE_STALLS) + ["stalls"]}
+    other = {**_row("l2d", "l2d", reading, 1, 12), "cues": again["cues"]}
+    results_file.write_text("".join(json.dumps(r) + "\n" for r in (old, other, again)))
+    zoo.compact_results()
+    kept = [json.loads(line) for line in results_file.read_text().splitlines()]
+    assert kept == [json.loads(json.dumps(r)) for r in (other, again)]
+    assert zoo.load_results()[zoo.job_key("lift", 1, 20, "unseen", "l2d", reading)] == kept[0]
+
+
 def test_entries_that_differ_only_in_scoring_share_one_fit():
     every = zoo.entries()
     config = {name: L2DConfig(**every[name][1]).to_json() for name in ("l2d", "l2d - style propagation",
@@ -81,7 +102,9 @@ def test_a_world_is_ranked_again_under_other_scoring_fields_from_its_cue_table_a
     for key, variant in variants.items():
         expected = combine(L2DConfig.from_json(variant), unknown, np.array([critic[d.name] for d in unknown]),
                            evidence)
-        assert results[key]["scores"] == {d.name: round(float(v), 6) for d, v in zip(unknown, expected)}
+        # the table's cues and signatures come from its tracks, rounded to a micrometre
+        assert list(results[key]["scores"]) == [d.name for d in unknown]
+        np.testing.assert_allclose(list(results[key]["scores"].values()), expected, atol=1e-3)
         assert results[key]["k"] == sum(truth[d.name] == "good" for d in unknown)
 
 
@@ -121,3 +144,25 @@ def test_a_label_free_row_pooled_over_style_neighbours_is_rescored_from_its_plai
     np.testing.assert_allclose([again["scores"][n] for n in pooled["scores"]], list(pooled["scores"].values()),
                                atol=2e-6)
     assert again["scores"] != plain["scores"]
+
+
+def test_a_table_that_keeps_its_demos_tracks_reads_their_cues_as_the_code_computes_them(lift_file, tmp_path,
+                                                                                         monkeypatch):
+    """A world's table keeps each demo's track (hand, object, commands): read back, the cues and signatures
+    are the demos' own, and a change to how a cue is computed reaches the table with the world's file gone."""
+    from worker.l2d import evidence
+
+    table = tmp_path / "world.npz"
+    zoo.write_cue_table(lift_file, table)
+    demos = load_demos(lift_file, obs_keys=L2DConfig().obs_keys)
+    expected = evidence.DemoCues.of(demos, L2DConfig().obs_keys)
+    read = zoo.read_cue_table(table)
+    np.testing.assert_allclose(read["cues"], expected.cues, atol=1e-4)
+    np.testing.assert_allclose(read["styles"], expected.styles, atol=1e-3)
+    assert table.stat().st_size < 40 * sum(d.length for d in demos)  # bytes a frame
+
+    # a new reading of the demos: every cue the hand's lowest point
+    monkeypatch.setattr(evidence, "task_cues", lambda demo, hand: np.full(len(expected.cues[0]),
+                                                                         float(demo.obs[hand][:, 2].min())))
+    changed = zoo.read_cue_table(table)["cues"]
+    np.testing.assert_allclose(changed[:, 0], [d.obs["robot0_eef_pos"][:, 2].min() for d in demos], atol=1e-4)

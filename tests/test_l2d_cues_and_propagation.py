@@ -47,12 +47,14 @@ CUBE = np.array([0.0, 0.0, 0.82])
 
 
 def _pick(name: str, *, backtrack: float = 0.0, regrasp: bool = False, relift: bool = False, stop: int = 0,
-          speed: float = 1.0, hover: float = 0.1, shake: float = 0.0, rng=None, label=None) -> Demo:
-    """A hand that reaches a cube from 0.3 m away, closes, and lifts it 0.1 m, with the faults asked for."""
+          idle: int = 0, speed: float = 1.0, hover: float = 0.1, shake: float = 0.0, rng=None, label=None) -> Demo:
+    """A hand that reaches a cube from 0.3 m away, closes, and lifts it 0.1 m, with the faults asked for: `stop`
+    frames held on the cube once closed, `idle` frames held half-way there."""
     rng = rng or np.random.default_rng(0)
     start = CUBE + np.array([-0.3, 0.0, hover])
     reach_steps = max(int(40 / speed), 4)
     reach = [start + (CUBE - start) * s for s in np.linspace(0, 1, reach_steps)]
+    reach = reach[: reach_steps // 2] + [reach[reach_steps // 2]] * idle + reach[reach_steps // 2:]
     if backtrack:  # back off along the way and come again
         back = [reach[-1] + (start - CUBE) * backtrack * s for s in np.linspace(0, 1, 10)]
         reach += back + back[::-1]
@@ -80,6 +82,18 @@ def _pick(name: str, *, backtrack: float = 0.0, regrasp: bool = False, relift: b
 
 def _cue(demo: Demo, name: str) -> float:
     return float(task_cues(demo)[CUES.index(name)])
+
+
+def test_stalls_count_a_pause_mid_task_however_the_hand_trembles_and_not_the_hold_at_a_grasp():
+    """A hand that pauses on its way for 30 frames (1.5 s) stalls, trembling or not; the speed-based stop cue
+    misses the trembling one, whose hand never slows below 1 cm/s. Holding on the cube after closing, every
+    person's habit, and a slow but steady reach are no stall."""
+    clean, paused = _pick("clean"), _pick("p", idle=30)
+    trembling = _pick("t", idle=30, shake=0.002)
+    assert _cue(clean, "stalls") == _cue(_pick("s", stop=30), "stalls") == _cue(_pick("v", speed=0.2), "stalls") == 0
+    assert -45 <= _cue(paused, "stalls") <= -30 and _cue(paused, "long_stops") < 0
+    assert _cue(trembling, "stalls") <= -24 and _cue(trembling, "long_stops") == 0
+    assert _cue(_pick("ts", stop=30, shake=0.002), "stalls") == 0
 
 
 def test_each_fault_lowers_its_own_cue():
@@ -188,7 +202,7 @@ def test_cue_weights_that_chance_explains_as_well_are_not_used():
     cues = np.array([task_cues(d) for d in known])
     followed = CueWeights.fit(cues, levels)
     assert followed.usable(0.05) and followed.p_value <= 0.02
-    noise = rng.normal(size=cues.shape)  # cues that no label follows
+    noise = np.random.default_rng(1).normal(size=cues.shape)  # cues that no label follows (p 0.25 with 10 cues)
     chance = CueWeights.fit(noise, levels)
     assert chance.weights.any() and not chance.usable(0.05) and chance.usable(1.0)
 

@@ -31,7 +31,7 @@ from worker.motion import CONTROL_RATE_HZ, sparc, speed_profile
 CUES = CUE_NAMES  # in this order; new cues only ever join at the end
 # The cues that count task events (a grasp after the first; a lift or a lowering of the object): a clean demo
 # makes the same count whatever its style (evidence.events_as_measured).
-EVENT_CUES = ("regrasps", "height_swings", "relifts")
+EVENT_CUES = ("regrasps", "height_swings", "relifts", "stalls")
 # The cues of models saved before `relifts` existed, in their order (CUES only ever grows at its end).
 FIRST_CUES = CUES[:8]
 EEF_KEY = "robot0_eef_pos"
@@ -45,6 +45,9 @@ SWING = 0.01  # m: an object height swing smaller than this is noise, not a lift
 RELIFT_BAND = 0.05
 STOP_SPEED = 0.01  # m/s: slower than this the hand has stopped
 LONG_STOP = 12  # frames (0.6 s at 20 Hz): a stop this long is a pause in the task, not a settle
+# m: a hand that ends LONG_STOP frames within this of where it began has made no progress, however it trembled
+# meanwhile (a trembling hand holding still on the zoo moves at 2.5-7 cm/s, never below STOP_SPEED)
+STALL_DISTANCE = 0.01
 WEIGHT_PENALTY = 1.0  # L2 on the cue weights (per cue), against fitting the labelled people's accidents
 # Label shufflings behind a fit's p-value; the smallest p-value is 1 / (PERMUTATIONS + 1) = 0.01.
 PERMUTATIONS = 99
@@ -83,6 +86,29 @@ def _stop_frames(speed: np.ndarray) -> int:
     for still in speed < STOP_SPEED:
         run = run + 1 if still else 0
         total += (run == LONG_STOP) * LONG_STOP + (run > LONG_STOP)
+    return total
+
+
+def _stall_frames(eef: np.ndarray, closed: np.ndarray) -> int:
+    """Frames the hand spends making no progress mid-task: in runs of LONG_STOP-frame windows that end within
+    STALL_DISTANCE of where they began, leaving out runs within LONG_STOP frames of a grasp or a release (the
+    gripper command changing) or of the demo's ends, where every person holds still for as long as their habit
+    is. What is left is hesitations and idles, a fault at any pace and with any tremor."""
+    length = len(eef)
+    if length <= LONG_STOP:
+        return 0
+    still = np.flatnonzero(np.linalg.norm(eef[LONG_STOP:] - eef[:-LONG_STOP], axis=1) < STALL_DISTANCE)
+    marks = np.zeros(length + 1, dtype=int)
+    np.add.at(marks, still, 1)
+    np.add.at(marks, still + LONG_STOP + 1, -1)
+    covered = np.concatenate([[False], np.cumsum(marks[:length]) > 0, [False]])
+    edges = np.flatnonzero(covered[1:] != covered[:-1])  # each run's first frame, then the frame after its last
+    toggles = np.flatnonzero(closed[1:] != closed[:-1]) + 1
+    total = 0
+    for start, end in zip(edges[::2], edges[1::2]):
+        near_hold = np.any((toggles >= start - LONG_STOP) & (toggles < end + LONG_STOP))
+        if start > LONG_STOP and end < length - LONG_STOP and not near_hold:
+            total += int(end - start)
     return total
 
 
@@ -145,7 +171,7 @@ def task_cues(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTROL_RATE
     regrasps = max(int(closed[0]) + int(np.sum(np.diff(closed.astype(int)) == 1)) - 1, 0)
     cues = dict.fromkeys(CUES, 0.0)
     cues.update(length=-float(demo.length), regrasps=-float(regrasps), long_stops=-float(_stop_frames(speed)),
-                sparc=sparc(speed, rate_hz) if len(speed) > 1 else 0.0)
+                sparc=sparc(speed, rate_hz) if len(speed) > 1 else 0.0, stalls=-float(_stall_frames(eef, closed)))
     obj = object_position(demo, hand_key)
     if obj is not None:
         moved = np.linalg.norm(obj - obj[0], axis=1) > MOVED

@@ -22,7 +22,7 @@ MASK_LABELS = {"better": "good", "okay": "okay", "worse": "bad", "good": "good",
 DEFAULT_OBS_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")
 # The task cues' names (cues.py computes them), here so that a config can be checked without loading scipy.
 CUE_NAMES = ("length", "regrasps", "reach_backtrack", "carry_backtrack", "height_swings", "path_ratio", "long_stops",
-             "sparc", "relifts")
+             "sparc", "relifts", "stalls")
 
 
 @dataclass
