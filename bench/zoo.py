@@ -12,10 +12,11 @@ propagation over style neighbours, to show what pooling alone buys), the other b
 every departure from the paper switched off one at a time, L2D as published, and a ceiling that reads the
 ground truth (fewest true faults first). Entries that differ only in L2D's scoring fields share one fit.
 
-A world's cue table (bench/results/zoo_cues/, in git: what scoring reads of its demos, their truth and splits)
-is written the first time a row rescores a fit's saved critic scores; from then on such rows need neither a fit
-nor the world's file, so a change to how the cues are read is judged on every world with a table in seconds
-(`--rescore-saved` scores the saved rows again under the code as it is).
+A world's cue table (bench/results/zoo_cues/, in git: what scoring reads of its demos, their truth and splits,
+and each demo's track) is written the first time a row rescores a fit's saved critic scores, and again, with the
+tracks, for a world on disk whose table has none; from then on such rows need neither a fit nor the world's
+file, so a change to how the cues are read, or, where the tracks are kept, computed, is judged on every world
+with a table in seconds (`--rescore-saved` scores the saved rows again under the code as it is).
 
 Worlds are generated once into bench/data/zoo/ (TASK_zooW_pP.hdf5 and its .operators.json; the seconds each
 took go to bench/results/zoo_generation.json); every result is appended to bench/results/zoo_results.jsonl (in

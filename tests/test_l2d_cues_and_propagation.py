@@ -87,13 +87,17 @@ def _cue(demo: Demo, name: str) -> float:
 def test_stalls_count_a_pause_mid_task_however_the_hand_trembles_and_not_the_hold_at_a_grasp():
     """A hand that pauses on its way for 30 frames (1.5 s) stalls, trembling or not; the speed-based stop cue
     misses the trembling one, whose hand never slows below 1 cm/s. Holding on the cube after closing, every
-    person's habit, and a slow but steady reach are no stall."""
+    person's habit, a slow but steady reach, and a hand held back while its commands push on are no stall."""
     clean, paused = _pick("clean"), _pick("p", idle=30)
     trembling = _pick("t", idle=30, shake=0.002)
     assert _cue(clean, "stalls") == _cue(_pick("s", stop=30), "stalls") == _cue(_pick("v", speed=0.2), "stalls") == 0
     assert -45 <= _cue(paused, "stalls") <= -30 and _cue(paused, "long_stops") < 0
     assert _cue(trembling, "stalls") <= -24 and _cue(trembling, "long_stops") == 0
     assert _cue(_pick("ts", stop=30, shake=0.002), "stalls") == 0
+    # held still while the commands push on towards the cube: blocked, not pausing
+    blocked = _pick("b", idle=30)
+    blocked.actions[20:50, :3] = blocked.actions[10, :3]
+    assert _cue(blocked, "stalls") == 0
 
 
 def test_each_fault_lowers_its_own_cue():

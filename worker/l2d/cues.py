@@ -48,6 +48,9 @@ LONG_STOP = 12  # frames (0.6 s at 20 Hz): a stop this long is a pause in the ta
 # m: a hand that ends LONG_STOP frames within this of where it began has made no progress, however it trembled
 # meanwhile (a trembling hand holding still on the zoo moves at 2.5-7 cm/s, never below STOP_SPEED)
 STALL_DISTANCE = 0.01
+# A hand that makes no progress while its commands, averaged over the while, still push at this share of the
+# demo's median command is blocked (pressing on the object, or at the edge of its reach), not pausing.
+STALL_PUSH = 0.5
 WEIGHT_PENALTY = 1.0  # L2 on the cue weights (per cue), against fitting the labelled people's accidents
 # Label shufflings behind a fit's p-value; the smallest p-value is 1 / (PERMUTATIONS + 1) = 0.01.
 PERMUTATIONS = 99
@@ -89,11 +92,12 @@ def _stop_frames(speed: np.ndarray) -> int:
     return total
 
 
-def _stall_frames(eef: np.ndarray, closed: np.ndarray) -> int:
-    """Frames the hand spends making no progress mid-task: in runs of LONG_STOP-frame windows that end within
+def _stall_frames(eef: np.ndarray, closed: np.ndarray, arm: np.ndarray) -> int:
+    """Frames the hand spends pausing mid-task: in runs of LONG_STOP-frame windows that end within
     STALL_DISTANCE of where they began, leaving out runs within LONG_STOP frames of a grasp or a release (the
     gripper command changing) or of the demo's ends, where every person holds still for as long as their habit
-    is. What is left is hesitations and idles, a fault at any pace and with any tremor."""
+    is, and runs whose mean arm command (`arm`, frames by axes) pushes on (STALL_PUSH). What is left is
+    hesitations and idles, a fault at any pace and with any tremor."""
     length = len(eef)
     if length <= LONG_STOP:
         return 0
@@ -104,10 +108,12 @@ def _stall_frames(eef: np.ndarray, closed: np.ndarray) -> int:
     covered = np.concatenate([[False], np.cumsum(marks[:length]) > 0, [False]])
     edges = np.flatnonzero(covered[1:] != covered[:-1])  # each run's first frame, then the frame after its last
     toggles = np.flatnonzero(closed[1:] != closed[:-1]) + 1
+    usual = float(np.median(np.linalg.norm(arm, axis=1))) if arm.shape[1] else 0.0
     total = 0
     for start, end in zip(edges[::2], edges[1::2]):
         near_hold = np.any((toggles >= start - LONG_STOP) & (toggles < end + LONG_STOP))
-        if start > LONG_STOP and end < length - LONG_STOP and not near_hold:
+        pushing = arm.shape[1] and np.linalg.norm(arm[start:end].mean(axis=0)) > STALL_PUSH * usual
+        if start > LONG_STOP and end < length - LONG_STOP and not near_hold and not pushing:
             total += int(end - start)
     return total
 
@@ -171,7 +177,7 @@ def task_cues(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTROL_RATE
     regrasps = max(int(closed[0]) + int(np.sum(np.diff(closed.astype(int)) == 1)) - 1, 0)
     cues = dict.fromkeys(CUES, 0.0)
     cues.update(length=-float(demo.length), regrasps=-float(regrasps), long_stops=-float(_stop_frames(speed)),
-                sparc=sparc(speed, rate_hz) if len(speed) > 1 else 0.0, stalls=-float(_stall_frames(eef, closed)))
+                sparc=sparc(speed, rate_hz) if len(speed) > 1 else 0.0, stalls=-float(_stall_frames(eef, closed, actions[:, :3] if actions.shape[1] > 3 else actions[:, :-1])))
     obj = object_position(demo, hand_key)
     if obj is not None:
         moved = np.linalg.norm(obj - obj[0], axis=1) > MOVED
