@@ -78,7 +78,7 @@ CANDIDATES = {
     "l2d + cue chance check (the default until 2026-12-24)": {"cue_significance": 0.05},
     "l2d, lifts counted at any height (height swings for relifts, the default until 2026-12-24)": {
         "ignored_cues": ["relifts", "stalls"]},
-    "l2d + mid-task stalls": {"ignored_cues": ["height_swings"]},
+    "l2d without mid-task stalls (the default until 2026-12-24)": {"ignored_cues": ["height_swings", "stalls"]},
     "l2d + encoder fine-tuning": {"train_encoder_with_critic": True},
     "l2d + tremor pairs": {"tremor_pairs": 0.5},
     "l2d + cue spread": {"cue_view": "spread"},

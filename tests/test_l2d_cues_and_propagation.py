@@ -91,8 +91,9 @@ def test_stalls_count_a_pause_mid_task_however_the_hand_trembles_and_not_the_hol
     clean, paused = _pick("clean"), _pick("p", idle=30)
     trembling = _pick("t", idle=30, shake=0.002)
     assert _cue(clean, "stalls") == _cue(_pick("s", stop=30), "stalls") == _cue(_pick("v", speed=0.2), "stalls") == 0
-    assert -45 <= _cue(paused, "stalls") <= -30 and _cue(paused, "long_stops") < 0
-    assert _cue(trembling, "stalls") <= -24 and _cue(trembling, "long_stops") == 0
+    assert -30 <= _cue(paused, "stalls") <= -15 and _cue(paused, "long_stops") < 0
+    assert _cue(trembling, "stalls") <= -15 and _cue(trembling, "long_stops") == 0
+    assert _cue(_pick("habit", idle=8), "stalls") == 0  # a brief habitual pause
     assert _cue(_pick("ts", stop=30, shake=0.002), "stalls") == 0
     # held still while the commands push on towards the cube: blocked, not pausing
     blocked = _pick("b", idle=30)

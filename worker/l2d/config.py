@@ -158,11 +158,11 @@ class L2DConfig:
     cue_significance: float = 1.0
     # Task cues (cues.CUES) the score leaves out, whatever the labels say: "height_swings", which counts lifts and
     # lowerings at any height and so also a trembling hand's slow wander while it carries the object; "relifts"
-    # counts them near the surface the object rests on. Leaving out height_swings is the default since
-    # 2026-12-24 (("relifts",) until then): on the zoo's unseen Square split 85.6% of the top K good, worst world
-    # 40%, against 83.8% and 0%, and the same on every other split (bench/zoo.py). "stalls" (mid-task pauses
-    # read by progress, not speed) is under trial.
-    ignored_cues: tuple[str, ...] = ("height_swings", "stalls")
+    # counts them near the surface the object rests on. The default since 2026-12-24 (("relifts",) until then):
+    # on the zoo's unseen Square split 85.6% of the top K good, worst world 40%, against 83.8% and 0%, the same
+    # on every other split. "stalls" (mid-task pauses read by progress, not speed) counts since that day too:
+    # unseen Square 95.0% (worst 75%) against 85.6% (40%), Lift 97.5% (90%) against 98.1% (95%) (bench/zoo.py).
+    ignored_cues: tuple[str, ...] = ("height_swings",)
     # Departure: the critic (with task cues) and label anchors count only for people like the labelled (evidence.py).
     critic_gate: bool = True
     # Departure: scores spread over style neighbours (propagation.py; 0 = each alone), labelled demos as anchors.

@@ -93,11 +93,12 @@ def _stop_frames(speed: np.ndarray) -> int:
 
 
 def _stall_frames(eef: np.ndarray, closed: np.ndarray, arm: np.ndarray) -> int:
-    """Frames the hand spends pausing mid-task: in runs of LONG_STOP-frame windows that end within
-    STALL_DISTANCE of where they began, leaving out runs within LONG_STOP frames of a grasp or a release (the
-    gripper command changing) or of the demo's ends, where every person holds still for as long as their habit
-    is, and runs whose mean arm command (`arm`, frames by axes) pushes on (STALL_PUSH). What is left is
-    hesitations and idles, a fault at any pace and with any tremor."""
+    """Frames the hand spends pausing mid-task. A pause is a run of LONG_STOP-frame windows that each end within
+    STALL_DISTANCE of where they began; it lasts the run less one window (a run covers the windows around the
+    pause, and a hand easing into and out of a brief habitual pause makes a short one). Left out: runs within
+    LONG_STOP frames of a grasp or a release (the gripper command changing) or of the demo's ends, where every
+    person holds still for as long as their habit is, and runs whose mean arm command (`arm`, frames by axes)
+    pushes on (STALL_PUSH). What is left is hesitations and idles, a fault at any pace and with any tremor."""
     length = len(eef)
     if length <= LONG_STOP:
         return 0
@@ -112,9 +113,9 @@ def _stall_frames(eef: np.ndarray, closed: np.ndarray, arm: np.ndarray) -> int:
     total = 0
     for start, end in zip(edges[::2], edges[1::2]):
         near_hold = np.any((toggles >= start - LONG_STOP) & (toggles < end + LONG_STOP))
-        pushing = arm.shape[1] and np.linalg.norm(arm[start:end].mean(axis=0)) > STALL_PUSH * usual
+        pushing = bool(arm.shape[1]) and np.linalg.norm(arm[start:end].mean(axis=0)) > STALL_PUSH * usual
         if start > LONG_STOP and end < length - LONG_STOP and not near_hold and not pushing:
-            total += int(end - start)
+            total += max(int(end - start) - LONG_STOP, 0)
     return total
 
 
@@ -176,8 +177,9 @@ def task_cues(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTROL_RATE
     closed = actions[:, -1] > 0
     regrasps = max(int(closed[0]) + int(np.sum(np.diff(closed.astype(int)) == 1)) - 1, 0)
     cues = dict.fromkeys(CUES, 0.0)
+    arm = actions[:, :3] if actions.shape[1] > 3 else actions[:, :-1]  # the translation commands
     cues.update(length=-float(demo.length), regrasps=-float(regrasps), long_stops=-float(_stop_frames(speed)),
-                sparc=sparc(speed, rate_hz) if len(speed) > 1 else 0.0, stalls=-float(_stall_frames(eef, closed, actions[:, :3] if actions.shape[1] > 3 else actions[:, :-1])))
+                sparc=sparc(speed, rate_hz) if len(speed) > 1 else 0.0, stalls=-float(_stall_frames(eef, closed, arm)))
     obj = object_position(demo, hand_key)
     if obj is not None:
         moved = np.linalg.norm(obj - obj[0], axis=1) > MOVED
