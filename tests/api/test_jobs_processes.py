@@ -34,9 +34,10 @@ from worker.demofile import DemoFile
 
 REDIS_URL = "redis://127.0.0.1:6379/0"
 FAST_BEATS = {"DISCERN_JOB_HEARTBEAT_SECONDS": "0.2"}
-# Long enough to watch it train (and to kill it half way): about 20 s on the 36-demo Lift file, most of them in
-# the critic stage (which fine-tunes the encoder, about 0.15 s a step on one thread).
-SECONDS = {**TINY, "contrastive_steps": 15, "critic_steps": 120, "num_segments": 1000}
+# Long enough to watch it train (and to kill it half way). The critic trains on the frozen encoder's embeddings
+# at well under 1 ms a step, so 120 steps lasted 0.12 s, under the 0.2 s heartbeat that publishes progress,
+# and the stream often showed no critic step at all; 2000 last about a second.
+SECONDS = {**TINY, "contrastive_steps": 15, "critic_steps": 2000, "num_segments": 1000}
 
 
 def _import_unseen_known(client: httpx.Client | object, dataset_id: int, headers: dict[str, str]) -> None:
