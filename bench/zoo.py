@@ -29,6 +29,7 @@ ROC-AUC (good against the rest) and, for L2D rows, in how many worlds it beat th
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import multiprocessing
@@ -38,6 +39,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
+
+from worker.l2d.data import CUE_NAMES
 
 HERE = Path(__file__).parent
 DATA = HERE / "data" / "zoo"
@@ -270,16 +273,15 @@ TRACK_RESOLUTION = np.array([1e-6] * 6 + [1e-5] * 4)
 def demo_tracks(demos: list) -> tuple[np.ndarray, np.ndarray]:
     """(frames of every demo, TRACK_COLUMNS) as integers of TRACK_RESOLUTION, each demo's frames differenced
     from its first (small numbers compress), and each demo's length."""
-    from worker.l2d.cues import EEF_KEY, object_position
+    from worker.l2d.cues import arm_commands, hand_positions, object_position
 
     blocks = []
     for demo in demos:
-        eef = np.asarray(demo.obs[EEF_KEY], dtype=float).reshape(demo.length, -1)[:, :3]
         obj = object_position(demo)
         if obj is None:
             raise ValueError(f"{demo.name}: a zoo demo's track needs its object's position, and it has none")
         actions = np.asarray(demo.actions, dtype=float).reshape(demo.length, -1)
-        block = np.column_stack([eef, obj, actions[:, :3], actions[:, -1]])
+        block = np.column_stack([hand_positions(demo), obj, arm_commands(actions), actions[:, -1]])
         steps = np.rint(block / TRACK_RESOLUTION).astype(np.int64)
         blocks.append(np.vstack([steps[:1], np.diff(steps, axis=0)]))
     return np.vstack(blocks).astype(np.int32), np.array([d.length for d in demos])
@@ -333,7 +335,15 @@ def has_tracks(path: Path) -> bool:
 
 def read_cue_table(path: Path) -> dict[str, np.ndarray]:
     """A cue table; where it keeps its demos' tracks, their cues and signatures as the code computes them now,
-    else as they were saved, refused if those were made with other cues than scoring reads now."""
+    else as they were saved, refused if those were made with other cues than scoring reads now. Read once a
+    process while the file is unchanged: computing a Square world's cues from its tracks takes most of a
+    second, and a run scores each world's table for several fits and rows."""
+    stat = Path(path).stat()
+    return dict(_read_cue_table(str(path), stat.st_mtime_ns, stat.st_size))
+
+
+@functools.lru_cache(maxsize=4)
+def _read_cue_table(path: str, mtime_ns: int, size: int) -> dict[str, np.ndarray]:
     from worker.l2d.config import L2DConfig
     from worker.l2d.cues import CUES
     from worker.l2d.evidence import DemoCues
@@ -436,8 +446,7 @@ ADDED_SINCE = {"task_cues": False, "critic_gate": False, "propagation": 0.0, "an
 
 
 # The task cues of rows saved before each row named the cues it was scored with (`cues`).
-CUES_BEFORE_STALLS = ("length", "regrasps", "reach_backtrack", "carry_backtrack", "height_swings", "path_ratio",
-                      "long_stops", "sparc", "relifts")
+CUES_BEFORE_STALLS = CUE_NAMES[:CUE_NAMES.index("stalls")]
 
 
 # How the task cues are read, at the values a row without task cues is keyed on (they change nothing there).
@@ -476,8 +485,6 @@ def _saved_rows() -> list[dict]:
 
 def _row_config(row: dict) -> dict:
     """The config a saved row is keyed on now (load_results)."""
-    from worker.l2d.data import CUE_NAMES
-
     config = entry_config(row["method"], {**ADDED_SINCE, **row["config"]})
     if config.get("task_cues"):  # a cue added since the row was scored was not read: as if left out
         unread = [c for c in CUE_NAMES if c not in row.get("cues", CUES_BEFORE_STALLS)]
@@ -587,7 +594,6 @@ def markdown(task: str, worlds: list[int], per_operator: int, splits: list[str],
 
 
 def main() -> None:
-    from worker.l2d.data import CUE_NAMES
     from worker.methods import METHODS
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -715,7 +721,7 @@ def main() -> None:
                         with RESULTS.open("a") as out:
                             out.write(json.dumps(row) + "\n")
                         log(f"world {w} {split} {name}: {result['top_k']['good']} of {result['k']} good (rescored)")
-    compact_results()
+        compact_results()  # rows scored again replace their older selves
     saved = load_results()
     rows: dict[str, dict] = {}
     for name in chosen:

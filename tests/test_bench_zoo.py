@@ -164,5 +164,6 @@ def test_a_table_that_keeps_its_demos_tracks_reads_their_cues_as_the_code_comput
     # a new reading of the demos: every cue the hand's lowest point
     monkeypatch.setattr(evidence, "task_cues", lambda demo, hand: np.full(len(expected.cues[0]),
                                                                          float(demo.obs[hand][:, 2].min())))
+    zoo._read_cue_table.cache_clear()  # read once a process while the file is unchanged; the code changed here
     changed = zoo.read_cue_table(table)["cues"]
     np.testing.assert_allclose(changed[:, 0], [d.obs["robot0_eef_pos"][:, 2].min() for d in demos], atol=1e-4)

@@ -145,9 +145,8 @@ def object_position(demo: Demo, hand_key: str = EEF_KEY) -> np.ndarray | None:
     offsets = [o for o in POSITION_OFFSETS if values.shape[1] >= o + 3]
     if len(offsets) < 2:
         return values[:, :3] if offsets else None
-    hand = demo.obs.get(hand_key)
-    if hand is not None:
-        eef = np.asarray(hand, dtype=float).reshape(demo.length, -1)[:, :3]
+    if hand_key in demo.obs:
+        eef = hand_positions(demo, hand_key)
         misfit = {a: float(np.mean(np.abs(np.linalg.norm(values[:, b:b + 3], axis=1)
                                             - np.linalg.norm(values[:, a:a + 3] - eef, axis=1))))
                   for a in offsets for b in offsets if a != b}
@@ -161,6 +160,17 @@ def object_position(demo: Demo, hand_key: str = EEF_KEY) -> np.ndarray | None:
     return values[:, start:start + 3]
 
 
+def hand_positions(demo: Demo, hand_key: str = EEF_KEY) -> np.ndarray:
+    """(frames, 3) the hand's position: the first three columns of `hand_key`."""
+    return np.asarray(demo.obs[hand_key], dtype=float).reshape(demo.length, -1)[:, :3]
+
+
+def arm_commands(actions: np.ndarray) -> np.ndarray:
+    """(frames, <= 3) the translation commands of (frames, dims) actions: the first three of robosuite's OSC
+    actions, or every column but the gripper's last where there are fewer."""
+    return actions[:, :3] if actions.shape[1] > 3 else actions[:, :-1]
+
+
 def position_key(obs_keys: Sequence[str]) -> str:
     """The obs key the cues read as the hand's position: robomimic's end effector, else the first key given."""
     return EEF_KEY if EEF_KEY in obs_keys or not obs_keys else obs_keys[0]
@@ -171,15 +181,15 @@ def task_cues(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTROL_RATE
     three columns). Cues that need the object are 0 without it."""
     if hand_key not in demo.obs:
         raise ValueError(f"{demo.name}: task cues need obs/{hand_key}, which it lacks")
-    eef = np.asarray(demo.obs[hand_key], dtype=float).reshape(demo.length, -1)[:, :3]
+    eef = hand_positions(demo, hand_key)
     actions = np.asarray(demo.actions, dtype=float).reshape(demo.length, -1)
     speed = speed_profile(eef, rate_hz)
     closed = actions[:, -1] > 0
     regrasps = max(int(closed[0]) + int(np.sum(np.diff(closed.astype(int)) == 1)) - 1, 0)
     cues = dict.fromkeys(CUES, 0.0)
-    arm = actions[:, :3] if actions.shape[1] > 3 else actions[:, :-1]  # the translation commands
     cues.update(length=-float(demo.length), regrasps=-float(regrasps), long_stops=-float(_stop_frames(speed)),
-                sparc=sparc(speed, rate_hz) if len(speed) > 1 else 0.0, stalls=-float(_stall_frames(eef, closed, arm)))
+                sparc=sparc(speed, rate_hz) if len(speed) > 1 else 0.0,
+                stalls=-float(_stall_frames(eef, closed, arm_commands(actions))))
     obj = object_position(demo, hand_key)
     if obj is not None:
         moved = np.linalg.norm(obj - obj[0], axis=1) > MOVED

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from worker.l2d.cues import EEF_KEY, MOVED, object_position
+from worker.l2d.cues import EEF_KEY, MOVED, arm_commands, hand_positions, object_position
 from worker.l2d.data import Demo
 from worker.motion import CONTROL_RATE_HZ, speed_profile
 
@@ -43,9 +43,9 @@ def style_signature(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTRO
     """(SIGNATURE_SIZE,) numbers describing how the demo's operator moves, with `hand_key` as the hand's
     position; 0 where a number cannot be had."""
     length = demo.length
-    eef = np.asarray(demo.obs[hand_key], dtype=float).reshape(length, -1)[:, :3]
+    eef = hand_positions(demo, hand_key)
     actions = np.asarray(demo.actions, dtype=float).reshape(length, -1)
-    arm = actions[:, :3] if actions.shape[1] > 3 else actions[:, :-1]
+    arm = arm_commands(actions)
     speed = speed_profile(eef, rate_hz) if length > 1 else np.zeros(1)
     moving = speed > MOVING_SPEED
     accel = np.diff(eef, n=2, axis=0) if length > 2 else np.zeros((1, 3))
