@@ -102,6 +102,17 @@ def test_same_seed_gives_the_same_policy_and_another_seed_another(demos, trained
     assert not all(torch.equal(v, other.network.state_dict()[k]) for k, v in trained.network.state_dict().items())
 
 
+def test_a_selection_trains_the_same_policy_in_whatever_order_it_is_listed(tiny_file):
+    # a ranking lists its top K best first, an export in the file's order: the same demos, the same policy
+    config = TINY.replace(epochs=1, steps_per_epoch=5)
+    ranked = train_from_file(tiny_file, demos=["demo_3", "demo_0", "demo_2"], config=config)
+    in_order = train_from_file(tiny_file, demos=["demo_0", "demo_2", "demo_3", "demo_0"], config=config)
+    for key, value in in_order.network.state_dict().items():
+        assert torch.equal(value, ranked.network.state_dict()[key]), key
+    with pytest.raises(ValueError, match="badly named demo group 'first'"):
+        train_from_file(tiny_file, demos=["first"], config=config)
+
+
 def _actions(policy, demo, seed=0):
     """The policy's actions along a demo's observations, the LSTM state carried (past an rnn_horizon reset)."""
     torch.manual_seed(seed)

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from worker.demofile import demo_sort_key
 from worker.l2d.data import Demo, ProgressFn, load_demos
 from worker.l2d.features import Normalizer
 from worker.policy.config import BCRNNConfig
@@ -218,9 +219,14 @@ def train_policy(demos: Sequence[Demo], config: BCRNNConfig | None = None, *,
 
 def load_training_demos(path: str | os.PathLike, *, filter_key: str | None = None,
                         demos: Sequence[str] | None = None, obs_keys: Sequence[str]) -> list[Demo]:
-    """The demos of a filter key, or of a list of names, or all; ValueError (DemoFileError) naming the problem."""
-    if demos is not None and not list(demos):
-        raise ValueError("the list of demos to train on is empty")
+    """The demos of a filter key, or of a list of names, or all; ValueError (DemoFileError) naming the problem.
+
+    A list is read in the file's (numeric) order, whatever order it came in: a policy depends on which demos it
+    trains on, not on how a ranking happened to order them (the same set and seed give the same policy)."""
+    if demos is not None:
+        if not list(demos):
+            raise ValueError("the list of demos to train on is empty")
+        demos = sorted(dict.fromkeys(demos), key=demo_sort_key)
     return load_demos(path, filter_key=filter_key, demos=demos, obs_keys=obs_keys)
 
 
