@@ -8,7 +8,8 @@ candidates are the `unseen_unknown` demos (operators `_2`), K is how many of the
 trains only on the chosen demos:
 
 - **all**: every candidate;
-- **L2D top-K**: L2D fitted on the labels of `unseen_known` (operators `_1`), one model and a small budget;
+- **L2D top-K**: the default L2D (what `discern rank` fits; --l2d-config changes fields) on the labels of
+  `unseen_known` (operators `_1`);
 - **SPARC top-K**: the best label-free rival (README's zoo table), no labels;
 - **random K**: a seeded draw, the paper's "naive";
 - **oracle**: the good candidates themselves.
@@ -41,8 +42,6 @@ NAMES = {"all": "all candidates", "l2d": "L2D top-K", "sparc": "SPARC top-K (lab
 # L2D paper, table 2 (Square MH, unseen operators, top 50 of 150; BC-RNN success): naive 0.20, contrastive 0.36,
 # preference 0.38, ELICIT 0.38, L2D 0.44, oracle 0.46. No row for all demos or a label-free rival.
 PAPER = {"all": None, "l2d": 0.44, "sparc": None, "random": 0.20, "oracle": 0.46}
-# L2D with one model and the quickstart's contrastive budget (server/cli.py QUICK_RANK): about a minute a fit here
-L2D_BUDGET = {"ensemble_size": 1, "contrastive_steps": 200, "device": "cpu"}
 
 
 def say(message: str) -> None:
@@ -63,7 +62,7 @@ def ensure_file(data_dir: Path, task: str, per_operator: int, seed: int, workers
     return path, time.monotonic() - started
 
 
-def selections(path: Path, seed: int, l2d_budget: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, float], int,
+def selections(path: Path, seed: int, l2d_fields: dict[str, Any]) -> tuple[dict[str, list[str]], dict[str, float], int,
                                                                            set[str]]:
     """The demos each selection trains on, the seconds each ranking took, K, and the good candidates."""
     from worker.baselines.smoothness import file_control_rate
@@ -83,7 +82,7 @@ def selections(path: Path, seed: int, l2d_budget: dict[str, Any]) -> tuple[dict[
     seconds: dict[str, float] = {}
 
     started = time.monotonic()
-    config = L2DConfig.from_json({**L2D_BUDGET, **l2d_budget, "seed": seed})
+    config = L2DConfig.from_json({**l2d_fields, "seed": seed})
     l2d = make_method("l2d", config)
     l2d.fit(load_demos(path, filter_key="unseen_known", obs_keys=config.obs_keys, labels=truth))
     ranking = Ranking.from_scores("l2d", l2d.score(load_demos(path, filter_key="unseen_unknown",
@@ -159,7 +158,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20, help="rollouts per check")
     parser.add_argument("--set", dest="sets", action="append", default=[], help="FIELD=JSON for BCRNNConfig")
     parser.add_argument("--workers", type=int, default=2, help="rollout and generation processes")
-    parser.add_argument("--l2d-config", type=json.loads, default={}, help="L2DConfig fields over the bench's budget")
+    parser.add_argument("--l2d-config", type=json.loads, default={}, help="L2DConfig fields over the default")
     parser.add_argument("--data-dir", type=Path, default=Path("/tmp/discern-policy-bench"))
     parser.add_argument("--keep-other-tasks", action="store_true",
                         help="keep the rows of tasks this run does not measure from --results (one table, runs with "

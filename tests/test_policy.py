@@ -192,12 +192,19 @@ def test_rollouts_in_two_processes_end_at_the_horizon_and_match_those_run_here(t
     directory = trained.save(tmp_path / "policy")
     env_args = read_env_args(tiny_file)
     seen = []
-    two = evaluate_policy(directory, env_args, episodes=4, seed=5, horizon=6, workers=2,
+    two = evaluate_policy(directory, env_args, episodes=4, seed=5, horizon=6, workers=2, record=4,
                           progress=lambda fraction, message: seen.append(fraction))
-    here = evaluate_policy(directory, env_args, episodes=4, seed=5, horizon=6, workers=0)  # no process
+    here = evaluate_policy(directory, env_args, episodes=4, seed=5, horizon=6, workers=0, record=4)  # no process
+    again = evaluate_policy(directory, env_args, episodes=4, seed=5, horizon=6, workers=0, record=4)
     assert [e.length for e in two.episodes] == [6] * 4  # random-motion demos teach no lift: no early success
     assert all(isinstance(e.success, bool) for e in two.episodes) and two.success_rate == 0.0
-    assert two.episodes == here.episodes
+    # the same scene and the same steps, state for state: whichever process ran an episode, and run after run
+    # (robosuite draws Lift's cube size when it builds the env, which rollouts seed)
+    for ran in (here, again):
+        assert [(e.index, e.seed, e.success, e.length) for e in ran.episodes] == [
+            (e.index, e.seed, e.success, e.length) for e in two.episodes]
+        for mine, theirs in zip(ran.episodes, two.episodes):
+            np.testing.assert_array_equal(mine.states, theirs.states)
     assert len({e.seed for e in two.episodes}) == 4
     assert seen[-1] == 1.0 and two.interval == wilson_interval(0, 4)
     assert two.to_json()["mean_length"] == 6.0

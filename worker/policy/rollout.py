@@ -1,8 +1,10 @@
 """Rollouts of a saved policy in robosuite, from a file's own `env_args`, in spawned worker processes.
 
 Episode i starts from seed `episode_seed(seed, i)`: robosuite 1.5.1 draws object placements from the global
-`np.random`, so it and torch's generator (the policy's mixture draws) are seeded at every reset, and an episode's
-outcome is the same whichever process runs it and whatever ran there before. Success is the env's own
+`np.random`, so it and torch's generator (the policy's mixture draws) are seeded at every reset. What it draws
+when the environment is built (Lift's cube size, kept across resets without `hard_reset`, as robomimic's files
+have it) is seeded by the evaluation's seed, so every worker builds the same scene, and an episode's outcome is
+the same whichever process runs it, whatever ran there before, and from one evaluation to the next. Success is the env's own
 `_check_success()`; an episode ends at its first success (robomimic's `terminate_on_success`) or at the horizon.
 """
 
@@ -114,15 +116,17 @@ _policy: Any = None
 _env: Any = None
 
 
-def _start_worker(policy_dir: str, env_args: dict[str, Any], device: str) -> None:
+def _start_worker(policy_dir: str, env_args: dict[str, Any], device: str, seed: int) -> None:
     global _policy, _env
     import torch
 
     from worker.policy.trainer import BCRNNPolicy
     from worker.sim.env import make_env_from_args
+    from worker.sim.episode import seed_everything
 
     torch.set_num_threads(1)  # one process a core
     _policy = BCRNNPolicy.load(policy_dir, device=device)
+    seed_everything(seed)  # robosuite draws parts of the scene (Lift's cube size) when it builds the env
     _env = make_env_from_args(env_args)
     if _env.action_dim != _policy.action_dim:
         raise ValueError(f"the environment takes {_env.action_dim} action values; the policy gives "
@@ -162,15 +166,15 @@ def _report(progress: ProgressFn | None, results: list[EpisodeResult], episodes:
         progress(len(results) / episodes, f"rollout {len(results)}/{episodes}: {won} succeeded")
 
 
-def _in_this_process(policy_dir: str, env_args: dict[str, Any], device: str, seeds: list[int], horizon: int,
-                     record: int, progress: ProgressFn | None) -> list[EpisodeResult]:
+def _in_this_process(policy_dir: str, env_args: dict[str, Any], device: str, build_seed: int, seeds: list[int],
+                     horizon: int, record: int, progress: ProgressFn | None) -> list[EpisodeResult]:
     """The episodes one after another here, with the worker's env and policy, torch's threads restored after."""
     global _policy, _env
     import torch
 
     threads = torch.get_num_threads()
     try:
-        _start_worker(policy_dir, env_args, device)
+        _start_worker(policy_dir, env_args, device, build_seed)
         results: list[EpisodeResult] = []
         for i, seed in enumerate(seeds):
             results.append(_run_episode(i, seed, horizon, i < record))
@@ -208,13 +212,15 @@ def evaluate_policy(policy_dir: str | os.PathLike, env_args: Mapping[str, Any], 
                          f"(they give {', '.join(OBS_KEYS)})")
     started = time.monotonic()
     seeds = [episode_seed(seed, i) for i in range(episodes)]
+    build_seed = int(np.random.SeedSequence([seed, 0x5CE4E]).generate_state(1, dtype=np.uint32)[0])
     if workers == 0:
-        results = _in_this_process(str(Path(policy_dir)), dict(env_args), device, seeds, steps, record, progress)
+        results = _in_this_process(str(Path(policy_dir)), dict(env_args), device, build_seed, seeds, steps, record,
+                                   progress)
         return RolloutReport(results, steps, time.monotonic() - started)
     results = []
     context = multiprocessing.get_context("spawn")  # torch and MuJoCo are not fork-safe
     with ProcessPoolExecutor(max_workers=min(workers, episodes), mp_context=context, initializer=_start_worker,
-                             initargs=(str(Path(policy_dir)), dict(env_args), device)) as pool:
+                             initargs=(str(Path(policy_dir)), dict(env_args), device, build_seed)) as pool:
         waiting = {pool.submit(_run_episode, i, s, steps, i < record) for i, s in enumerate(seeds)}
         try:
             while waiting:
