@@ -37,6 +37,7 @@ HERE = Path(__file__).parent
 RESULTS = HERE / "results" / "policy.json"
 TABLE = HERE / "results" / "policy.md"
 SELECTIONS = ("all", "l2d", "sparc", "random", "oracle")
+TASKS = ("lift", "can", "square")  # the order of the table's columns, whichever run measured a task last
 NAMES = {"all": "all candidates", "l2d": "L2D top-K", "sparc": "SPARC top-K (label-free)", "random": "random K",
          "oracle": "oracle (the good ones)"}
 # L2D paper, table 2 (Square MH, unseen operators, top 50 of 150; BC-RNN success): naive 0.20, contrastive 0.36,
@@ -103,7 +104,7 @@ def pct(value: float) -> str:
 
 def markdown(rows: list[dict[str, Any]], commands: dict[str, str]) -> str:
     """The table of every task's rows; each task's budget is read off its rows, its command from `commands`."""
-    tasks = list(dict.fromkeys(r["task"] for r in rows))
+    tasks = sorted({r["task"] for r in rows}, key=lambda t: (TASKS.index(t) if t in TASKS else len(TASKS), t))
     lines = [
         "# Policy success by selection (bench/policy.py)",
         "",
@@ -151,7 +152,7 @@ def markdown(rows: list[dict[str, Any]], commands: dict[str, str]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--tasks", nargs="+", default=["lift", "can"], choices=["lift", "can", "square"])
+    parser.add_argument("--tasks", nargs="+", default=["lift", "can"], choices=list(TASKS))
     parser.add_argument("--per-operator", type=int, default=4, help="demos per operator in each generated file")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="file, L2D, draw, training and rollouts")
     parser.add_argument("--epochs", type=int, default=20, help="BC-RNN epochs of 100 steps (robomimic: 2000)")

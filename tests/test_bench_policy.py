@@ -35,3 +35,10 @@ def test_each_task_has_its_own_command_and_budget_in_one_table() -> None:
     assert any(line.startswith("- can: `python bench/policy.py --tasks can`") and "20 rollouts" in line
                for line in lines)
     assert "| all candidates | 50 % (2/4 [10 %, 90 %]) | 2/6 | 25 % (5/20 [10 %, 90 %]) | 3/9 | — |" in lines
+
+
+def test_tasks_keep_their_columns_whichever_run_measured_them_last() -> None:
+    # a run of --tasks lift --keep-other-tasks puts the kept can rows first in the results
+    rows = [_row("all", 0, 5, 3, 9, task="can", episodes=20), _row("all", 0, 2, 2, 6)]
+    header = next(line for line in markdown(rows, {}).splitlines() if line.startswith("| selection"))
+    assert header == "| selection | lift: success | lift: good/chosen | can: success | can: good/chosen | paper (Square) |"
