@@ -4,8 +4,9 @@ Episode i starts from seed `episode_seed(seed, i)`: robosuite 1.5.1 draws object
 `np.random`, so it and torch's generator (the policy's mixture draws) are seeded at every reset. What it draws
 when the environment is built (Lift's cube size, kept across resets without `hard_reset`, as robomimic's files
 have it) is seeded by the evaluation's seed, so every worker builds the same scene, and an episode's outcome is
-the same whichever process runs it, whatever ran there before, and from one evaluation to the next. Success is the env's own
-`_check_success()`; an episode ends at its first success (robomimic's `terminate_on_success`) or at the horizon.
+the same whichever process runs it, whatever ran there before, and from one evaluation to the next. Success is
+the env's own `_check_success()`; an episode ends at its first success (robomimic's `terminate_on_success`) or at
+the horizon.
 """
 
 from __future__ import annotations
@@ -212,6 +213,7 @@ def evaluate_policy(policy_dir: str | os.PathLike, env_args: Mapping[str, Any], 
                          f"(they give {', '.join(OBS_KEYS)})")
     started = time.monotonic()
     seeds = [episode_seed(seed, i) for i in range(episodes)]
+    # the scene's own draw, apart from every episode's ([seed, index] with index < episodes)
     build_seed = int(np.random.SeedSequence([seed, 0x5CE4E]).generate_state(1, dtype=np.uint32)[0])
     if workers == 0:
         results = _in_this_process(str(Path(policy_dir)), dict(env_args), device, build_seed, seeds, steps, record,
