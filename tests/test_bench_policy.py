@@ -41,4 +41,5 @@ def test_tasks_keep_their_columns_whichever_run_measured_them_last() -> None:
     # a run of --tasks lift --keep-other-tasks puts the kept can rows first in the results
     rows = [_row("all", 0, 5, 3, 9, task="can", episodes=20), _row("all", 0, 2, 2, 6)]
     header = next(line for line in markdown(rows, {}).splitlines() if line.startswith("| selection"))
-    assert header == "| selection | lift: success | lift: good/chosen | can: success | can: good/chosen | paper (Square) |"
+    assert header == ("| selection | lift: success | lift: good/chosen | can: success | can: good/chosen "
+                      "| paper (Square) |")

@@ -16,7 +16,7 @@ import pytest
 
 from worker.demofile import DemoFile
 from worker.sim.env import make_env
-from worker.sim.episode import run_episode, seed_everything
+from worker.sim.episode import run_episode
 from worker.sim.generate import generate, sidecar_path
 from worker.sim.operators import OPERATORS, QUALITIES
 from worker.sim.tasks import TASKS
@@ -96,8 +96,7 @@ def test_the_people_the_fixed_six_lack_all_occur_in_the_bench_worlds():
 @pytest.mark.slow
 def test_every_profile_and_path_finishes_lift_and_notes_its_faults():
     """Each way of moving can do the task, and an operator making every fault has each one on record."""
-    seed_everything(0)
-    env = make_env("Lift")
+    env = make_env("Lift", seed=0)
     expert = draw_world(0)[0]
     every_fault = dict(hesitate_prob=1.0, hesitate_steps=(3, 5), overshoot_prob=1.0, overshoot=0.03,
                        recenter_prob=1.0, detour_prob=1.0, detour=0.03, idle_prob=1.0, idle_steps=(5, 8),

@@ -123,12 +123,10 @@ def _start_worker(policy_dir: str, env_args: dict[str, Any], device: str, seed: 
 
     from worker.policy.trainer import BCRNNPolicy
     from worker.sim.env import make_env_from_args
-    from worker.sim.episode import seed_everything
 
     torch.set_num_threads(1)  # one process a core
     _policy = BCRNNPolicy.load(policy_dir, device=device)
-    seed_everything(seed)  # robosuite draws parts of the scene (Lift's cube size) when it builds the env
-    _env = make_env_from_args(env_args)
+    _env = make_env_from_args(env_args, seed=seed)  # every worker builds the same scene
     if _env.action_dim != _policy.action_dim:
         raise ValueError(f"the environment takes {_env.action_dim} action values; the policy gives "
                          f"{_policy.action_dim}")
@@ -137,8 +135,7 @@ def _start_worker(policy_dir: str, env_args: dict[str, Any], device: str, seed: 
 def _run_episode(index: int, seed: int, horizon: int, record: bool = False) -> EpisodeResult:
     import torch
 
-    from worker.sim.env import flat_state, observation
-    from worker.sim.episode import seed_everything
+    from worker.sim.env import flat_state, observation, seed_everything
 
     seed_everything(seed)
     torch.manual_seed(seed)

@@ -110,9 +110,22 @@ def env_args_for(env_name: str) -> dict[str, Any]:
     return {"env_name": env_name, "type": ROBOSUITE_ENV_TYPE, "env_version": version, "env_kwargs": kwargs}
 
 
-def make_env(env_name: str, env_kwargs: Mapping[str, Any] | None = None, **overrides: Any) -> Any:
-    """A robosuite environment from a file's `env_args` pieces (or Discern's defaults)."""
+def seed_everything(seed: int) -> np.random.Generator:
+    """robosuite 1.5.1 draws object placement and start noise from the global `np.random`; seed it too."""
+    np.random.seed(seed % 2**32)
+    return np.random.default_rng(seed)
+
+
+def make_env(env_name: str, env_kwargs: Mapping[str, Any] | None = None, *, seed: int | None = None,
+             **overrides: Any) -> Any:
+    """A robosuite environment from a file's `env_args` pieces (or Discern's defaults).
+
+    robosuite draws parts of the scene when it builds the environment (Lift's cube size) and keeps them across
+    resets without `hard_reset`, as robomimic's files have it; with `seed` they are drawn the same every time.
+    """
     robosuite = _quiet_robosuite()
+    if seed is not None:
+        seed_everything(seed)
     kwargs = dict(default_env_kwargs() if env_kwargs is None else env_kwargs)
     kwargs.pop("env_version", None)
     kwargs.pop("env_name", None)
@@ -178,13 +191,14 @@ def check_env_kwargs(kwargs: Mapping[str, Any]) -> None:
                 raise UnsafeEnvArgs(f"env_kwargs: {key} must be whole numbers of pixels up to {MAX_CAMERA_SIDE}")
 
 
-def make_env_from_args(env_args: Mapping[str, Any], **overrides: Any) -> Any:
-    """A robosuite environment from a file's parsed `env_args` attribute, its env_kwargs checked first."""
+def make_env_from_args(env_args: Mapping[str, Any], *, seed: int | None = None, **overrides: Any) -> Any:
+    """A robosuite environment from a file's parsed `env_args` attribute, its env_kwargs checked first; `seed`
+    as for make_env."""
     if env_args.get("type", ROBOSUITE_ENV_TYPE) != ROBOSUITE_ENV_TYPE:
         raise ValueError(f"env_args type {env_args.get('type')!r} is not a robosuite environment")
     kwargs = env_args.get("env_kwargs") or {}
     check_env_kwargs(kwargs)
-    return make_env(env_args["env_name"], kwargs, **overrides)
+    return make_env(env_args["env_name"], kwargs, seed=seed, **overrides)
 
 
 def observation(env: Any, raw: Mapping[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:

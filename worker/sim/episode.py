@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from worker.sim.demonstrator import Demonstrator
-from worker.sim.env import OBS_KEYS, flat_state, observation
+from worker.sim.env import OBS_KEYS, flat_state, observation, seed_everything
 from worker.sim.operators import OperatorStyle
 from worker.sim.tasks import Task
 
@@ -33,12 +33,6 @@ class Episode:
     @property
     def length(self) -> int:
         return len(self.actions)
-
-
-def seed_everything(seed: int) -> np.random.Generator:
-    """robosuite 1.5.1 draws object placement and start noise from the global `np.random`; seed it too."""
-    np.random.seed(seed % 2**32)
-    return np.random.default_rng(seed)
 
 
 def run_episode(env, task: Task, operator: OperatorStyle, seed: int) -> Episode:

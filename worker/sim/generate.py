@@ -21,7 +21,7 @@ import numpy as np
 
 from worker.demofile import DemoWriter
 from worker.sim.env import env_args_for, make_env
-from worker.sim.episode import Episode, run_episode, seed_everything
+from worker.sim.episode import Episode, run_episode
 from worker.sim.operators import OPERATORS, QUALITIES, OperatorStyle
 from worker.sim.tasks import TASKS, Task
 
@@ -75,8 +75,7 @@ def _start_worker(task: Task, seed: int, operators: Sequence[OperatorStyle]) -> 
     global _env, _task, _operators
     _task = task
     _operators = {op.name: op for op in operators}
-    seed_everything(seed)
-    _env = make_env(_task.env_name)
+    _env = make_env(_task.env_name, seed=seed)
 
 
 def _attempt(operator_name: str, episode_seed_: int) -> Episode | None:
