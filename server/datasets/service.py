@@ -16,7 +16,7 @@ from sqlalchemy.orm import Session, selectinload
 from server.auth.service import Principal
 from server.blobstore import BlobStore
 from server.datasets.upload import StagedUpload
-from server.db import after_commit, after_rollback
+from server.db import after_commit, after_rollback, analyze_after_commit
 from server.errors import Conflict, NotFound, Unprocessable
 from server.models import Dataset, FilterKey, FilterKeyDemo, IndexedDemo, Label
 from worker.demofile import DemoFile, DemoFileError, DemoInfo, FileLimits, demo_sort_key, validate
@@ -134,6 +134,7 @@ def add_dataset(session: Session, blobs: BlobStore, staged: StagedUpload, princi
             ]
             if members:
                 session.execute(insert(FilterKeyDemo), members)
+        analyze_after_commit(session, [IndexedDemo, FilterKeyDemo, FilterKey])
     except IntegrityError:
         existing = find_by_sha256(session, staged.sha256)  # the same bytes, uploaded concurrently
         if existing is None:
@@ -148,7 +149,9 @@ def list_datasets(session: Session) -> list[Dataset]:
 
 
 def get_dataset(session: Session, dataset_id: int) -> Dataset:
-    dataset = session.get(Dataset, dataset_id, options=[selectinload(Dataset.filter_keys)])
+    """The dataset; its filter keys load when first read (most requests that name a dataset never read them,
+    and loading them with it was a second query on every demo page)."""
+    dataset = session.get(Dataset, dataset_id)
     if dataset is None:
         raise NotFound(f"no dataset with id {dataset_id}")
     return dataset

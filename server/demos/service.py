@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from sqlalchemy import ColumnElement, UnaryExpression, case, func, select
+from sqlalchemy import ColumnElement, Select, UnaryExpression, case, func, select
 from sqlalchemy.orm import Session
 
 from server.blobstore import BlobStore
@@ -69,6 +69,21 @@ def demo_filters(session: Session, dataset: Dataset, *, labels: list[Label], unl
     return conditions
 
 
+def _total(session: Session, dataset: Dataset, query: Select[Any], *, labels: list[Label], unlabeled: bool | None,
+           source: str | None, filter_key: str | None) -> int:
+    """The demos a listing's filters match, over all pages. Without filters, the dataset's demo count (upload
+    fixed it); with a filter key alone, the key's members counted on its own index: every member is a demo of
+    this dataset, so no demo row is read (counting through the join read all 10,000 of a big dataset's demos
+    for each page, 2.3 ms of 2.7 on PostgreSQL)."""
+    if not labels and unlabeled is None and source is None:
+        if filter_key is None:
+            return dataset.num_demos
+        key_id = filter_key_id(session, dataset, filter_key)
+        return session.scalar(select(func.count()).select_from(FilterKeyDemo)
+                              .where(FilterKeyDemo.filter_key_id == key_id)) or 0
+    return session.scalar(select(func.count()).select_from(query.subquery())) or 0
+
+
 def list_demos(
     session: Session,
     dataset_id: int,
@@ -93,8 +108,7 @@ def list_demos(
     conditions = demo_filters(session, dataset, labels=labels, unlabeled=unlabeled, source=source,
                               filter_key=filter_key, shown_label=shown_label)
     query = select(*IndexedDemo.__table__.columns).where(*conditions)
-    filtered = bool(labels) or unlabeled is not None or source is not None or filter_key is not None
-    total = (session.scalar(select(func.count()).select_from(query.subquery())) or 0) if filtered else dataset.num_demos
+    total = _total(session, dataset, query, labels=labels, unlabeled=unlabeled, source=source, filter_key=filter_key)
     descending = sort.startswith("-")
     key = sort.lstrip("-")
     column: Any = {"name": IndexedDemo.number, "length": IndexedDemo.length, "label": _label_rank(shown_label),

@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 from sqlalchemy import Select, UnaryExpression, delete, func, or_, select, update
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Bundle, Session, defer
 
 from server.auth.service import Principal
 from server.blobstore import BlobStore
@@ -114,8 +114,9 @@ def ranking_job(session: Session, job_id: int, *, error: type[ServiceError] = No
     routes, exports, recordings). No such job, or one of another kind, is `error`: a 404 by default, a 422 where the
     id came in a request body, with `field` ("job_id: ") in front naming it; `wrong_kind` ends that message. A job
     not succeeded yet is a 409 saying `then` ... "once it has succeeded", with a running job's progress unless
-    `show_progress` is False."""
-    job = session.get(Job, job_id)
+    `show_progress` is False. The job's parameters (its label snapshot and the names it ranks: 140 KB of JSON for
+    10,000 demos) load only if the caller reads them; a ranking page never does."""
+    job = session.get(Job, job_id, options=[defer(Job.parameters)])
     if job is None:
         raise error(f"{field}no job with id {job_id}")
     if job.kind not in RANKING_KINDS:
@@ -135,10 +136,10 @@ def ranked_dataset_id(job: Job) -> int:
 
 
 def ranking(session: Session, job_id: int, *, offset: int, limit: int, sort: str
-            ) -> tuple[Job, list[tuple[RankedDemo, IndexedDemo]], int]:
-    """One page of the job's ranking. The page's ranks are found first, from the ranking's own rows (by rank
-    in index order), and only those are joined to their demos: with the join inside the OFFSET, the database
-    joined every row it skipped (4.2 ms for a page at offset 8,000 of a 9,000-demo ranking on SQLite, 0.2 ms
+            ) -> tuple[Job, list[tuple[Any, Any]], int]:
+    """One page of the job's ranking: (ranked, demo) rows of the columns the page shows. The page's ranks are
+    found first, from the ranking's own rows (by rank in index order), and only those are joined to their demos:
+    with the join inside the OFFSET, the database joined every row it skipped (4.2 ms for a page at offset 8,000 of a 9,000-demo ranking on SQLite, 0.2 ms
     this way, timed once)."""
     job = ranking_job(session, job_id)
     total = session.scalar(select(func.count()).select_from(RankedDemo).where(RankedDemo.job_id == job_id)) or 0
@@ -153,12 +154,20 @@ def ranking(session: Session, job_id: int, *, offset: int, limit: int, sort: str
         ranks = ranks.join(IndexedDemo, IndexedDemo.id == RankedDemo.demo_id)
     page = ranks.order_by(*order).offset(offset).limit(limit).subquery()
     rows = session.execute(
-        select(RankedDemo, IndexedDemo)
-        .join(page, (RankedDemo.job_id == job_id) & (RankedDemo.rank == page.c.rank))
+        select(_RANKED_COLUMNS, _DEMO_COLUMNS)
+        .join_from(RankedDemo, page, (RankedDemo.job_id == job_id) & (RankedDemo.rank == page.c.rank))
         .join(IndexedDemo, IndexedDemo.id == RankedDemo.demo_id)
         .order_by(*order)
     ).all()
     return job, [(r, d) for r, d in rows], total
+
+
+# What a ranking page shows of its rows and their demos, read as plain rows (`.rank`, `.name`, ...): not 50 ORM
+# objects of each, nor each demo's obs and action JSON, which the page never shows.
+_RANKED_COLUMNS: Bundle[Any] = Bundle("ranked", RankedDemo.rank, RankedDemo.score, RankedDemo.fraction_good,
+                                      RankedDemo.label)
+_DEMO_COLUMNS: Bundle[Any] = Bundle("demo", IndexedDemo.id, IndexedDemo.name, IndexedDemo.source, IndexedDemo.length,
+                                    IndexedDemo.label)
 
 
 def segments(session: Session, job_id: int, demo_name: str

@@ -18,7 +18,7 @@ from typing import Any
 from sqlalchemy import delete, insert, or_, select, update
 from sqlalchemy.orm import Session
 
-from server.db import Database, after_rollback, rowcount
+from server.db import Database, after_rollback, analyze_after_commit, rowcount
 from server.models import (
     Dataset,
     IndexedDemo,
@@ -195,6 +195,7 @@ def finish_ranking(database: Database, claim: Claim, ranking: Sequence[DemoScore
         ]
         for batch in _batches(segments):
             session.execute(insert(RankedSegment), batch)
+        analyze_after_commit(session, [RankedDemo, RankedSegment])
 
 
 def finish_output(database: Database, claim: Claim, *, output_key: str, output_bytes: int,

@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 
 from server.blobstore import BlobStore
 from server.datasets.service import get_dataset
-from server.db import Database
+from server.db import Database, analyze_after_commit
 from server.demos.service import demo_filters
 from server.errors import PayloadTooLarge, Unprocessable
 from server.models import IndexedDemo, Label, SuggestedScore
@@ -118,6 +118,7 @@ def _store(database: Database, dataset_id: int, method: str, plan: Plan, scores:
             with session.begin_nested():  # a savepoint: losing a race on PostgreSQL leaves the transaction usable
                 for start in range(0, len(rows), _INSERT_BATCH):
                     session.execute(insert(SuggestedScore), rows[start:start + _INSERT_BATCH])
+            analyze_after_commit(session, [SuggestedScore])
         except IntegrityError:
             # The same rows stored concurrently (primary key), or the dataset deleted meanwhile (foreign key):
             # either way the next read answers, with the order or a 404.

@@ -92,6 +92,22 @@ def test_demo_pages_read_in_index_order(api: Api, dataset, params) -> None:
     assert not any("TEMP B-TREE" in step for step in plan), plan
 
 
+def test_postgresql_knows_an_uploaded_dataset_at_once(api: Api, dataset) -> None:
+    """PostgreSQL plans a demo page by its table statistics. Before anything refreshed them after an upload, it
+    took 10,000 new demos for a few dozen and sorted every page on disk (22.9 ms a page against 2.1 ms), until
+    autovacuum came round, a minute later, or never where it is off. The upload refreshes them when it commits:
+    the planner's count of demos and filter-key rows is the dataset's (a truncated table's count is -1, unknown)."""
+    if api.database.is_sqlite:
+        pytest.skip("SQLite's planner reads no statistics here; its page plans are checked above")
+    counts = api.client.get(f"/api/v1/datasets/{dataset['id']}", headers=api.admin).json()
+    members = sum(key["size"] for key in counts["filter_keys"])
+    with api.database.engine.connect() as connection:
+        planned = dict(connection.exec_driver_sql(
+            "SELECT relname, reltuples FROM pg_class WHERE oid IN ('demos'::regclass, 'filter_key_demos'::regclass)"
+        ).all())
+    assert planned == {"demos": dataset["num_demos"], "filter_key_demos": members}
+
+
 def test_filters(api: Api, dataset) -> None:
     assert _names(api, dataset, label="good") == ["demo_0", "demo_3"]
     assert _names(api, dataset, label=["good", "bad"]) == ["demo_0", "demo_3", "demo_7", "demo_10"]
