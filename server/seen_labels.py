@@ -21,6 +21,7 @@ from sqlalchemy.orm import InstrumentedAttribute, Session
 
 from server.auth.service import Principal
 from server.datasets.blind import is_blind
+from server.datasets.service import label_counts_of
 from server.labeler_labels import standing_acts
 from server.models import Dataset, IndexedDemo, Label, LabelEvent
 
@@ -62,20 +63,10 @@ class LabelView:
         return self.labels_of(session, [demo])[demo.id]
 
     def counts(self, session: Session) -> dict[str, int]:
-        """Demos per label shown, with `unlabeled` and `total`: what the label bar draws.
-
-        The latest labels are counted on the label index, labeled demos only, and the rest are unlabeled: a
-        count grouped over every demo read all 10,000 rows of a big dataset at each label click (2.4 ms on
-        PostgreSQL, 0.9 ms for its 1,300 labeled ones)."""
-        found = {label.value: 0 for label in Label} | {"unlabeled": 0}
+        """Demos per label shown, with `unlabeled` and `total`: what the label bar draws."""
         if self.labeler is None:
-            rows = session.execute(select(IndexedDemo.label, func.count())
-                                   .where(IndexedDemo.dataset_id == self.dataset_id, IndexedDemo.label.is_not(None))
-                                   .group_by(IndexedDemo.label)).tuples()
-            for label, count in rows:
-                if label is not None:  # none is: the WHERE; said again for the type
-                    found[label.value] += count
-            return found | {"unlabeled": self.demos - sum(found.values()), "total": self.demos}
+            return label_counts_of(session, {self.dataset_id: self.demos})[self.dataset_id]
+        found = {label.value: 0 for label in Label} | {"unlabeled": 0}
         shown = select(self.column.label("label")).where(IndexedDemo.dataset_id == self.dataset_id).subquery()
         for label, count in session.execute(select(shown.c.label, func.count()).group_by(shown.c.label)).tuples():
             found["unlabeled" if label is None else Label(label).value] += count

@@ -88,8 +88,8 @@ async def upload_dataset(
 def _described(session: Session, datasets: list[Dataset], principal: Principal) -> list[DatasetOut]:
     """Datasets with their sources, label counts and default label mapping, two grouped queries however many there
     are; for a labeler of a blind dataset without its sources, filter keys and mapping (`server.datasets.blind`)."""
-    ids = [d.id for d in datasets]
-    sources, counts = service.sources_of(session, ids), service.label_counts_of(session, ids)
+    sources = service.sources_of(session, [d.id for d in datasets])
+    counts = service.label_counts_of(session, {d.id: d.num_demos for d in datasets})
     return [DatasetOut.build(d, sources[d.id], counts[d.id], service.default_mapping({k.name for k in d.filter_keys}),
                              blind=is_blind(d, principal)) for d in datasets]
 

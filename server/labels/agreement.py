@@ -17,7 +17,7 @@ from sklearn.metrics import cohen_kappa_score
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server.datasets.service import get_dataset, label_counts_of
+from server.datasets.service import get_dataset
 from server.labeler_labels import by_labeler, consensus_of
 from server.models import IndexedDemo, Label
 from worker.demofile import demo_sort_key
@@ -89,8 +89,7 @@ def agreement(session: Session, dataset_id: int) -> Agreement:
     if rule == "latest":  # the demo's own label column: the latest act of anyone
         current = dict(session.execute(select(IndexedDemo.name, IndexedDemo.label).where(
             IndexedDemo.dataset_id == dataset_id, IndexedDemo.label.is_not(None))).all())
-        counts = label_counts_of(session, [dataset_id])[dataset_id]
-        training = counts["total"] - counts["unlabeled"]
+        training = len(current)  # every labeled demo
         chosen = {demo: current.get(demo) for demo in disagreeing}
     else:
         training = sum(consensus_of(given, rule) is not None for given in labels.values())

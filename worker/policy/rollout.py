@@ -79,6 +79,10 @@ def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tu
     return float(ci.low), float(ci.high)
 
 
+# The index whose seed builds the scene: apart from every episode's, whose indices are below the episodes run.
+SCENE_DRAW = 0x5CE4E
+
+
 def episode_seed(seed: int, index: int) -> int:
     """Independent, reproducible seeds per (evaluation seed, episode)."""
     return int(np.random.SeedSequence([seed, index]).generate_state(1, dtype=np.uint32)[0])
@@ -210,8 +214,7 @@ def evaluate_policy(policy_dir: str | os.PathLike, env_args: Mapping[str, Any], 
                          f"(they give {', '.join(OBS_KEYS)})")
     started = time.monotonic()
     seeds = [episode_seed(seed, i) for i in range(episodes)]
-    # the scene's own draw, apart from every episode's ([seed, index] with index < episodes)
-    build_seed = int(np.random.SeedSequence([seed, 0x5CE4E]).generate_state(1, dtype=np.uint32)[0])
+    build_seed = episode_seed(seed, SCENE_DRAW)
     if workers == 0:
         results = _in_this_process(str(Path(policy_dir)), dict(env_args), device, build_seed, seeds, steps, record,
                                    progress)
