@@ -3,7 +3,7 @@ uploading, indexing, training and ranking cost as the number of demos grows (iss
 
     python bench/api_load.py [--demos 1000 10000] [--rate 50 100 200] [--beside-rate 50] [--seconds 20]
                              [--databases sqlite postgresql] [--train '{}'] [--worker-nice 10] [--api-processes 1]
-                             [--source bench/data/lift_mh_50x6_seed0.hdf5]
+                             [--source bench/data/lift_mh_50x6_seed0.hdf5] [--checkout DIR]
 
 For each size N a dataset is made fast, not simulated: the demos of a generated file (--source) copied round
 and round with a little noise on every obs, state and action, each copy keeping the quality filter keys and
@@ -22,6 +22,11 @@ processes (DISCERN_API_PROCESSES), and:
   request is sent at its scheduled time whether or not the ones before it have answered, and its latency
   counts from that time, so a server that falls behind shows it in the figures rather than slowing the client
   down. At most --max-in-flight requests are open at once; requests that would go over are counted as dropped.
+
+Each load's row of all requests also gives the machine's CPU per answered request, every process counted (client,
+server, worker, PostgreSQL): below saturation, what a request costs. `--checkout DIR` serves another checkout's
+code instead (a `git worktree` of an older commit), so two versions compare on the same machine; machines of
+this kind differ by up to half.
 
 Prints and writes bench/results/api_load.md: p50 and p99 per kind of request per size, database and phase, and
 the upload, indexing, training and memory figures against N; with more than one N, a plot of them
@@ -101,6 +106,17 @@ class Timings:
     errors: dict[str, int] = field(default_factory=dict)
     why: dict[str, int] = field(default_factory=dict)  # what the failures were: status codes, exceptions
     dropped: int = 0
+    busy_cpu_s: float = 0.0  # CPU the whole machine spent while the load ran (every process: client, server, db)
+
+    @property
+    def answered(self) -> int:
+        return sum(len(v) for v in self.ms.values())
+
+    @property
+    def cpu_ms_per_request(self) -> float:
+        """The machine's CPU per answered request, in ms: what a request costs, client and database included
+        (below saturation; past it, a falling-behind client and server spend more on each)."""
+        return self.busy_cpu_s * 1000 / max(self.answered, 1)
 
     def add(self, kind: str, ms: float) -> None:
         self.ms.setdefault(kind, []).append(ms)
@@ -187,6 +203,7 @@ async def open_loop(url: str, token: str, mix: list[tuple[str, float, Send]], ra
                 in_flight -= 1
 
         tasks = []
+        busy_before = busy_cpu_seconds()
         start = time.perf_counter()
         for i in range(int(rate * seconds)):
             scheduled = start + i / rate
@@ -199,7 +216,14 @@ async def open_loop(url: str, token: str, mix: list[tuple[str, float, Send]], ra
             in_flight += 1
             tasks.append(asyncio.create_task(one(rng.choices(kinds, shares)[0], scheduled)))
         await asyncio.gather(*tasks)
+    timings.busy_cpu_s = busy_cpu_seconds() - busy_before
     return timings
+
+
+def busy_cpu_seconds() -> float:
+    """CPU seconds every core of the machine has spent busy since boot (/proc/stat: all but idle and iowait)."""
+    fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    return (sum(fields) - fields[3] - fields[4]) / os.sysconf("SC_CLK_TCK")
 
 
 class TreeMemory:
@@ -261,7 +285,8 @@ def measure(database: str, data_dir: Path, env: dict[str, str], dataset: Path, a
     # The embedded worker trains the job; the ranking's automatic recording (a job of its own) is left out.
     service = Service(data_dir, {**env, "DISCERN_RECORD_RANKINGS": "false",
                                  "DISCERN_WORKER_NICE": str(args.worker_nice),
-                                 "DISCERN_API_PROCESSES": str(args.api_processes)}, worker=True)
+                                 "DISCERN_API_PROCESSES": str(args.api_processes)}, worker=True,
+                      cwd=args.checkout)
     client = httpx.Client(base_url=service.url, headers={"Authorization": f"Bearer {service.token}"}, timeout=600)
     rng = random.Random(0)
     try:
@@ -322,10 +347,9 @@ def postgres_env(url: str, schema: str) -> dict[str, str]:
 def _load_rows(database: str, demos: int, t: Timings, offered: int, phase: str) -> list[str]:
     lines = [f"| {database} | {demos} | {phase} | {kind} | {len(values)} | {percentile(values, 0.5):.1f} | "
              f"{percentile(values, 0.99):.1f} | {t.errors.get(kind, 0)} |" for kind, values in t.ms.items()]
-    served = sum(len(v) for v in t.ms.values())
     why = ", ".join(f"{n} {w}" for w, n in sorted(t.why.items())) or "none"
-    lines.append(f"| {database} | {demos} | {phase} | all: {served} of {offered} answered, {t.dropped} dropped; "
-                 f"failures: {why} | | | | {sum(t.errors.values())} |")
+    lines.append(f"| {database} | {demos} | {phase} | all: {t.answered} of {offered} answered, {t.dropped} dropped; "
+                 f"failures: {why}; {t.cpu_ms_per_request:.2f} ms of CPU a request | | | | {sum(t.errors.values())} |")
     return lines
 
 
@@ -340,7 +364,8 @@ def markdown(rows: list[dict], args: argparse.Namespace, source: Path) -> str:
         (f"`python bench/api_load.py --demos {' '.join(map(str, args.demos))} --rate {' '.join(map(fmt, args.rate))} "
          f"--beside-rate {args.beside_rate:g} --seconds {args.seconds:g} --databases {' '.join(args.databases)}"
          f"{f' --worker-nice {args.worker_nice}' if args.worker_nice != 10 else ''}"
-         f"{f' --api-processes {args.api_processes}' if args.api_processes != 1 else ''}`; datasets copied with "
+         f"{f' --api-processes {args.api_processes}' if args.api_processes != 1 else ''}"
+         f"{f' --checkout {args.checkout}' if args.checkout else ''}`; datasets copied with "
          f"noise from {source.name}; `discern serve` answering from {args.api_processes} process"
          f"{'es' if args.api_processes > 1 else ''}, with its embedded worker at nice {args.worker_nice}. First "
          f"{args.labels} demos (at most half) are labelled, one PUT at a time; a train job ({train}) ranks the "
@@ -412,6 +437,9 @@ def main() -> None:
     parser.add_argument("--max-in-flight", type=int, default=64)
     parser.add_argument("--databases", nargs="+", choices=("sqlite", "postgresql"), default=["sqlite", "postgresql"])
     parser.add_argument("--source", type=Path, default=DEFAULT_SOURCE)
+    parser.add_argument("--checkout", type=Path, default=None,
+                        help="serve another checkout's server (e.g. a `git worktree` of an older commit), to compare "
+                             "it with this one on the same machine")
     parser.add_argument("--data-dir", type=Path, default=HERE / "data" / "api_load")
     parser.add_argument("--pg-url", default=os.environ.get("DISCERN_TEST_POSTGRES_URL",
                                                            "postgresql+psycopg://postgres@127.0.0.1:5432/test"))

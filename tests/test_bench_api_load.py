@@ -3,11 +3,13 @@ by a little noise only, and the percentiles are of the sorted values."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from bench.api_load import copied_dataset, percentile
+from bench.api_load import Timings, busy_cpu_seconds, copied_dataset, percentile
 from tests.api.conftest import write_demo_file
 from worker.demofile import DemoFile
 
@@ -34,3 +36,14 @@ def test_percentiles_are_of_the_sorted_values() -> None:
     assert percentile(values, 0.5) == 3.0
     assert percentile(values, 0.99) == 5.0
     assert percentile(values, 0.0) == 1.0
+
+
+def test_the_cpu_figure_is_the_machines_busy_time_per_answered_request() -> None:
+    before = busy_cpu_seconds()
+    started = time.process_time()
+    while time.process_time() - started < 0.3:  # this process alone keeps a core busy
+        pass
+    assert busy_cpu_seconds() - before >= 0.25
+    timings = Timings(ms={"a": [1.0, 2.0], "b": [3.0]}, dropped=5, busy_cpu_s=0.03)
+    assert timings.answered == 3
+    assert timings.cpu_ms_per_request == pytest.approx(10.0)  # dropped requests cost nothing and count nothing
