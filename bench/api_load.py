@@ -4,6 +4,7 @@ uploading, indexing, training and ranking cost as the number of demos grows (iss
     python bench/api_load.py [--demos 1000 10000] [--rate 50 100 200] [--beside-rate 50] [--seconds 20]
                              [--databases sqlite postgresql] [--train '{}'] [--worker-nice 10] [--api-processes 1]
                              [--source bench/data/lift_mh_50x6_seed0.hdf5] [--checkout DIR]
+                             [--per-request 200]
 
 For each size N a dataset is made fast, not simulated: the demos of a generated file (--source) copied round
 and round with a little noise on every obs, state and action, each copy keeping the quality filter keys and
@@ -24,7 +25,9 @@ processes (DISCERN_API_PROCESSES), and:
   down. At most --max-in-flight requests are open at once; requests that would go over are counted as dropped.
 
 Each load's row of all requests also gives the machine's CPU per answered request, every process counted (client,
-server, worker, PostgreSQL): below saturation, what a request costs. `--checkout DIR` serves another checkout's
+server, worker, PostgreSQL): below saturation, what a request costs. Last, **per request**: each kind of request
+sent --per-request times one after another, and the CPU the server's processes and PostgreSQL's spent on each: CPU
+time hardly moves with the machine's other load, where latency at a rate does. `--checkout DIR` serves another checkout's
 code instead (a `git worktree` of an older commit), so two versions compare on the same machine; machines of
 this kind differ by up to half.
 
@@ -226,6 +229,77 @@ def busy_cpu_seconds() -> float:
     return (sum(fields) - fields[3] - fields[4]) / os.sysconf("SC_CLK_TCK")
 
 
+def process_tree(pid: int) -> list[int]:
+    """A process and everything it started, from /proc (empty once it has ended)."""
+    try:
+        children = [int(c) for task in Path(f"/proc/{pid}/task").iterdir()
+                    for c in (task / "children").read_text().split()]
+    except OSError:  # it ended between two reads
+        return []
+    return [pid] + [p for c in children for p in process_tree(c)]
+
+
+def cpu_seconds(pids: list[int]) -> float:
+    """User and system CPU seconds these processes have spent so far (/proc/PID/stat, fields 14 and 15)."""
+    total = 0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += int(fields[11]) + int(fields[12])
+    return total / os.sysconf("SC_CLK_TCK")
+
+
+def postgres_pids() -> list[int]:
+    """The local PostgreSQL server's processes (its backends serve the API's pooled connections)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if (entry / "comm").read_text().strip() == "postgres":
+                    pids.append(int(entry.name))
+            except OSError:
+                continue
+    return pids
+
+
+@dataclass
+class RequestCost:
+    """One kind of request sent one after another: the server's CPU (and the database server's) per request."""
+
+    n: int
+    server_ms: float
+    database_ms: float
+    wall_ms: list[float]
+
+
+def per_request_cost(url: str, token: str, mix: list[tuple[str, float, Send]], server_pid: int, n: int,
+                     with_postgres: bool) -> dict[str, RequestCost]:
+    """Each kind of the mix `n` times, each request after the one before has answered: the CPU seconds the
+    server's processes (and PostgreSQL's) spent, divided by `n`. CPU time, not wall time, so it hardly moves
+    with what else the machine is doing, and two versions compare on it where latency under load does not."""
+
+    async def run() -> dict[str, RequestCost]:
+        costs = {}
+        async with httpx.AsyncClient(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=30) as c:
+            for kind, _, send in mix:
+                for _ in range(max(5, n // 10)):  # warm: pooled connections, caches, the first plan
+                    (await send(c)).raise_for_status()
+                server, database = process_tree(server_pid), postgres_pids() if with_postgres else []
+                server_before, database_before = cpu_seconds(server), cpu_seconds(database)
+                wall = []
+                for _ in range(n):
+                    started = time.perf_counter()
+                    (await send(c)).raise_for_status()
+                    wall.append((time.perf_counter() - started) * 1000)
+                costs[kind] = RequestCost(n, (cpu_seconds(server) - server_before) * 1000 / n,
+                                          (cpu_seconds(database) - database_before) * 1000 / n, wall)
+        return costs
+
+    return asyncio.run(run())
+
+
 class TreeMemory:
     """The peak resident memory of a process and everything it started, summed, sampled twice a second (the
     worker's jobs run in processes of their own, so no single VmHWM holds it)."""
@@ -237,17 +311,9 @@ class TreeMemory:
         self._thread = threading.Thread(target=self._sample, daemon=True)
         self._thread.start()
 
-    def _tree(self, pid: int) -> list[int]:
-        try:
-            children = [int(c) for task in Path(f"/proc/{pid}/task").iterdir()
-                        for c in (task / "children").read_text().split()]
-        except OSError:  # it ended between two reads
-            return []
-        return [pid] + [p for c in children for p in self._tree(c)]
-
     def rss(self) -> int:
         total = 0
-        for pid in self._tree(self.pid):
+        for pid in process_tree(self.pid):
             try:
                 total += int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE")
             except OSError:
@@ -318,8 +384,10 @@ def measure(database: str, data_dir: Path, env: dict[str, str], dataset: Path, a
         mix = request_mix(uploaded["id"], demos, job_id, rng, ranked=trained["demos_to_rank"])
         idle = {rate: asyncio.run(open_loop(service.url, service.token, mix, rate, args.seconds, args.max_in_flight,
                                             rng)) for rate in args.rate}
+        cost = per_request_cost(service.url, service.token, mix, service.process.pid, args.per_request,
+                                database == "postgresql") if args.per_request else {}
         metrics = trained["metrics"]
-        return {"database": database, "demos": demos, "upload_s": seconds, "rss_before": before,
+        return {"database": database, "demos": demos, "upload_s": seconds, "rss_before": before, "cost": cost,
                 "rss_after_upload": after_upload, "rss_peak": peak_rss_mib(service), "labels_ms": labels,
                 "idle": idle, "beside": beside,
                 "beside_offered": int(args.beside_rate * args.seconds), "labelled": len(labels),
@@ -365,7 +433,8 @@ def markdown(rows: list[dict], args: argparse.Namespace, source: Path) -> str:
          f"--beside-rate {args.beside_rate:g} --seconds {args.seconds:g} --databases {' '.join(args.databases)}"
          f"{f' --worker-nice {args.worker_nice}' if args.worker_nice != 10 else ''}"
          f"{f' --api-processes {args.api_processes}' if args.api_processes != 1 else ''}"
-         f"{f' --checkout {args.checkout}' if args.checkout else ''}`; datasets copied with "
+         f"{f' --checkout {args.checkout}' if args.checkout else ''}"
+         f"{f' --per-request {args.per_request}' if args.per_request != 200 else ''}`; datasets copied with "
          f"noise from {source.name}; `discern serve` answering from {args.api_processes} process"
          f"{'es' if args.api_processes > 1 else ''}, with its embedded worker at nice {args.worker_nice}. First "
          f"{args.labels} demos (at most half) are labelled, one PUT at a time; a train job ({train}) ranks the "
@@ -389,6 +458,16 @@ def markdown(rows: list[dict], args: argparse.Namespace, source: Path) -> str:
                      f"{row['rss_after_upload']:.0f} | {row['rss_peak']:.0f} | {statistics.median(labels):.1f} | "
                      f"{percentile(labels, 0.99):.1f} | {row['labelled']} | {row['ranked']} | {row['job_s']:.0f} | "
                      f"{row['fit_s']:.0f} | {row['score_s']:.1f} | {row['training_peak_mib']:.0f} |")
+    if any(row["cost"] for row in rows):
+        lines += ["", (f"CPU per request, each kind sent {args.per_request} times one after another once the load "
+                       "is done (the server's processes, its idle worker included; PostgreSQL's processes):"), "",
+                  "| database | demos | request | server CPU ms | PostgreSQL CPU ms | p50 ms |",
+                  "| --- | ---: | --- | ---: | ---: | ---: |"]
+        for row in rows:
+            for kind, cost in row["cost"].items():
+                database_ms = f"{cost.database_ms:.2f}" if row["database"] == "postgresql" else ""
+                lines.append(f"| {row['database']} | {row['demos']} | {kind} | {cost.server_ms:.2f} | {database_ms} | "
+                             f"{statistics.median(cost.wall_ms):.1f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -406,7 +485,7 @@ def plot(rows: list[dict], out: Path) -> None:
               ("peak MiB while training", lambda r: r["training_peak_mib"]),
               ("demo page p99 ms, idle, lowest rate",
                lambda r: percentile(r["idle"][min(r["idle"])].ms.get("demo page, sorted by length", [float("nan")]),
-                                    0.99))]
+                                    0.99) if r["idle"] else float("nan"))]
     figure, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.2), constrained_layout=True)
     for axis, (title, value) in zip(axes, panels):
         for database in sorted({r["database"] for r in rows}):
@@ -424,7 +503,7 @@ def plot(rows: list[dict], out: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--demos", type=int, nargs="+", default=[1000, 10000])
-    parser.add_argument("--rate", type=float, nargs="+", default=[50.0, 100.0, 200.0],
+    parser.add_argument("--rate", type=float, nargs="*", default=[50.0, 100.0, 200.0],
                         help="requests a second once the job is done, one run of --seconds each")
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--beside-rate", type=float, default=50.0, help="requests a second while the job trains")
@@ -435,6 +514,8 @@ def main() -> None:
     parser.add_argument("--plot", type=Path, default=HERE.parent / "docs" / "api_scale.png")
     parser.add_argument("--out", type=Path, default=RESULTS / "api_load.md", help="where the tables go")
     parser.add_argument("--max-in-flight", type=int, default=64)
+    parser.add_argument("--per-request", type=int, default=200,
+                        help="each kind of request sent this many times one after another, for its CPU cost (0: none)")
     parser.add_argument("--databases", nargs="+", choices=("sqlite", "postgresql"), default=["sqlite", "postgresql"])
     parser.add_argument("--source", type=Path, default=DEFAULT_SOURCE)
     parser.add_argument("--checkout", type=Path, default=None,

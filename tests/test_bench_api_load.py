@@ -3,13 +3,16 @@ by a little noise only, and the percentiles are of the sorted values."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from bench.api_load import Timings, busy_cpu_seconds, copied_dataset, percentile
+from bench.api_load import Timings, busy_cpu_seconds, copied_dataset, cpu_seconds, percentile, process_tree
 from tests.api.conftest import write_demo_file
 from worker.demofile import DemoFile
 
@@ -47,3 +50,21 @@ def test_the_cpu_figure_is_the_machines_busy_time_per_answered_request() -> None
     timings = Timings(ms={"a": [1.0, 2.0], "b": [3.0]}, dropped=5, busy_cpu_s=0.03)
     assert timings.answered == 3
     assert timings.cpu_ms_per_request == pytest.approx(10.0)  # dropped requests cost nothing and count nothing
+
+
+def test_the_per_request_cost_counts_the_cpu_of_the_server_and_what_it_started() -> None:
+    busy_then_sleep = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.4: pass\ntime.sleep(30)"
+    child = subprocess.Popen([sys.executable, "-c", busy_then_sleep])
+    try:
+        tree = process_tree(os.getpid())
+        assert tree[0] == os.getpid() and child.pid in tree
+        deadline = time.monotonic() + 20
+        while cpu_seconds([child.pid]) < 0.35 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        spent = cpu_seconds([child.pid])
+        assert 0.35 <= spent < 0.6  # the child's busy loop, not this process's time
+        assert cpu_seconds(tree) >= spent
+    finally:
+        child.kill()
+        child.wait()
+    assert process_tree(child.pid) == [] and cpu_seconds([child.pid]) == 0.0  # gone: nothing, no error
