@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+from collections import Counter
 from datetime import UTC, datetime
 from typing import Any
 
@@ -21,9 +22,10 @@ from sqlalchemy import (
     Text,
     TypeDecorator,
     UniqueConstraint,
+    text,
     true,
 )
-from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship, validates
 
 # Stable constraint names, so migrations can refer to them on every backend.
 NAMING = {
@@ -297,6 +299,24 @@ class Job(Base):
     started_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
     heartbeat_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
     finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    summary: Mapped[dict[str, Any]] = mapped_column(JSON, server_default=text("'{}'"))
+    """What a job's answer shows of its parameters (`job_summary`), set with them: its status and the job list
+    read this, not the parameters, whose label snapshot and demos to rank are 140 KB of JSON at 10,000 demos."""
+
+    @validates("parameters")
+    def _summarise(self, _key: str, parameters: dict[str, Any]) -> dict[str, Any]:
+        self.summary = job_summary(parameters)
+        return parameters
+
+
+def job_summary(parameters: dict[str, Any]) -> dict[str, Any]:
+    """A job's scope, config and hyperparameters, its label snapshot counted by label and its demos to rank
+    counted (None where the kind has none)."""
+    labels, rank_demos = parameters.get("labels"), parameters.get("rank_demos")
+    return {"scope": parameters.get("scope"), "config": parameters.get("config"),
+            "hyperparameters": parameters.get("hyperparameters", {}),
+            "label_counts": dict(sorted(Counter(labels.values()).items())) if labels is not None else None,
+            "demos_to_rank": len(rank_demos) if rank_demos is not None else None}
 
 
 class RankedDemo(Base):

@@ -72,13 +72,13 @@ def list_jobs(
 ) -> JobPage:
     """Jobs, newest first."""
     items, total = service.list_jobs(session, offset=page.offset, limit=page.limit, dataset_id=dataset_id,
-                                     kinds=kind or [], statuses=status_ or [])
+                                     kinds=kind or [], statuses=status_ or [], parameters=False)
     return page.answer(JobPage, [JobOut.build(j) for j in items], total)
 
 
 @router.get("/{job_id}", response_model=JobOut)
 def get_job(job_id: Id, session: SessionDep, _: PrincipalDep) -> JobOut:
-    return JobOut.build(service.get_job(session, job_id))
+    return JobOut.build(service.get_job(session, job_id, parameters=False))
 
 
 @router.post("/{job_id}/cancel", response_model=JobOut, responses={409: {"description": "Already finished."}})

@@ -1,6 +1,5 @@
 from __future__ import annotations
 
-from collections import Counter
 from datetime import datetime
 from typing import Any, Literal
 
@@ -87,16 +86,14 @@ class JobOut(BaseModel):
 
     @classmethod
     def build(cls, job: Job) -> JobOut:
-        params = job.parameters or {}
-        labels = params.get("labels")
-        rank_demos = params.get("rank_demos")
+        """From the job's summary, not its parameters (which the job's own queries may leave unread)."""
+        summary = job.summary
         return cls(
             id=job.id, kind=job.kind, status=job.status, dataset_id=job.dataset_id,
             target_dataset_id=job.target_dataset_id, parent_job_id=job.parent_job_id, method=job.method,
-            scope=params.get("scope"), config=params.get("config"),
-            hyperparameters=params.get("hyperparameters", {}),
-            label_counts=dict(sorted(Counter(labels.values()).items())) if labels is not None else None,
-            demos_to_rank=len(rank_demos) if rank_demos is not None else None,
+            scope=summary.get("scope"), config=summary.get("config"),
+            hyperparameters=summary.get("hyperparameters", {}), label_counts=summary.get("label_counts"),
+            demos_to_rank=summary.get("demos_to_rank"),
             progress=job.progress, message=job.message, metrics=job.metrics, error=job.error,
             attempts=job.attempts, worker=job.worker, output_bytes=job.output_bytes, created_by=job.created_by,
             created_at=job.created_at, started_at=job.started_at, heartbeat_at=job.heartbeat_at,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import Select, UnaryExpression, delete, func, or_, select, update
+from sqlalchemy import ColumnElement, UnaryExpression, delete, func, or_, select, update
 from sqlalchemy.orm import Bundle, Session, defer
 
 from server.auth.service import Principal
@@ -50,23 +50,26 @@ def enqueue_after_commit(session: Session, queue: JobQueue, job_id: int) -> None
     after_commit(session, lambda: queue.enqueue(job_id))
 
 
-def get_job(session: Session, job_id: int, kinds: tuple[JobKind, ...] | None = None, what: str = "job") -> Job:
-    job = session.get(Job, job_id)
+def get_job(session: Session, job_id: int, kinds: tuple[JobKind, ...] | None = None, what: str = "job", *,
+            parameters: bool = True) -> Job:
+    """`parameters=False` leaves them unread until used: a job's answer shows its summary (`Job.summary`)."""
+    job = session.get(Job, job_id, options=[] if parameters else [defer(Job.parameters)])
     if job is None or (kinds is not None and job.kind not in kinds):
         raise NotFound(f"no {what} with id {job_id}")
     return job
 
 
 def list_jobs(session: Session, *, offset: int, limit: int, dataset_id: int | None,
-              kinds: list[JobKind], statuses: list[JobStatus]) -> tuple[list[Job], int]:
-    query: Select[Any] = select(Job)
+              kinds: list[JobKind], statuses: list[JobStatus], parameters: bool = True) -> tuple[list[Job], int]:
+    conditions: list[ColumnElement[bool]] = []
     if dataset_id is not None:
-        query = query.where(or_(Job.dataset_id == dataset_id, Job.target_dataset_id == dataset_id))
+        conditions.append(or_(Job.dataset_id == dataset_id, Job.target_dataset_id == dataset_id))
     if kinds:
-        query = query.where(Job.kind.in_(kinds))
+        conditions.append(Job.kind.in_(kinds))
     if statuses:
-        query = query.where(Job.status.in_(statuses))
-    total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
+        conditions.append(Job.status.in_(statuses))
+    total = session.scalar(select(func.count()).select_from(Job).where(*conditions)) or 0
+    query = select(Job).where(*conditions).options(*([] if parameters else [defer(Job.parameters)]))
     return list(session.scalars(query.order_by(Job.id.desc()).offset(offset).limit(limit))), total
 
 

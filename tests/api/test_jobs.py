@@ -109,6 +109,30 @@ def _download(jobs: Jobs, export: dict, tmp_path: Path) -> Path:
     return path
 
 
+def test_a_jobs_status_and_the_job_list_read_its_summary_not_its_parameters(jobs: Jobs, demo_file: Path) -> None:
+    """A ranking of 10,000 demos holds 140 KB of parameters (its label snapshot, the demos it ranks); the job's
+    status, which a page polls, and the job list show them counted, from the summary stored with them."""
+    dataset = _labeled(jobs, demo_file)
+    job = jobs.submit({"dataset_id": dataset["id"], "hyperparameters": SMALL})
+    statements: list[str] = []
+
+    def keep(conn, cursor, statement, parameters, context, executemany) -> None:  # type: ignore[no-untyped-def]
+        statements.append(statement)
+
+    sa.event.listen(jobs.api.database.engine, "before_cursor_execute", keep)
+    try:
+        shown = jobs.job(job["id"])
+        [listed] = jobs.get("/jobs").json()["items"]
+    finally:
+        sa.event.remove(jobs.api.database.engine, "before_cursor_execute", keep)
+    assert shown == listed == job
+    assert (shown["label_counts"], shown["demos_to_rank"], shown["scope"]) == (
+        {"bad": 2, "good": 2, "okay": 2}, 6, "unlabeled")
+    assert shown["config"]["critic_steps"] == TINY["critic_steps"] and shown["hyperparameters"] == SMALL
+    reads = [s for s in statements if "FROM jobs" in s]
+    assert reads and not any("jobs.parameters" in s for s in reads), reads
+
+
 def test_train_rank_timelines_score_and_export(jobs: Jobs, demo_file: Path, other_demo_file: Path,
                                                tmp_path: Path) -> None:
     # familiar_known: two demos of each level; the odd demos unlabeled, and demo_1 has a NaN in its positions.

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 import sqlalchemy as sa
 from alembic.autogenerate import compare_metadata
@@ -178,5 +180,30 @@ def test_0006_adds_sample_jobs_without_a_dataset_and_takes_them_back(empty_url) 
         migrate.upgrade(engine, "0006")  # and up again
         nullable = {c["name"]: c["nullable"] for c in sa.inspect(engine).get_columns("jobs")}
         assert nullable["dataset_id"] is True
+    finally:
+        engine.dispose()
+
+
+def test_0010_summarises_the_jobs_already_stored(empty_url) -> None:
+    """0010: every stored job gets the summary its answer shows (label snapshot and demos to rank counted), so a
+    job submitted before the upgrade answers as it did."""
+    engine = make_engine(empty_url)
+    parameters = {"labels": {"demo_0": "good", "demo_1": "bad", "demo_2": "good"}, "scope": "unlabeled",
+                  "rank_demos": ["demo_3", "demo_4"], "hyperparameters": {"critic_steps": 10}, "config": {"k": 1}}
+    try:
+        migrate.upgrade(engine, "0009")
+        with engine.begin() as connection:
+            _insert_job(connection, "sample", None)
+            _insert_job(connection, "sample", None)
+            connection.execute(sa.text("UPDATE jobs SET parameters = :p WHERE id = 2"), {"p": json.dumps(parameters)})
+        migrate.upgrade(engine)
+        with engine.connect() as connection:
+            stored = [json.loads(s) if isinstance(s, str) else s
+                      for s in connection.execute(sa.text("SELECT summary FROM jobs ORDER BY id")).scalars()]
+        assert stored == [
+            {"scope": None, "config": None, "hyperparameters": {}, "label_counts": None, "demos_to_rank": None},
+            {"scope": "unlabeled", "config": {"k": 1}, "hyperparameters": {"critic_steps": 10},
+             "label_counts": {"bad": 1, "good": 2}, "demos_to_rank": 2},
+        ]
     finally:
         engine.dispose()
