@@ -15,6 +15,7 @@ from sqlalchemy import text
 from sqlalchemy.exc import SQLAlchemyError
 
 from server import migrate
+from server.auth.deps import RecentTokens
 from server.auth.router import router as auth_router
 from server.blobstore import BlobStore, blob_store_from_settings
 from server.datasets.router import router as datasets_router
@@ -145,6 +146,7 @@ def create_app(
     )
     app.state.settings = settings
     app.state.database = database
+    app.state.recent_tokens = RecentTokens()
     app.state.blobs = blobs
     app.state.queue = queue
     app.state.dataset_usage_checks = [jobs_service.dataset_in_use, *(dataset_usage_checks or [])]

@@ -8,11 +8,13 @@ the rows are gone, remove a blob stored for rows that were rolled back, later: e
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any, cast
 
+import anyio
+import anyio.to_thread
 from fastapi import Depends, Request
 from sqlalchemy import Connection, CursorResult, Engine, Result, create_engine, event, make_url
 from sqlalchemy.orm import Session, sessionmaker
@@ -170,10 +172,26 @@ async def get_database(request: Request) -> Database:  # app state only: no thre
     return request.app.state.database
 
 
-def get_session(request: Request, database: Annotated[Database, Depends(get_database)]) -> Iterator[Session]:
-    """The request's session: commits after the route returns and before the response is sent."""
-    with database.transaction(write=request.method not in ("GET", "HEAD", "OPTIONS")) as session:
+async def get_session(request: Request, database: Annotated[Database, Depends(get_database)]
+                      ) -> AsyncIterator[Session]:
+    """The request's session: commits after the route returns and before the response is sent.
+
+    `async`, with only the end of the transaction on a thread: making a session does no I/O (it connects at its
+    first statement, in the route), and a plain generator cost a thread hop to enter as well as to leave. The end
+    runs as FastAPI runs a plain generator's: shielded from cancellation, so a client that goes away cannot leave
+    a transaction open, and on a thread of its own beyond the pool's limit, so requests that hold every pool
+    thread waiting for a connection cannot stop the one that would give its connection back."""
+    transaction = database.transaction(write=request.method not in ("GET", "HEAD", "OPTIONS"))
+    session = transaction.__enter__()
+    try:
         yield session
+    except BaseException as exc:
+        with anyio.CancelScope(shield=True):  # rolls back; the exception goes on
+            await anyio.to_thread.run_sync(transaction.__exit__, type(exc), exc, exc.__traceback__,
+                                           limiter=anyio.CapacityLimiter(1))
+        raise
+    with anyio.CancelScope(shield=True):  # commits
+        await anyio.to_thread.run_sync(transaction.__exit__, None, None, None, limiter=anyio.CapacityLimiter(1))
 
 
 # scope="function": the exit (commit) runs before the response goes out, so a failed commit is a 500,

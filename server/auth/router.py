@@ -1,12 +1,12 @@
 from __future__ import annotations
 
-from fastapi import APIRouter, status
+from fastapi import APIRouter, Request, status
 
 from server.auth import service
 from server.auth.deps import AdminDep, PrincipalDep
 from server.auth.schemas import Me, TokenCreate, TokenCreated, TokenOut
 from server.bounds import Id
-from server.db import SessionDep
+from server.db import SessionDep, after_commit
 
 router = APIRouter(tags=["tokens"])
 
@@ -29,6 +29,8 @@ def create_token(body: TokenCreate, session: SessionDep, _: AdminDep) -> TokenCr
 
 
 @router.delete("/tokens/{token_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_token(token_id: Id, session: SessionDep, _: AdminDep) -> None:
-    """Revoke a token; labels it recorded keep its name."""
+def delete_token(token_id: Id, request: Request, session: SessionDep, _: AdminDep) -> None:
+    """Revoke a token; labels it recorded keep its name. Refused at once by this process, within a second by
+    others (`RecentTokens`)."""
     service.delete_token(session, token_id)
+    after_commit(session, request.app.state.recent_tokens.forget)

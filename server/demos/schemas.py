@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import json
+from functools import lru_cache
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -24,9 +26,26 @@ class DemoOut(BaseModel):
     @classmethod
     def shown(cls, demo: Any, blind: bool, label: Label | None) -> DemoOut:
         """The demo as the caller may see it: without its source when they label blind (`server.datasets.blind`),
-        with the label they are shown (`server.seen_labels`: a blind labeler's own)."""
+        with the label they are shown (`server.seen_labels`: a blind labeler's own). Its shapes come parsed (a
+        demo read alone) or as their stored JSON text (a page's rows, `list_demos`)."""
+        obs, action = demo.obs, demo.action
+        if isinstance(obs, str):
+            obs, action = obs_shapes(obs), action_shape(action)
         return cls.model_validate({"id": demo.id, "name": demo.name, "length": demo.length, "label": label,
-                                   "source": None if blind else demo.source, "obs": demo.obs, "action": demo.action})
+                                   "source": None if blind else demo.source, "obs": obs, "action": action})
+
+
+@lru_cache(maxsize=1024)
+def obs_shapes(stored: str) -> dict[str, ArrayShape]:
+    """A demo's obs shapes from their stored JSON text, parsed and checked once per distinct text: nearly every
+    demo of a dataset has the same, and parsing and checking them for each of a page's 50 demos was a fifth of
+    what the page cost. The models are shared between answers, which only read them."""
+    return {key: ArrayShape.model_validate(shape) for key, shape in json.loads(stored).items()}
+
+
+@lru_cache(maxsize=1024)
+def action_shape(stored: str) -> ArrayShape:
+    return ArrayShape.model_validate_json(stored)
 
 
 class DemoDetail(DemoOut):

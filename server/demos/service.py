@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from sqlalchemy import ColumnElement, Select, UnaryExpression, case, func, select
+from sqlalchemy import ColumnElement, Select, Text, UnaryExpression, case, cast, func, select
 from sqlalchemy.orm import Session
 
 from server.blobstore import BlobStore
@@ -101,13 +101,17 @@ def list_demos(
     caller is shown, which the label filters and sort read.
 
     The demos are rows of the table's columns (read like an `IndexedDemo`: `.id`, `.label`, ...), not ORM objects:
-    a page is read-only, and building 50 ORM objects took longer than the query. Without filters the total is
-    the dataset's demo count, which upload fixed, so no count runs over every demo.
+    a page is read-only, and building 50 ORM objects took longer than the query. Their `obs` and `action` are the
+    stored JSON text, not parsed: nearly every demo of a dataset has the same shapes, so `DemoOut.shown` parses
+    each distinct text once. Without filters the total is the dataset's demo count, which upload fixed, so no count
+    runs over every demo.
     """
     dataset = get_dataset(session, dataset_id)
     conditions = demo_filters(session, dataset, labels=labels, unlabeled=unlabeled, source=source,
                               filter_key=filter_key, shown_label=shown_label)
-    query = select(*IndexedDemo.__table__.columns).where(*conditions)
+    shapes = (IndexedDemo.obs, IndexedDemo.action)
+    columns = [c for c in IndexedDemo.__table__.columns if c.key not in {s.key for s in shapes}]
+    query = select(*columns, *(cast(s, Text).label(s.key) for s in shapes)).where(*conditions)
     total = _total(session, dataset, query, labels=labels, unlabeled=unlabeled, source=source, filter_key=filter_key)
     descending = sort.startswith("-")
     key = sort.lstrip("-")

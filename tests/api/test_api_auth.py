@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import re
+import time
 
 import pytest
 from typer.testing import CliRunner
 
 from server.app import BindRefused, check_bind
-from server.auth.service import ensure_first_admin, hash_token
-from server.models import Token
+from server.auth.deps import RecentTokens
+from server.auth.service import Principal, ensure_first_admin, hash_token
+from server.models import Role, Token
 from tests.api.conftest import Api, make_settings, start_api
 
 # Routes a labeler may call: reading and labeling. Everything else is admin-only.
@@ -235,7 +237,13 @@ def test_cli_token_create_prints_a_working_token(tmp_path, database_url, monkeyp
         assert "unknown role 'owner'" in bad_role.output
         listed = runner.invoke(cli, ["token", "list"])
         assert [line.split("\t")[1] for line in listed.stdout.splitlines()] == ["root", "lena", "Grace"]
+        deleted = time.monotonic()
         assert runner.invoke(cli, ["token", "delete", "--name", "Grace"]).exit_code == 0
+        # The running server saw the token valid a moment ago and checks it again within a second.
+        ttl = api.app.state.recent_tokens.ttl
+        while api.client.get("/api/v1/me", headers={"Authorization": f"Bearer {value}"}).status_code == 200:
+            assert time.monotonic() - deleted < ttl, "a token deleted from the CLI still worked after the ttl"
+            time.sleep(0.05)
         assert api.client.get("/api/v1/me", headers={"Authorization": f"Bearer {value}"}).status_code == 401
     finally:
         get_settings.cache_clear()
@@ -257,3 +265,25 @@ def test_cli_serve_refuses_a_public_address_without_auth(tmp_path, monkeypatch) 
     assert result.exit_code == 2
     assert "refusing to listen on 0.0.0.0 with auth disabled" in result.output
     assert not (tmp_path / "data").exists()  # refused before touching anything
+
+
+def test_recent_tokens_are_kept_a_bounded_time_and_number() -> None:
+    recent = RecentTokens(ttl=0.3, size=2)
+    ada, bob = Principal("Ada", Role.labeler, 1), Principal("Bob", Role.admin, 2)
+    recent.put("a", ada)
+    recent.put("b", bob)
+    assert recent.get("a") == ada  # now the most recent of the two
+    recent.put("c", bob)
+    assert recent.get("b") is None and recent.get("a") == ada and recent.get("c") == bob  # the oldest went
+    time.sleep(0.35)
+    assert recent.get("a") is None  # looked up again once the ttl has passed
+    recent.put("a", ada)
+    recent.forget()
+    assert recent.get("a") is None
+
+
+def test_an_unknown_token_is_refused_every_time(api: Api) -> None:
+    made_up = {"Authorization": "Bearer dsc_" + "x" * 43}
+    for _ in range(3):
+        refused = api.client.get("/api/v1/me", headers=made_up)
+        assert refused.status_code == 401 and "invalid bearer token" in refused.json()["detail"]
