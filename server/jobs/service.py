@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import ColumnElement, UnaryExpression, delete, func, or_, select, update
+from sqlalchemy import ColumnElement, UnaryExpression, delete, false, func, or_, select, update
 from sqlalchemy.orm import Bundle, Session, defer
 
 from server.auth.service import Principal
@@ -143,25 +143,32 @@ def ranking(session: Session, job_id: int, *, offset: int, limit: int, sort: str
     """One page of the job's ranking: (ranked, demo) rows of the columns the page shows. The page's ranks are
     found first, from the ranking's own rows (by rank in index order), and only those are joined to their demos:
     with the join inside the OFFSET, the database joined every row it skipped (4.2 ms for a page at offset 8,000 of a 9,000-demo ranking on SQLite, 0.2 ms
-    this way, timed once)."""
+    this way, timed once).
+
+    A ranking's ranks are 1..N (`store.finish_ranking` writes them so, in one transaction), so its size is its
+    highest rank, one probe of the (job, rank) index, and a page in rank order is a range of ranks: counting
+    the rows and skipping the offset's took PostgreSQL 4.5 ms of CPU a page of a 9,000-demo ranking."""
     job = ranking_job(session, job_id)
-    total = session.scalar(select(func.count()).select_from(RankedDemo).where(RankedDemo.job_id == job_id)) or 0
+    total = session.scalar(select(func.max(RankedDemo.rank)).where(RankedDemo.job_id == job_id)) or 0
     descending = sort.startswith("-")
     key = sort.lstrip("-")
     column = RANKING_SORT[key]
     order: list[UnaryExpression[Any]] = [column.desc() if descending else column.asc()]
-    if key != "rank":  # ties by rank (ordering by the rank twice would sort again)
-        order.append(RankedDemo.rank.asc())
-    ranks = select(RankedDemo.rank).where(RankedDemo.job_id == job_id)
-    if column.table is IndexedDemo.__table__:  # sorted by a demo's own column
-        ranks = ranks.join(IndexedDemo, IndexedDemo.id == RankedDemo.demo_id)
-    page = ranks.order_by(*order).offset(offset).limit(limit).subquery()
-    rows = session.execute(
-        select(_RANKED_COLUMNS, _DEMO_COLUMNS)
-        .join_from(RankedDemo, page, (RankedDemo.job_id == job_id) & (RankedDemo.rank == page.c.rank))
-        .join(IndexedDemo, IndexedDemo.id == RankedDemo.demo_id)
-        .order_by(*order)
-    ).all()
+    query = select(_RANKED_COLUMNS, _DEMO_COLUMNS)
+    if key == "rank":
+        first = total - offset - limit + 1 if descending else offset + 1
+        query = query.join(IndexedDemo, IndexedDemo.id == RankedDemo.demo_id).where(
+            RankedDemo.job_id == job_id,
+            RankedDemo.rank.between(max(first, 1), first + limit - 1) if offset < total else false())
+    else:
+        order.append(RankedDemo.rank.asc())  # ties by rank (ordering by the rank twice would sort again)
+        ranks = select(RankedDemo.rank).where(RankedDemo.job_id == job_id)
+        if column.table is IndexedDemo.__table__:  # sorted by a demo's own column
+            ranks = ranks.join(IndexedDemo, IndexedDemo.id == RankedDemo.demo_id)
+        page = ranks.order_by(*order).offset(offset).limit(limit).subquery()
+        query = (query.join_from(RankedDemo, page, (RankedDemo.job_id == job_id) & (RankedDemo.rank == page.c.rank))
+                 .join(IndexedDemo, IndexedDemo.id == RankedDemo.demo_id))
+    rows = session.execute(query.order_by(*order)).all()
     return job, [(r, d) for r, d in rows], total
 
 

@@ -185,6 +185,10 @@ def test_train_rank_timelines_score_and_export(jobs: Jobs, demo_file: Path, othe
     assert [i["rank"] for i in page["items"]] == [3, 4] and page["total"] == 5
     assert [i["rank"] for i in jobs.get(f"/jobs/{job['id']}/ranking", params={"sort": "-rank"}).json()["items"]] \
         == [5, 4, 3, 2, 1]
+    for sort, offset, limit, ranks in (("-rank", 1, 2, [4, 3]), ("-rank", 3, 5, [2, 1]), ("rank", 4, 5, [5]),
+                                       ("rank", 5, 2, []), ("-rank", 7, 2, [])):  # pages in rank order are ranges
+        page = jobs.get(f"/jobs/{job['id']}/ranking", params={"sort": sort, "offset": offset, "limit": limit}).json()
+        assert ([i["rank"] for i in page["items"]], page["total"]) == (ranks, 5), (sort, offset, limit)
     by_name = jobs.get(f"/jobs/{job['id']}/ranking", params={"sort": "name"}).json()["items"]
     assert [i["demo"] for i in by_name] == [f"demo_{n}" for n in (3, 5, 7, 9, 11)]
     # A page past the first, sorted by a ranking column and by a demo's own: the page's ranks, then their rows.
