@@ -33,11 +33,11 @@ def _token(request: Request, credentials: HTTPAuthorizationCredentials | None) -
 
 class RecentTokens:
     """Tokens found valid in the last `ttl` seconds, by hash: a client sends one token with every request, and
-    looking it up each time (a thread hop, a pooled connection, a transaction and a query) cost the server about
-    1 ms of CPU of the 7-8 a demo page took. A token deleted through this process is forgotten once the deletion
-    commits; one deleted by another process (`discern token delete`, another API process), or looked up while
-    the deletion commits, is refused within `ttl`. Only valid tokens are kept, at most `size` of them, so
-    made-up tokens are looked up every time and fill nothing."""
+    looking it up each time cost a thread hop, a pooled connection, a transaction and a query on every request
+    (bench/api_load.py's per-request rows show what a request costs). A token deleted through this process is
+    forgotten once the deletion commits; one deleted by another process (`discern token delete`, another API
+    process), or looked up while the deletion commits, is refused within `ttl`. Only valid tokens are kept, at
+    most `size` of them, so made-up tokens are looked up every time and fill nothing."""
 
     def __init__(self, ttl: float = 1.0, size: int = 1024) -> None:
         self.ttl = ttl

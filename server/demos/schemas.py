@@ -38,8 +38,9 @@ class DemoOut(BaseModel):
 @lru_cache(maxsize=1024)
 def obs_shapes(stored: str) -> dict[str, ArrayShape]:
     """A demo's obs shapes from their stored JSON text, parsed and checked once per distinct text: nearly every
-    demo of a dataset has the same, and parsing and checking them for each of a page's 50 demos was a fifth of
-    what the page cost. The models are shared between answers, which only read them."""
+    demo of a dataset has the same, and parsing and checking them for each of a page's 50 demos was a good part
+    of what the page cost (bench/api_load.py's per-request rows). The models are shared between answers, which
+    only read them."""
     return {key: ArrayShape.model_validate(shape) for key, shape in json.loads(stored).items()}
 
 

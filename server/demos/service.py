@@ -84,6 +84,11 @@ def _total(session: Session, dataset: Dataset, query: Select[Any], *, labels: li
     return session.scalar(select(func.count()).select_from(query.subquery())) or 0
 
 
+# A page's columns: the demo table's, with obs and action as their stored JSON text (`list_demos`).
+_PAGE_COLUMNS = [*(c for c in IndexedDemo.__table__.columns if c.key not in ("obs", "action")),
+                 cast(IndexedDemo.obs, Text).label("obs"), cast(IndexedDemo.action, Text).label("action")]
+
+
 def list_demos(
     session: Session,
     dataset_id: int,
@@ -109,9 +114,7 @@ def list_demos(
     dataset = get_dataset(session, dataset_id)
     conditions = demo_filters(session, dataset, labels=labels, unlabeled=unlabeled, source=source,
                               filter_key=filter_key, shown_label=shown_label)
-    shapes = (IndexedDemo.obs, IndexedDemo.action)
-    columns = [c for c in IndexedDemo.__table__.columns if c.key not in {s.key for s in shapes}]
-    query = select(*columns, *(cast(s, Text).label(s.key) for s in shapes)).where(*conditions)
+    query = select(*_PAGE_COLUMNS).where(*conditions)
     total = _total(session, dataset, query, labels=labels, unlabeled=unlabeled, source=source, filter_key=filter_key)
     descending = sort.startswith("-")
     key = sort.lstrip("-")
