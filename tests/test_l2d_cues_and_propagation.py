@@ -47,9 +47,11 @@ CUBE = np.array([0.0, 0.0, 0.82])
 
 
 def _pick(name: str, *, backtrack: float = 0.0, regrasp: bool = False, relift: bool = False, stop: int = 0,
-          idle: int = 0, speed: float = 1.0, hover: float = 0.1, shake: float = 0.0, rng=None, label=None) -> Demo:
+          idle: int = 0, speed: float = 1.0, hover: float = 0.1, shake: float = 0.0, drop: float = 0.0, rng=None,
+          label=None) -> Demo:
     """A hand that reaches a cube from 0.3 m away, closes, and lifts it 0.1 m, with the faults asked for: `stop`
-    frames held on the cube once closed, `idle` frames held half-way there."""
+    frames held on the cube once closed, `idle` frames held half-way there. With `drop`, the cube starts that high
+    above its surface and falls onto it in the first frames, as robosuite places objects."""
     rng = rng or np.random.default_rng(0)
     start = CUBE + np.array([-0.3, 0.0, hover])
     reach_steps = max(int(40 / speed), 4)
@@ -60,6 +62,7 @@ def _pick(name: str, *, backtrack: float = 0.0, regrasp: bool = False, relift: b
         reach += back + back[::-1]
     hand = list(reach) + [CUBE] * (stop + 5)
     obj = [CUBE] * len(hand)
+    obj[:3] = [CUBE + [0, 0, drop * (1 - s)] for s in np.linspace(0, 1, 4)[:3]]
     grip = [-1.0] * len(reach) + [1.0] * (stop + 5)
     if regrasp:  # open and close again on the spot
         hand += [CUBE] * 6
@@ -76,7 +79,9 @@ def _pick(name: str, *, backtrack: float = 0.0, regrasp: bool = False, relift: b
     actions = np.zeros((len(hand), 7))
     actions[:-1, :3] = np.clip(np.diff(hand, axis=0) * 20, -1, 1)
     actions[:, -1] = grip
-    objects = np.concatenate([np.array(obj), np.zeros((len(obj), 7))], axis=1)
+    # as robosuite's Lift lays out `object`: the cube's position, its quaternion, the cube relative to the hand
+    obj = np.array(obj)
+    objects = np.concatenate([obj, np.zeros((len(obj), 4)), obj - hand], axis=1)
     return Demo(name, {"robot0_eef_pos": hand, "object": objects}, actions, label)
 
 
@@ -109,6 +114,17 @@ def test_each_fault_lowers_its_own_cue():
     assert _cue(_pick("l", relift=True), "height_swings") == _cue(clean, "height_swings") - 2
     assert _cue(_pick("s", stop=30), "long_stops") < _cue(_pick("s", stop=5), "long_stops") == 0
     assert _cue(_pick("s", stop=30), "length") < _cue(clean, "length")
+
+
+def test_an_object_that_settles_as_the_demo_begins_has_not_been_moved_by_the_hand():
+    """robosuite puts objects a little above their surface, so they drop in a demo's first frames (1.2 cm in Lift,
+    6 cm in Square). The reach runs until the hand moves the object, not until it lands: a reach that backs off
+    scores as low on reach backtracking as without the drop, and a clean one as high."""
+    for drop in (0.012, 0.06):
+        assert task_cues(_pick("c", drop=drop)) == pytest.approx(task_cues(_pick("c")))
+        backing = _cue(_pick("b", backtrack=0.5, drop=drop), "reach_backtrack")
+        assert backing == pytest.approx(_cue(_pick("b", backtrack=0.5), "reach_backtrack"))
+        assert backing < _cue(_pick("c", drop=drop), "reach_backtrack") - 0.4
 
 
 def _wandering_carry(demo: Demo, amplitude: float, frames: int = 60) -> Demo:

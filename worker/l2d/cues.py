@@ -37,6 +37,11 @@ FIRST_CUES = CUES[:8]
 EEF_KEY = "robot0_eef_pos"
 OBJECT_KEY = "object"
 MOVED = 0.01  # m: the object has left its start once it is this far from it
+# m: an object that keeps within this of where it is for LONG_STOP frames is at rest. An object drops or rolls
+# into place as an episode begins (robosuite places it above its surface: 1.2 cm in Lift, 6 cm in Square), so
+# its start is where it first rests, not where the first frame has it (which had every zoo demo's object
+# "moved" by its second frame, leaving the reach no frames and the carry the whole demo).
+AT_REST = 0.002
 SWING = 0.01  # m: an object height swing smaller than this is noise, not a lift or a lowering
 # m: `relifts` counts swings of the object's height only this far above where it rested when first grasped, so
 # it counts the object leaving its surface and coming back to it, not how a carried object wanders: on Square
@@ -124,6 +129,25 @@ def _stall_frames(eef: np.ndarray, closed: np.ndarray, arm: np.ndarray) -> int:
 RELATIVE_TOLERANCE = 0.005
 
 
+def object_start(obj: np.ndarray, closed: np.ndarray) -> int:
+    """The frame where the object first rests (AT_REST over LONG_STOP frames) before the hand first grasps it:
+    where its start is. 0 where it never rests before then (the first frame is all there is to go by)."""
+    before = min(_first_grasp(closed), len(obj))
+    if before <= LONG_STOP:
+        return 0
+    still = np.flatnonzero(np.linalg.norm(obj[LONG_STOP:before] - obj[:before - LONG_STOP], axis=1) < AT_REST)
+    return int(still[0]) if len(still) else 0
+
+
+def settled(obj: np.ndarray, closed: np.ndarray) -> np.ndarray:
+    """(frames, 3) the object's positions with every frame before it first rests (object_start) set to where it
+    rests: the object as the task found it, before the hand came."""
+    rest = object_start(obj, closed)
+    found = obj.copy()
+    found[:rest] = obj[rest]
+    return found
+
+
 def _first_grasp(closed: np.ndarray) -> int:
     """The frame where the gripper first closes after being open (the whole demo if it never does)."""
     closings = np.flatnonzero(closed[1:] & ~closed[:-1]) + 1
@@ -192,6 +216,7 @@ def task_cues(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTROL_RATE
                 stalls=-float(_stall_frames(eef, closed, arm_commands(actions))))
     obj = object_position(demo, hand_key)
     if obj is not None:
+        obj = settled(obj, closed)
         moved = np.linalg.norm(obj - obj[0], axis=1) > MOVED
         start = int(np.argmax(moved)) if moved.any() else demo.length - 1
         # before the object moves the hand should close in on it; after, the object on its final place

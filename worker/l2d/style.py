@@ -67,6 +67,10 @@ def style_signature(demo: Demo, hand_key: str = EEF_KEY, rate_hz: float = CONTRO
     ]
     obj = object_position(demo, hand_key)
     if obj is not None:
+        # from the first frame, not from where the object comes to rest (cues.object_start): on the zoo, whose
+        # objects all settle in their first frames, that makes the last number below minus the grasp's frame,
+        # which tells people apart better than the hold did (style-graph purity, as bench/zoo.py measures it, 0.969
+        # against 0.964 on unseen Lift, 0.833 against 0.800 on familiar; a one-off comparison)
         moved = np.linalg.norm(obj - obj[0], axis=1) > MOVED
         lifted = int(np.argmax(moved)) if moved.any() else length - 1
         approach = eef[: close + 1] - eef[0]
