@@ -2,7 +2,7 @@
 
     python bench/zoo.py --task lift [--worlds 8] [--per-operator 20] [--splits unseen familiar]
                         [--entries sparc l2d ...] [--ensemble-size 1] [--jobs 2] [--report-only]
-                        [--run-worlds 0 3] [--rescore-saved]
+                        [--run-worlds 0 3] [--rescore-saved] [--out FILE.md]
 
 A zoo world (worker/sim/zoo.py) is six operators drawn at random with style independent of quality, so a method
 that ranks many worlds well has learnt quality rather than one population's style. For each world and split,
@@ -609,6 +609,8 @@ def main() -> None:
     parser.add_argument("--rescore-saved", action="store_true",
                         help="score saved L2D rows again from their fit's critic scores and the world's cue table "
                              "(rows saved before a change to the cues or their reading are then today's)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="where the tables go (default bench/results/zoo_TASK.md)")
     parser.add_argument("--run-worlds", type=int, nargs="+", default=None,
                         help="compute only these worlds (the tables still cover 0 .. N-1 where results exist)")
     args = parser.parse_args()
@@ -732,7 +734,7 @@ def main() -> None:
                     rows.setdefault(name, {})[(split, w)] = saved[key]
     budget = f"L2D rows: ensemble of {args.ensemble_size}" + (f", config {args.config}" if args.config != "{}" else "")
     text = markdown(args.task, worlds, args.per_operator, args.splits, rows, budget)
-    out = HERE / "results" / f"zoo_{args.task}.md"
+    out = args.out or HERE / "results" / f"zoo_{args.task}.md"
     out.write_text(text + "\n")
     print(text)
 
