@@ -51,12 +51,16 @@ import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import httpx
 import numpy as np
 import sqlalchemy as sa
 
 from worker.demofile import DemoFile, DemoWriter
+
+if TYPE_CHECKING:
+    import aiohttp
 
 HERE = Path(__file__).parent
 RESULTS = HERE / "results"
@@ -110,6 +114,7 @@ class Timings:
     why: dict[str, int] = field(default_factory=dict)  # what the failures were: status codes, exceptions
     dropped: int = 0
     busy_cpu_s: float = 0.0  # CPU the whole machine spent while the load ran (every process: client, server, db)
+    client_cpu_s: float = 0.0  # of which the load generator's own (this process)
 
     @property
     def answered(self) -> int:
@@ -120,6 +125,11 @@ class Timings:
         """The machine's CPU per answered request, in ms: what a request costs, client and database included
         (below saturation; past it, a falling-behind client and server spend more on each)."""
         return self.busy_cpu_s * 1000 / max(self.answered, 1)
+
+    @property
+    def client_cpu_ms_per_request(self) -> float:
+        """The load generator's share of cpu_ms_per_request: a client elsewhere would not spend it here."""
+        return self.client_cpu_s * 1000 / max(self.answered, 1)
 
     def add(self, kind: str, ms: float) -> None:
         self.ms.setdefault(kind, []).append(ms)
@@ -134,7 +144,17 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
 
 
-Send = Callable[[httpx.AsyncClient], Awaitable[httpx.Response]]
+# Sends one request on the session and returns its status once the whole answer is read. The load generator is
+# aiohttp's client, the lightest of the registry's asyncio clients: it shares the machine's cores with the server,
+# so what it spends is taken from the server (each load's row says how much that was).
+Send = Callable[["aiohttp.ClientSession"], Awaitable[int]]
+
+
+async def _status(request) -> int:
+    """The status of an aiohttp request (`session.get(...)` and the like), its body read to the end."""
+    async with request as response:
+        await response.read()
+        return response.status
 
 
 def request_mix(dataset_id: int, demos: int, job_id: int, rng: random.Random, *, ranked: int = 0
@@ -146,29 +166,30 @@ def request_mix(dataset_id: int, demos: int, job_id: int, rng: random.Random, *,
     def page() -> int:
         return rng.randrange(0, max(1, demos - 50))
 
-    def sorted_page(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
-        return c.get(f"{base}/demos", params={"sort": "-length", "offset": page(), "limit": 50})
+    def sorted_page(c: aiohttp.ClientSession) -> Awaitable[int]:
+        return _status(c.get(f"{base}/demos", params={"sort": "-length", "offset": page(), "limit": 50}))
 
-    def by_label(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
-        return c.get(f"{base}/demos", params={"label": rng.choice(["good", "okay", "bad"]), "limit": 50})
+    def by_label(c: aiohttp.ClientSession) -> Awaitable[int]:
+        return _status(c.get(f"{base}/demos", params={"label": rng.choice(["good", "okay", "bad"]), "limit": 50}))
 
-    def by_operator(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
+    def by_operator(c: aiohttp.ClientSession) -> Awaitable[int]:
         source = f"{rng.choice(LEVELS)}_operator_{rng.choice((1, 2))}"
-        return c.get(f"{base}/demos", params={"filter_key": source, "offset": rng.randrange(0, 50), "limit": 50})
+        return _status(c.get(f"{base}/demos", params={"filter_key": source, "offset": rng.randrange(0, 50),
+                                                      "limit": 50}))
 
-    def put_label(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
-        return c.put(f"{base}/demos/demo_{rng.randrange(demos)}/label",
-                     json={"label": rng.choice(["good", "okay", "bad"])})
+    def put_label(c: aiohttp.ClientSession) -> Awaitable[int]:
+        return _status(c.put(f"{base}/demos/demo_{rng.randrange(demos)}/label",
+                             json={"label": rng.choice(["good", "okay", "bad"])}))
 
-    def counts(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
-        return c.get(f"{base}/label-counts")
+    def counts(c: aiohttp.ClientSession) -> Awaitable[int]:
+        return _status(c.get(f"{base}/label-counts"))
 
-    def job_status(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
-        return c.get(f"/api/v1/jobs/{job_id}")
+    def job_status(c: aiohttp.ClientSession) -> Awaitable[int]:
+        return _status(c.get(f"/api/v1/jobs/{job_id}"))
 
-    def ranking_page(c: httpx.AsyncClient) -> Awaitable[httpx.Response]:
-        return c.get(f"/api/v1/jobs/{job_id}/ranking", params={"offset": rng.randrange(0, max(1, ranked - 50)),
-                                                              "limit": 50})
+    def ranking_page(c: aiohttp.ClientSession) -> Awaitable[int]:
+        return _status(c.get(f"/api/v1/jobs/{job_id}/ranking", params={"offset": rng.randrange(0, max(1, ranked - 50)),
+                                                                      "limit": 50}))
 
     mix: list[tuple[str, float, Send]] = [
         ("demo page, sorted by length", 0.3, sorted_page), ("demo page, filtered by label", 0.15, by_label),
@@ -188,25 +209,27 @@ async def open_loop(url: str, token: str, mix: list[tuple[str, float, Send]], ra
     kinds = [kind for kind, _, _ in mix]
     shares = [share for _, share, _ in mix]
     send_of = {kind: send for kind, _, send in mix}
-    limits = httpx.Limits(max_connections=max_in_flight, max_keepalive_connections=max_in_flight)
+    import aiohttp
+
     in_flight = 0
-    async with httpx.AsyncClient(base_url=url, headers={"Authorization": f"Bearer {token}"}, limits=limits,
-                                 timeout=30) as client:
+    connector = aiohttp.TCPConnector(limit=max_in_flight)
+    async with aiohttp.ClientSession(url, headers={"Authorization": f"Bearer {token}"}, connector=connector,
+                                     timeout=aiohttp.ClientTimeout(total=30)) as client:
         async def one(kind: str, scheduled: float) -> None:
             nonlocal in_flight
             try:
-                response = await send_of[kind](client)
-                if response.status_code >= 400:
-                    timings.fail(kind, f"HTTP {response.status_code}")
+                status = await send_of[kind](client)
+                if status >= 400:
+                    timings.fail(kind, f"HTTP {status}")
                 else:
                     timings.add(kind, (time.perf_counter() - scheduled) * 1000)
-            except httpx.HTTPError as exc:
+            except (TimeoutError, aiohttp.ClientError) as exc:
                 timings.fail(kind, type(exc).__name__)
             finally:
                 in_flight -= 1
 
         tasks = []
-        busy_before = busy_cpu_seconds()
+        busy_before, client_before = busy_cpu_seconds(), time.process_time()
         start = time.perf_counter()
         for i in range(int(rate * seconds)):
             scheduled = start + i / rate
@@ -220,6 +243,7 @@ async def open_loop(url: str, token: str, mix: list[tuple[str, float, Send]], ra
             tasks.append(asyncio.create_task(one(rng.choices(kinds, shares)[0], scheduled)))
         await asyncio.gather(*tasks)
     timings.busy_cpu_s = busy_cpu_seconds() - busy_before
+    timings.client_cpu_s = time.process_time() - client_before
     return timings
 
 
@@ -280,18 +304,26 @@ def per_request_cost(url: str, token: str, mix: list[tuple[str, float, Send]], s
     server's processes (and PostgreSQL's) spent, divided by `n`. CPU time, not wall time, so it hardly moves
     with what else the machine is doing, and two versions compare on it where latency under load does not."""
 
+    import aiohttp
+
+    async def answered(send: Send, c: aiohttp.ClientSession, kind: str) -> None:
+        status = await send(c)
+        if status >= 400:
+            raise SystemExit(f"{kind} answered HTTP {status}")
+
     async def run() -> dict[str, RequestCost]:
         costs = {}
-        async with httpx.AsyncClient(base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=30) as c:
+        async with aiohttp.ClientSession(url, headers={"Authorization": f"Bearer {token}"},
+                                         timeout=aiohttp.ClientTimeout(total=30)) as c:
             for kind, _, send in mix:
                 for _ in range(max(5, n // 10)):  # warm: pooled connections, caches, the first plan
-                    (await send(c)).raise_for_status()
+                    await answered(send, c, kind)
                 server, database = process_tree(server_pid), postgres_pids() if with_postgres else []
                 server_before, database_before = cpu_seconds(server), cpu_seconds(database)
                 wall = []
                 for _ in range(n):
                     started = time.perf_counter()
-                    (await send(c)).raise_for_status()
+                    await answered(send, c, kind)
                     wall.append((time.perf_counter() - started) * 1000)
                 costs[kind] = RequestCost(n, (cpu_seconds(server) - server_before) * 1000 / n,
                                           (cpu_seconds(database) - database_before) * 1000 / n, wall)
@@ -417,7 +449,8 @@ def _load_rows(database: str, demos: int, t: Timings, offered: int, phase: str) 
              f"{percentile(values, 0.99):.1f} | {t.errors.get(kind, 0)} |" for kind, values in t.ms.items()]
     why = ", ".join(f"{n} {w}" for w, n in sorted(t.why.items())) or "none"
     lines.append(f"| {database} | {demos} | {phase} | all: {t.answered} of {offered} answered, {t.dropped} dropped; "
-                 f"failures: {why}; {t.cpu_ms_per_request:.2f} ms of CPU a request | | | | {sum(t.errors.values())} |")
+                 f"failures: {why}; {t.cpu_ms_per_request:.2f} ms of CPU a request, {t.client_cpu_ms_per_request:.2f} "
+                 f"of them the load generator's | | | | {sum(t.errors.values())} |")
     return lines
 
 

@@ -3,16 +3,29 @@ by a little noise only, and the percentiles are of the sorted values."""
 
 from __future__ import annotations
 
+import asyncio
 import os
+import random
+import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from bench.api_load import Timings, busy_cpu_seconds, copied_dataset, cpu_seconds, percentile, process_tree
+from bench.api_load import (
+    Timings,
+    _status,
+    busy_cpu_seconds,
+    copied_dataset,
+    cpu_seconds,
+    open_loop,
+    percentile,
+    process_tree,
+)
 from tests.api.conftest import write_demo_file
 from worker.demofile import DemoFile
 
@@ -68,3 +81,57 @@ def test_the_per_request_cost_counts_the_cpu_of_the_server_and_what_it_started()
         child.kill()
         child.wait()
     assert process_tree(child.pid) == [] and cpu_seconds([child.pid]) == 0.0  # gone: nothing, no error
+
+
+async def _tiny_app(scope, receive, send) -> None:
+    """401 without the bearer token `secret`; with it, 200 for /ok after 20 ms and 404 for anything else."""
+    if scope["type"] != "http":
+        return
+    signed = dict(scope["headers"]).get(b"authorization") == b"Bearer secret"
+    ok = scope["path"] == "/ok"
+    if ok:
+        await asyncio.sleep(0.02)
+    body = b"{}"
+    await send({"type": "http.response.start", "status": (200 if ok else 404) if signed else 401,
+                "headers": [(b"content-length", str(len(body)).encode())]})
+    await send({"type": "http.response.body", "body": body})
+
+
+@pytest.fixture
+def tiny_server():
+    import uvicorn
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(_tiny_app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    while not server.started and time.monotonic() < deadline:
+        time.sleep(0.02)
+    yield f"http://127.0.0.1:{port}"
+    server.should_exit = True
+    thread.join(10)
+
+
+def test_the_load_generator_sends_at_its_rate_counts_latency_from_the_schedule_and_names_failures(tiny_server):
+    """What the load's rows rest on: every scheduled request is sent with the token, answers count their latency
+    from their scheduled time (at least the server's 20 ms), refusals are failures by status, and the client's own
+    CPU is part of the machine's."""
+    mix = [("ok", 0.5, lambda c: _status(c.get("/ok"))), ("missing", 0.5, lambda c: _status(c.get("/missing")))]
+    started = time.perf_counter()
+    timings = asyncio.run(open_loop(tiny_server, "secret", mix, rate=40, seconds=1.0, max_in_flight=8,
+                                    rng=random.Random(0)))
+    assert time.perf_counter() - started >= 0.95  # sent over the second, not all at once
+    assert timings.answered + sum(timings.errors.values()) + timings.dropped == 40
+    assert timings.dropped == 0 and timings.answered > 5 and timings.errors["missing"] > 5
+    assert timings.why == {"HTTP 404": timings.errors["missing"]}
+    assert min(timings.ms["ok"]) >= 20
+    assert 0 < timings.client_cpu_s <= timings.busy_cpu_s
+
+
+def test_the_load_generator_drives_loopback_only() -> None:
+    with pytest.raises(SystemExit, match="loopback"):
+        asyncio.run(open_loop("http://example.com", "t", [], rate=1, seconds=1, max_in_flight=1,
+                              rng=random.Random(0)))
