@@ -88,6 +88,8 @@ CANDIDATES = {
     "l2d, cues as measured and against the best": {"cue_view": "both"},
     "l2d, cue view chosen on a held-out level": {"cue_view": "validated"},
     "l2d, cues as measured and against the best, averaged": {"cue_view": "blend"},
+    "l2d, propagation to its fixed point (the default until 2026-12-24)": {"propagation_steps": 0},
+    "l2d, 16 propagation steps": {"propagation_steps": 16},
     "l2d, propagation 0.8": {"propagation": 0.8},
     "l2d, propagation 0.9": {"propagation": 0.9},
     "l2d, 10 style neighbours": {"neighbours": 10},
@@ -376,7 +378,7 @@ CRITIC_ALONE = "l2d - task cues - style propagation"
 def critic_only(config: dict) -> dict:
     """The config of the same fit with every scoring departure off: its scores are the critic's own."""
     return {**config, "task_cues": False, **CUE_READING_OFF, "critic_gate": False, "propagation": 0.0,
-            "anchor_labels": False}
+            "propagation_steps": 0, "anchor_labels": False}
 
 
 def _fewest_faults(path: str, demos: list) -> list:
@@ -442,7 +444,7 @@ def fit_key(method: str, config: dict) -> str:
 # L2DConfig fields added since results were first saved, with the value that gives what L2D did before each
 # existed (off, or the old behaviour): a saved run made before a field existed is what that value gives.
 ADDED_SINCE = {"task_cues": False, "critic_gate": False, "propagation": 0.0, "anchor_labels": False,
-               "cue_view": "level", "cue_significance": 1.0, "ignored_cues": ["relifts"]}
+               "cue_view": "level", "cue_significance": 1.0, "ignored_cues": ["relifts"], "propagation_steps": 0}
 
 
 # The task cues of rows saved before each row named the cues it was scored with (`cues`).
@@ -517,6 +519,8 @@ def entry_config(method: str, overrides: dict) -> dict:
     config = L2DConfig.from_json(overrides).to_json()
     if not config["task_cues"]:  # how the cues are read and checked changes nothing then
         config.update(CUE_READING_OFF)
+    if not config["propagation"]:  # nor how scores would spread, where they do not
+        config["propagation_steps"] = ADDED_SINCE["propagation_steps"]
     return config
 
 

@@ -340,6 +340,32 @@ def test_propagation_pools_a_persons_evidence():
     assert [owner[i] for i in np.argsort(-spread)] == ["a"] * 10 + ["b"] * 10
 
 
+def test_a_few_edges_to_a_worse_person_do_not_pull_a_good_person_below_an_okay_one():
+    """Three people, each a tight cluster of signatures; the good one sits between the okay and the bad one,
+    nearer the bad, so a few of its demos' neighbours are the bad person's. The fixed point at beta 0.97 follows
+    the graph's connected parts: the good person is pulled towards the bad one, below the okay person, whose
+    demos have no edge out (zoo Square world 10). A few steps of neighbour means keep each person's level."""
+    rng = np.random.default_rng(4)
+    direction = rng.normal(size=SIGNATURE_SIZE)
+    direction /= np.linalg.norm(direction)
+    centres = {"okay": -6.0 * direction, "good": 0.0 * direction, "bad": 3.5 * direction}
+    owner = np.array(["good"] * 20 + ["okay"] * 20 + ["bad"] * 20)
+    signatures = np.array([centres[o] + 0.3 * rng.normal(size=SIGNATURE_SIZE) for o in owner])
+    level = {"good": 0.7, "okay": 0.5, "bad": -0.9}
+    prior = np.array([level[o] for o in owner]) + rng.normal(0, 0.2, len(owner))
+    graph = neighbour_graph(signatures, 5).toarray()
+    crossing = graph[owner == "good"][:, owner == "bad"].sum() / (owner == "good").sum()
+    assert 0 < crossing < 0.1 and graph[owner == "okay"][:, owner != "okay"].sum() == 0
+
+    def mean_of(values: np.ndarray, person: str) -> float:
+        return float(values[owner == person].mean())
+
+    fixed = propagate(prior, signatures, beta=0.97, neighbours=5)
+    assert mean_of(fixed, "good") < mean_of(fixed, "okay")
+    stepped = propagate(prior, signatures, beta=0.97, neighbours=5, steps=8)
+    assert mean_of(stepped, "good") > mean_of(stepped, "okay") > mean_of(stepped, "bad")
+
+
 def test_label_anchors_pull_a_labelled_persons_unlabelled_demos_to_the_label():
     """A person labelled bad whose unlabelled demos score best on their own: anchored, they fall below the
     average and behind every demo of the best unlabelled person."""

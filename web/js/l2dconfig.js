@@ -15,6 +15,7 @@ export const NUMBER_FIELDS = [
   { name: 'ensemble_size', label: 'Ensemble size', help: 'models trained from different seeds, their scores averaged for a steadier ranking; they train side by side on the CPU cores' },
   { name: 'cue_significance', label: 'Cue significance', help: 'task cues count only if labels shuffled at random fit them as well at most this often; 1, the default, always counts them' },
   { name: 'propagation', label: 'Style propagation', help: 'how far scores spread between ranked demos that move alike (most likely one person\'s); below 1, 0 scores each demo alone' },
+  { name: 'propagation_steps', label: 'Propagation steps', help: 'how many times each ranked demo takes the mean of its style neighbours\' scores; 0 spreads them to the fixed point the style propagation sets' },
   { name: 'neighbours', label: 'Style neighbours', help: 'the demos closest in style that each demo\'s score spreads to' },
   { name: 'min_demos_per_level', label: 'Minimum demos per level', help: 'fewer labels in a level refuse the job' },
 ];

@@ -27,7 +27,7 @@ PRECISIONS = ("float32", "bfloat16")
 
 # Fields read only when scoring: a fitted model may score under other values of them (config.replace).
 SCORING_FIELDS = ("task_cues", "cue_view", "cue_significance", "ignored_cues", "critic_gate", "propagation",
-                  "neighbours", "anchor_labels")
+                  "propagation_steps", "neighbours", "anchor_labels")
 
 
 class ConfigError(ValueError):
@@ -85,6 +85,7 @@ LIMITS: dict[str, Limits] = {
     "gmm_assignment": Limits(choices=("monotone", "most_probable")),
     "scoring": Limits(choices=("mean_critic", "fraction_good", "rank_gmm")),
     "propagation": Limits(0.0, maximum=0.999),
+    "propagation_steps": Limits(0, maximum=10_000),
     "neighbours": Limits(1, maximum=1000),
     "min_demos_per_level": Limits(1, maximum=1_000_000),
     "seed": Limits(0, maximum=2**32 - 1),
@@ -167,6 +168,11 @@ class L2DConfig:
     critic_gate: bool = True
     # Departure: scores spread over style neighbours (propagation.py; 0 = each alone), labelled demos as anchors.
     propagation: float = 0.97
+    # 0: scores spread to the fixed point at `propagation` (the default until 2026-12-24); N: N steps of each demo
+    # taking its neighbours' mean (propagation.py says why). 8 since 2026-12-24: on 16 zoo worlds a task, unseen,
+    # Lift 97.5% of the top K good (worst world 80%) against 89.7% (10%), Square 87.2% (15%) against 84.1% (0%),
+    # familiar within a demo (bench/zoo.py; chosen between 8 and 16 on worlds 0-11 and Lift's 12-15).
+    propagation_steps: int = 8
     neighbours: int = 5
     anchor_labels: bool = True
     min_demos_per_level: int = 2

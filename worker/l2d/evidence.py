@@ -278,6 +278,7 @@ def combine_cues(config: L2DConfig, ranked: DemoCues, critic: np.ndarray,
     if config.propagation > 0:
         anchors = ((labeled_styles, evidence.labels)
                    if config.anchor_labels and labeled_styles is not None and familiar > 0 else None)
-        combined = propagate(combined, styles, beta=config.propagation, neighbours=config.neighbours,
+        combined = propagate(combined, styles, beta=config.propagation, steps=config.propagation_steps,
+                             neighbours=config.neighbours,
                              anchors=anchors, anchor_weight=familiar)
     return combined

@@ -246,12 +246,13 @@ class L2D:
                              f"(1 to {FORMAT_VERSION})")
         # models saved before the derivative channels, the tremor pairs, the ensemble, the task cues and
         # propagation existed were trained without them, and those saved before the cue views and the chance
-        # check read their cues as measured and unchecked, and those saved before `relifts` never measured it;
+        # check read their cues as measured and unchecked, and those saved before `relifts` never measured it,
+        # and those saved before `propagation_steps` spread their scores to the fixed point;
         # from_saved: as trained, not refused by a rule added since
         config = L2DConfig.from_saved({"use_velocities": False, "use_accelerations": False, "tremor_pairs": 0.0,
                                        "gmm_assignment": "most_probable", "ensemble_size": 1, "task_cues": False,
                                        "propagation": 0.0, "cue_view": "level", "cue_significance": 1.0,
-                                       "ignored_cues": ["relifts"],
+                                       "ignored_cues": ["relifts"], "propagation_steps": 0,
                                        **meta["config"]})
         if device is not None:
             config = config.replace(device=device)

@@ -63,19 +63,26 @@ def neighbour_graph(signatures: np.ndarray, neighbours: int) -> sparse.csr_matri
 
 
 def propagate(prior: np.ndarray, signatures: np.ndarray, *, beta: float, neighbours: int,
-              anchors: tuple[np.ndarray, Sequence[str]] | None = None, anchor_weight: float = 1.0) -> np.ndarray:
+              anchors: tuple[np.ndarray, Sequence[str]] | None = None, anchor_weight: float = 1.0,
+              steps: int = 0) -> np.ndarray:
     """Scores of the ranked demos after spreading: `prior` (their per-demo scores, standardised here) pulled
     towards their style neighbours' values; with `anchors` (the labelled demos' signatures and labels) those
     join the graph with their values fixed at LABEL_VALUES of their labels, each edge to one of them counting
     `anchor_weight` times an edge between ranked demos.
 
-    Solves f = (1 - beta) * prior + beta * W f on the ranked demos.
+    With `steps` 0, solves f = (1 - beta) * prior + beta * W f on the ranked demos: the fixed point. With
+    `steps` N, starts from the prior and N times gives each ranked demo the mean of its neighbours' values
+    (`beta` then only says that scores spread at all). The fixed point at a beta near 1 follows the graph's
+    connected parts more than its people: a few edges from one person to another carry as much as the share
+    1 - beta of a demo's own score, so a person joined to a worse one by 3 % of their edges is pulled to them
+    while a person with no edge out keeps their level (zoo Square world 10). A few steps average within a
+    person, whose demos are close together, before much crosses the few edges to another (SPREAD_STEPS).
     """
     prior = standardised(np.asarray(prior, dtype=float))
     if beta <= 0 or len(prior) < 2:
         return prior
     ranked = len(prior)
-    right = (1 - beta) * prior
+    held = np.zeros(ranked)  # each ranked demo's share of its neighbours' mean that labelled anchors give
     if anchors is None:
         among = neighbour_graph(signatures, neighbours)
     else:
@@ -86,7 +93,13 @@ def propagate(prior: np.ndarray, signatures: np.ndarray, *, beta: float, neighbo
         graph = sparse.diags(np.divide(1.0, degree, out=np.zeros(ranked), where=degree > 0)) @ graph
         label_values = np.array([LABEL_VALUES[label] for label in labels], dtype=float)
         among = graph[:ranked, :ranked]
-        right = right + beta * (graph[:ranked, ranked:] @ label_values)
+        held = graph[:ranked, ranked:] @ label_values
+    if steps > 0:
+        values = prior
+        for _ in range(steps):
+            values = among @ values + held
+        return values
+    right = (1 - beta) * prior + beta * held
     # Fixed-point iteration: W is row-stochastic, so the error shrinks by beta each step, and each step costs
     # one sparse product (a direct solve fills in on a neighbour graph: minutes at 10,000 demos).
     values = right / (1 - beta)
