@@ -13,7 +13,8 @@ demo of a labelled person takes on that person's label. L2D weighs those edges b
 are labelled people's (evidence.py): when a new person moves like a labelled one (on the zoo, an okay person
 with the labelled expert's style), the label would spread to the wrong person.
 
-`beta` sets how far scores spread (0: not at all, the per-demo scores); `neighbours` the graph's degree.
+`beta` sets how far scores spread to the fixed point (0: not at all, the per-demo scores), or `steps` how many
+rounds of neighbour means they take instead (L2D's default, `propagation_steps`); `neighbours` the graph's degree.
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ def propagate(prior: np.ndarray, signatures: np.ndarray, *, beta: float, neighbo
     connected parts more than its people: a few edges from one person to another carry as much as the share
     1 - beta of a demo's own score, so a person joined to a worse one by 3 % of their edges is pulled to them
     while a person with no edge out keeps their level (zoo Square world 10). A few steps average within a
-    person, whose demos are close together, before much crosses the few edges to another (SPREAD_STEPS).
+    person, whose demos are close together, before much crosses the few edges to another.
     """
     prior = standardised(np.asarray(prior, dtype=float))
     if beta <= 0 or len(prior) < 2:
