@@ -111,6 +111,8 @@ CONFIG = schemathesis.Config.from_dict({
     "checks": {"enabled": False, "not_a_server_error": {"enabled": True}},
     # An event stream of a job that never finishes (one a request queued) would never end.
     "request-timeout": 5,
+    # An upload is checked, stored and indexed before it answers: on loaded CI cores the first took over 5 s.
+    "operations": [{"include-name": "POST /api/v1/datasets", "request-timeout": 60}],
 })
 DOCUMENT = _openapi_document()
 schema = schemathesis.openapi.from_dict(DOCUMENT, config=CONFIG)
